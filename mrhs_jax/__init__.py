@@ -1,0 +1,62 @@
+"""mrhs-jax: differentiable simulator of the Mobile Robotic Haptic System (MRHS).
+
+A mobile platform on eccentric wheels carrying a flexible antenna, modelled in the
+vertical plane as in the paper in ``shared/seed`` (eqs. (1)-(36), Tables II-III), with the
+project's documented decisions (``docs/model.md``). Float64 throughout: importing this
+package enables ``jax_enable_x64``.
+"""
+
+import jax as _jax
+
+_jax.config.update("jax_enable_x64", True)
+
+from ._antenna import antenna_response as antenna_response
+from ._controller import AbstractCompensator as AbstractCompensator
+from ._controller import DeadbandCompensator as DeadbandCompensator
+from ._controller import encoder_counts as encoder_counts
+from ._controller import quantize as quantize
+from ._dynamics import accelerations as accelerations
+from ._dynamics import mechanical_energy as mechanical_energy
+from ._friction import smooth_friction as smooth_friction
+from ._kinematics import axle_position as axle_position
+from ._kinematics import platform_derivatives as platform_derivatives
+from ._kinematics import platform_position as platform_position
+from ._kinematics import rod_point as rod_point
+from ._kinematics import tip_position as tip_position
+from ._kinematics import wheel_angle_from_position as wheel_angle_from_position
+from ._lagrangian import generalized_forces as generalized_forces
+from ._lagrangian import kinetic_energy as kinetic_energy
+from ._lagrangian import potential_energy as potential_energy
+from ._lagrangian import printed_equations_corrected as printed_equations_corrected
+from ._modal import Modes as Modes
+from ._modal import P_matrix as P_matrix
+from ._modal import W_matrix as W_matrix
+from ._modal import characteristic_roots as characteristic_roots
+from ._modal import coupling_torque_balance as coupling_torque_balance
+from ._modal import coupling_torque_printed as coupling_torque_printed
+from ._modal import effective_mass_fractions as effective_mass_fractions
+from ._modal import mode_shape as mode_shape
+from ._modal import modes as modes
+from ._modal import static_modal_state as static_modal_state
+from ._modal import tip_deflection as tip_deflection
+from ._modal import u_vector as u_vector
+from ._params import SPEC as SPEC
+from ._params import ParameterError as ParameterError
+from ._params import Params as Params
+from ._params import default_params as default_params
+from ._params import get_value as get_value
+from ._params import load_params as load_params
+from ._params import params_to_toml as params_to_toml
+from ._params import set_value as set_value
+from ._params import with_n_modes as with_n_modes
+from ._params import with_options as with_options
+from ._reference import Reference as Reference
+from ._reference import ReferenceError as ReferenceError
+from ._reference import from_arrays as reference_from_arrays
+from ._reference import preset as reference_preset
+from ._reference import read_reference_csv as read_reference_csv
+from ._simulate import SimulationError as SimulationError
+from ._simulate import SimulationResult as SimulationResult
+from ._simulate import simulate as simulate
+
+__version__ = "0.1.0"

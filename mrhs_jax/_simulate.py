@@ -1,0 +1,364 @@
+"""The closed loop: discrete controllers, delays, and the coupled plant integrated by diffrax.
+
+Time integration (MODEL.md section 5): a ``jax.lax.scan`` over control periods. At each
+tick the encoders are read, the controllers compute their commands, the delay lines
+release the voltages held over [t_k, t_k + Ts), and the plant is integrated over that
+period by ``diffrax.diffeqsolve`` under the held input, so no solver stage sees the next
+period's input.
+
+Friction (``friction=``):
+
+- ``"exact"``: stick-slip with a mode per motor (stuck, or slipping +-). The period is
+  integrated in segments; a diffrax ``Event`` with a Newton root finder stops a segment
+  where a slipping motor's velocity reaches zero or a stuck motor's holding voltage
+  reaches V_f^S, the mode is switched there, and integration resumes. More than
+  ``max_events`` switches in one period is reported as a failure, not smeared.
+- ``"smooth"``: :func:`mrhs_jax._friction.smooth_friction` with scale ``smoothing``
+  (u/s, per motor); one solve per period; differentiable (use it for gradients).
+
+The quantiser has a straight-through gradient. Nothing fails silently: a non-finite
+state or too many events gives ``status != 0``; :func:`simulate` raises
+:class:`SimulationError` saying which and when (or, under a JAX transform, raises
+at run time through ``equinox.error_if``).
+"""
+
+from __future__ import annotations
+
+import math
+
+import diffrax
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optimistix as optx
+
+from ._controller import AbstractCompensator, DeadbandCompensator, control_command, encoder_counts, push_delay
+from ._dynamics import accelerations, motor_velocities, split_state
+from ._friction import EXACT, SMOOTH, kinetic_friction, smooth_friction
+from ._kinematics import platform_derivatives, platform_position, tip_position
+from ._modal import (
+    coupling_torque_balance,
+    coupling_torque_printed,
+    modes,
+    static_modal_state,
+    tip_deflection,
+)
+from ._params import Params
+from ._reference import Reference
+
+STATUS = {0: "ok", 1: "non-finite state", 2: "too many stick-slip events in one control period"}
+
+# Nominal highest modal frequency (Table III) per number of modes, for the default step.
+_NOMINAL_OMEGA_MAX = {1: 63.3, 2: 396.7, 3: 1110.7, 4: 2176.6}
+
+
+class SimulationError(RuntimeError):
+    """A simulation failed: the message says what happened and when."""
+
+
+def default_substeps(n_modes: int) -> int:
+    """Solver steps per control period: omega_max h <= 0.9 for the nominal rod, at least 8."""
+    w = _NOMINAL_OMEGA_MAX.get(n_modes, 63.3 * (((n_modes - 0.5) / 0.5968) ** 2))
+    return max(8, int(math.ceil(0.01 * w / 0.9)))
+
+
+class SimulationResult(eqx.Module):
+    """Every signal of a closed-loop run, SI units, shape ``(K,)`` unless stated.
+
+    Angles ``theta_w``, ``theta_a`` (rad) and rates (rad/s); ``phi`` ``(K, n)``; platform
+    ``p_b``, ``h_b`` and tip ``p_t``, ``h_t`` (m); ``w_tip`` (m, eq. (31)); ``gamma_c``
+    (N m, eq. (30)) and ``gamma_c_balance`` (N m, moment balance); applied voltages
+    ``V_w``, ``V_a`` (cu); load torques ``gamma_w_load``, ``gamma_a_load`` (N m, (35)/(36));
+    encoder readings ``enc_w``, ``enc_a`` (counts); references ``theta_w_ref``,
+    ``theta_a_ref`` (rad), ``p_b_ref`` (m); ``stuck`` ``(K, 2)`` (exact friction);
+    ``status`` (0 = ok, see :data:`STATUS`) and ``fail_index`` (first bad sample, or -1).
+    """
+
+    t: jax.Array
+    theta_w: jax.Array
+    theta_a: jax.Array
+    theta_w_d: jax.Array
+    theta_a_d: jax.Array
+    phi: jax.Array
+    p_b: jax.Array
+    h_b: jax.Array
+    p_t: jax.Array
+    h_t: jax.Array
+    w_tip: jax.Array
+    gamma_c: jax.Array
+    gamma_c_balance: jax.Array
+    V_w: jax.Array
+    V_a: jax.Array
+    gamma_w_load: jax.Array
+    gamma_a_load: jax.Array
+    enc_w: jax.Array
+    enc_a: jax.Array
+    theta_w_ref: jax.Array
+    theta_a_ref: jax.Array
+    p_b_ref: jax.Array
+    stuck: jax.Array
+    status: jax.Array
+    fail_index: jax.Array
+    friction: str = eqx.field(static=True, default=EXACT)
+    fine: "SimulationResult | None" = None
+
+    def columns(self) -> dict[str, tuple[np.ndarray, str]]:
+        """Named columns with units, for CSV output and plots."""
+        cols = [
+            ("t", self.t, "s"), ("theta_w", self.theta_w, "rad"), ("theta_a", self.theta_a, "rad"),
+            ("p_b", self.p_b, "m"), ("h_b", self.h_b, "m"), ("p_t", self.p_t, "m"), ("h_t", self.h_t, "m"),
+            ("w_tip", self.w_tip, "m"), ("gamma_c", self.gamma_c, "N m"), ("gamma_c_balance", self.gamma_c_balance, "N m"),
+            ("V_w", self.V_w, "cu"), ("V_a", self.V_a, "cu"), ("theta_w_ref", self.theta_w_ref, "rad"),
+            ("theta_a_ref", self.theta_a_ref, "rad"), ("p_b_ref", self.p_b_ref, "m"),
+            ("enc_w", self.enc_w, "count"), ("enc_a", self.enc_a, "count"),
+        ]
+        return {n: (np.asarray(v), u) for n, v, u in cols}
+
+
+class _Config(eqx.Module):
+    friction: str = eqx.field(static=True)
+    substeps: int = eqx.field(static=True)
+    output_substeps: int = eqx.field(static=True)
+    max_events: int = eqx.field(static=True)
+    solver: diffrax.AbstractSolver
+    adjoint: diffrax.AbstractAdjoint
+    compensators: tuple
+
+
+def _initial_state(params: Params, ref: Reference, m):
+    th_w, th_a = ref.theta_w[0], ref.theta_a[0]
+    phi0 = static_modal_state(params, th_a, m)
+    q = jnp.concatenate([jnp.stack([th_w, th_a]), phi0])
+    return jnp.concatenate([q, jnp.zeros_like(q)])
+
+
+def _friction_terms(params: Params, cfg: _Config, smoothing, qd, mode):
+    wm, am = params.wheel_motor, params.antenna_motor
+    if cfg.friction == SMOOTH:
+        v = motor_velocities(params, qd)
+        Vf = jnp.stack([smooth_friction(v[0], wm.VfS, wm.VfK, smoothing[0]), smooth_friction(v[1], am.VfS, am.VfK, smoothing[1])])
+        return Vf, jnp.zeros(2, dtype=bool)
+    Vf = jnp.stack([kinetic_friction(mode[0], wm.VfK), kinetic_friction(mode[1], am.VfK)])
+    return Vf, mode == 0
+
+
+def _update_modes(params: Params, m, y, V, mode, triggered=(False, False)):
+    """Switch the stick-slip modes at rest points: hold if |V - Gamma^u / k_t| <= V_f^S.
+
+    `triggered` marks the motors whose event fired: a stuck one then breaks away and a
+    slipping one is at rest, whatever the sign of the residual left by the root finder
+    (otherwise the next segment would find the same event again and make no progress).
+    """
+    VfS = jnp.stack([params.wheel_motor.VfS, params.antenna_motor.VfS])
+    VfK = jnp.stack([params.wheel_motor.VfK, params.antenna_motor.VfK])
+    k = params.n_modes + 2
+    for j in range(2):
+        q, qd = split_state(params, y)
+        vel = motor_velocities(params, qd)[j]
+        candidate = (mode[j] == 0) | (mode[j] * vel <= 0) | triggered[j]
+        qd_rest = qd.at[j].set(0.0)
+        mode_rest = mode.at[j].set(0)
+        _, loads = accelerations(params, m, q, qd_rest, V, VfK * mode_rest, mode_rest == 0)
+        v_req = loads.v_required[j]
+        breakaway = triggered[j] & (mode[j] == 0)
+        hold = (jnp.abs(v_req) <= VfS[j]) & ~breakaway
+        new = jnp.where(hold, 0, jnp.sign(v_req).astype(mode.dtype))
+        mode = mode.at[j].set(jnp.where(candidate, new, mode[j]))
+        y = y.at[k + j].set(jnp.where(candidate, 0.0, y[k + j]))
+    return y, mode
+
+
+def _integrate(params: Params, m, cfg: _Config, smoothing, y, V, mode, h):
+    """Integrate the plant over [0, h] under the held voltages V."""
+
+    def field(t, y, args):
+        V, mode = args
+        q, qd = split_state(params, y)
+        Vf, stuck = _friction_terms(params, cfg, smoothing, qd, mode)
+        qdd, _ = accelerations(params, m, q, qd, V, Vf, stuck)
+        return jnp.concatenate([qd, qdd])
+
+    term = diffrax.ODETerm(field)
+    n = cfg.substeps if cfg.output_substeps == 1 else max(2, math.ceil(cfg.substeps / cfg.output_substeps))
+    dt = h / n
+    if cfg.friction == SMOOTH:
+        sol = diffrax.diffeqsolve(term, cfg.solver, 0.0, h, dt, y, args=(V, mode), saveat=diffrax.SaveAt(t1=True),
+                                  stepsize_controller=diffrax.ConstantStepSize(), max_steps=n + 1, adjoint=cfg.adjoint)
+        return sol.ys[-1], mode, jnp.array(False)
+
+    VfS = jnp.stack([params.wheel_motor.VfS, params.antenna_motor.VfS])
+    VfK = jnp.stack([params.wheel_motor.VfK, params.antenna_motor.VfK])
+
+    def make_cond(j):
+        def cond(t, y, args, **kwargs):
+            V, mode = args
+            q, qd = split_state(params, y)
+            vel = motor_velocities(params, qd)[j]
+            _, loads = accelerations(params, m, q, qd, V, VfK * mode, mode == 0)
+            return jnp.where(mode[j] != 0, mode[j] * vel, VfS[j] - jnp.abs(loads.v_required[j]))
+
+        return cond
+
+    event = diffrax.Event([make_cond(0), make_cond(1)], root_finder=optx.Newton(rtol=1e-10, atol=1e-12), direction=[False, False])
+
+    def seg_cond(c):
+        t, y, mode, nseg = c
+        return (h - t > 1e-12 * h) & (nseg < cfg.max_events)
+
+    def seg_body(c):
+        t, y, mode, nseg = c
+        sol = diffrax.diffeqsolve(term, cfg.solver, t, h, dt, y, args=(V, mode), saveat=diffrax.SaveAt(t1=True),
+                                  stepsize_controller=diffrax.ConstantStepSize(), max_steps=n + 2, event=event,
+                                  adjoint=diffrax.RecursiveCheckpointAdjoint(), throw=False)
+        y1 = sol.ys[-1]
+        fired = sol.event_mask if sol.event_mask is not None else [False, False]
+        y1, mode1 = _update_modes(params, m, y1, V, mode, (fired[0], fired[1]))
+        return sol.ts[-1], y1, mode1, nseg + 1
+
+    t, y, mode, nseg = jax.lax.while_loop(seg_cond, seg_body, (jnp.asarray(0.0, y.dtype), y, mode, jnp.asarray(0)))
+    return y, mode, h - t > 1e-12 * h
+
+
+def _record(params: Params, m, cfg: _Config, smoothing, y, V, mode):
+    q, qd = split_state(params, y)
+    Vf, stuck = _friction_terms(params, cfg, smoothing, qd, mode)
+    qdd, loads = accelerations(params, m, q, qd, V, Vf, stuck)
+    th_w, th_a, phi = q[0], q[1], q[2:]
+    p_b, h_b = platform_position(params, th_w)
+    dp, dh, ddp, ddh = platform_derivatives(params, th_w)
+    p_dd = dp * qdd[0] + ddp * qd[0] ** 2
+    h_dd = dh * qdd[0] + ddh * qd[0] ** 2
+    w_tip = tip_deflection(m, phi)
+    p_t, h_t = tip_position(params, p_b, h_b, th_a, w_tip)
+    return dict(
+        theta_w=th_w, theta_a=th_a, theta_w_d=qd[0], theta_a_d=qd[1], phi=phi, p_b=p_b, h_b=h_b, p_t=p_t, h_t=h_t,
+        w_tip=w_tip, gamma_c=coupling_torque_printed(params, m, phi),
+        gamma_c_balance=coupling_torque_balance(params, m, qdd[2:], th_a, qdd[1], p_dd, h_dd),
+        V_w=V[0], V_a=V[1], gamma_w_load=loads.gamma_w, gamma_a_load=loads.gamma_a, stuck=stuck,
+    )
+
+
+@eqx.filter_jit
+def _run(params: Params, ref: Reference, cfg: _Config, smoothing):
+    m = modes(params)
+    wm, am = params.wheel_motor, params.antenna_motor
+    wc, ac = params.wheel_control, params.antenna_control
+    c_w, c_a = params.motor_unit_per_rad(wm), params.motor_unit_per_rad(am)
+    comp_w, comp_a = cfg.compensators
+    y0 = _initial_state(params, ref, m)
+    buf_w = jnp.zeros(params.delay_ticks(wm))
+    buf_a = jnp.zeros(params.delay_ticks(am))
+    mode0 = jnp.zeros(2, dtype=jnp.int32)
+    h = params.Ts / cfg.output_substeps
+
+    def tick(carry, r):
+        y, buf_w, buf_a, mode, bad = carry
+        th_w_ref, th_a_ref = r
+        q, _ = split_state(params, y)
+        enc_w = encoder_counts(q[0], wm.rad_per_count)
+        enc_a = encoder_counts(q[1], am.rad_per_count)
+        u_w = control_command(comp_w, wc, th_w_ref * c_w, enc_w * wm.rad_per_count * c_w, c_w)
+        u_a = control_command(comp_a, ac, th_a_ref * c_a, enc_a * am.rad_per_count * c_a, c_a)
+        V_w, buf_w = push_delay(buf_w, u_w)
+        V_a, buf_a = push_delay(buf_a, u_a)
+        V = jnp.stack([V_w, V_a])
+        if cfg.friction == EXACT:
+            y, mode = _update_modes(params, m, y, V, mode)
+
+        def sub(c, _):
+            y, mode, bad = c
+            out = _record(params, m, cfg, smoothing, y, V, mode)
+            y, mode, overflow = _integrate(params, m, cfg, smoothing, y, V, mode, h)
+            out["overflow"] = overflow
+            return (y, mode, bad | overflow), out
+
+        (y, mode, bad), outs = jax.lax.scan(sub, (y, mode, bad), None, length=cfg.output_substeps)
+        outs["enc_w"] = jnp.broadcast_to(enc_w, (cfg.output_substeps,))
+        outs["enc_a"] = jnp.broadcast_to(enc_a, (cfg.output_substeps,))
+        return (y, buf_w, buf_a, mode, bad), outs
+
+    _, outs = jax.lax.scan(tick, (y0, buf_w, buf_a, mode0, jnp.array(False)), (ref.theta_w, ref.theta_a))
+    outs = jax.tree_util.tree_map(lambda a: a.reshape((-1,) + a.shape[2:]), outs)
+    finite = jnp.all(jnp.isfinite(outs["theta_w"])[:, None] & jnp.isfinite(outs["phi"]), axis=1) & jnp.isfinite(outs["theta_a"])
+    bad = (~finite) | outs["overflow"]
+    status = jnp.where(jnp.any(~finite), 1, jnp.where(jnp.any(outs["overflow"]), 2, 0))
+    fail_index = jnp.where(jnp.any(bad), jnp.argmax(bad), -1)
+    return outs, status, fail_index
+
+
+def simulate(
+    params: Params,
+    reference: Reference,
+    *,
+    friction: str = EXACT,
+    smoothing: tuple[float, float] = (5.0, 100.0),
+    substeps: int | None = None,
+    output_substeps: int = 1,
+    compensator: tuple[AbstractCompensator, AbstractCompensator] | None = None,
+    solver: diffrax.AbstractSolver | None = None,
+    adjoint: diffrax.AbstractAdjoint | None = None,
+    max_events: int = 8,
+    check: bool = True,
+) -> SimulationResult:
+    """Simulate the closed-loop MRHS for a reference.
+
+    **Arguments:**
+
+    - `params`: :class:`Params`.
+    - `reference`: :class:`Reference` (ticks, p_b*, theta_w*, theta_a*).
+    - `friction`: ``"exact"`` stick-slip (default; simulation fidelity) or ``"smooth"``
+      (for gradients). The result records which ran (``result.friction``).
+    - `smoothing`: smoothing scales v_s (u/s) of the smooth friction, (wheel, antenna).
+    - `substeps`: fixed solver steps per period (default :func:`default_substeps`).
+    - `output_substeps`: also record the state this many times per period (``result.fine``).
+    - `compensator`: replace the control laws, a pair (wheel, antenna) of
+      :class:`AbstractCompensator`.
+    - `solver`: a diffrax solver (default ``Tsit5()``); `adjoint`: a diffrax adjoint for
+      the smooth path (default ``RecursiveCheckpointAdjoint()``; use ``ForwardMode()``
+      for forward-mode sensitivities).
+    - `max_events`: stick-slip switches allowed per period before failing.
+    - `check`: raise :class:`SimulationError` on failure (outside JAX transforms).
+
+    **Returns:** a :class:`SimulationResult` at the control ticks (its ``fine`` attribute
+    at ``output_substeps`` samples per period when that is > 1).
+    """
+    if friction not in (EXACT, SMOOTH):
+        raise ValueError(f"friction must be 'exact' or 'smooth', got {friction!r}")
+    if output_substeps < 1:
+        raise ValueError("output_substeps must be >= 1")
+    if friction == EXACT and adjoint is not None:
+        raise ValueError("the exact stick-slip path is not differentiable; use friction='smooth' with an adjoint")
+    cfg = _Config(
+        friction=friction,
+        substeps=int(substeps or default_substeps(params.n_modes)),
+        output_substeps=int(output_substeps),
+        max_events=int(max_events),
+        solver=solver if solver is not None else diffrax.Tsit5(),
+        adjoint=adjoint if adjoint is not None else diffrax.RecursiveCheckpointAdjoint(),
+        compensators=tuple(compensator) if compensator is not None else (DeadbandCompensator(), DeadbandCompensator()),
+    )
+    outs, status, fail_index = _run(params, reference, cfg, jnp.asarray(smoothing, dtype=jnp.float64))
+    k = output_substeps
+    t_fine = (reference.t[:, None] + params.Ts / k * jnp.arange(k)[None, :]).reshape(-1)
+    traced = isinstance(status, jax.core.Tracer)
+    if check and not traced and int(status) != 0:
+        i = int(fail_index)
+        raise SimulationError(f"simulation failed: {STATUS[int(status)]} at t = {float(t_fine[i]):.4f} s (sample {i}); no result returned")
+    if check and traced:
+        outs = eqx.error_if(outs, status != 0, "simulation failed: non-finite state or too many stick-slip events")
+
+    def build(sel, t):
+        o = {kk: v[sel] for kk, v in outs.items() if kk != "overflow"}
+        enc = dict(enc_w=o.pop("enc_w"), enc_a=o.pop("enc_a"))
+        rep = lambda a: jnp.repeat(a, k)[sel]  # noqa: E731
+        return SimulationResult(
+            t=t, **o, **enc, theta_w_ref=rep(reference.theta_w), theta_a_ref=rep(reference.theta_a),
+            p_b_ref=rep(reference.p_b), status=status, fail_index=fail_index, friction=friction,
+        )
+
+    ticks = slice(None, None, k)
+    res = build(ticks, reference.t)
+    if k > 1:
+        res = eqx.tree_at(lambda r: r.fine, res, build(slice(None), t_fine), is_leaf=lambda x: x is None)
+    return res

@@ -1,0 +1,209 @@
+"""The ``mrhs`` command line.
+
+Subcommands: ``params``, ``modes``, ``simulate`` (this package); ``synth``, ``fit``
+(identification); ``sweep``, ``sensitivity`` (batch studies). Every command that uses the
+model takes ``--params FILE`` (repeatable; partial files override the defaults).
+Errors in inputs are reported as one line naming the file and key, exit status 2.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+
+
+class CLIError(Exception):
+    pass
+
+
+def _params(args):
+    from ._params import load_params, with_n_modes
+
+    p = load_params(*(args.params or []))
+    if getattr(args, "n", None) is not None:
+        p = with_n_modes(p, args.n)
+    return p
+
+
+def cmd_params(args) -> int:
+    from ._params import params_to_toml
+
+    p = _params(args)
+    src = ", ".join(args.params) if args.params else "defaults"
+    sys.stdout.write(params_to_toml(p, header=f"# mrhs-jax parameters ({src})\n# cu = controller voltage unit; u = motor-model angle unit ({p.angle_unit})"))
+    return 0
+
+
+def modes_report(p) -> dict:
+    """beta_i L, omega_i, f_i, mass fractions, static sag and base torque, as a dict."""
+    from ._modal import (
+        coupling_torque_printed,
+        effective_mass_fractions,
+        modal_constants,
+        modes,
+        static_base_torque_closed_form,
+        static_modal_state,
+        static_sag_closed_form,
+        tip_deflection,
+    )
+
+    m = modes(p)
+    c = modal_constants(p.n_modes)
+    phi = static_modal_state(p, 0.0, m)
+    omega = np.asarray(m.omega)
+    return {
+        "n_modes": p.n_modes,
+        "EI_N_m2": float(p.antenna.EI),
+        "rho_kg_per_m": float(p.antenna.rho),
+        "L_m": float(p.antenna.L),
+        "modes": [
+            {"i": i + 1, "beta_L": float(c["beta_L"][i]), "omega_rad_s": float(omega[i]), "f_Hz": float(omega[i] / (2 * np.pi)),
+             "mass_fraction": float(effective_mass_fractions(p.n_modes)[i])}
+            for i in range(p.n_modes)
+        ],
+        "static_at_theta_a_0": {
+            "tip_sag_m": float(tip_deflection(m, phi)),
+            "tip_sag_closed_form_m": float(static_sag_closed_form(p)),
+            "base_torque_eq30_N_m": float(coupling_torque_printed(p, m, phi)),
+            "base_torque_closed_form_N_m": float(static_base_torque_closed_form(p)),
+        },
+    }
+
+
+def cmd_modes(args) -> int:
+    rep = modes_report(_params(args))
+    if args.json:
+        print(json.dumps(rep, indent=2))
+        return 0
+    print(f"Clamped-free modes of the antenna: EI = {rep['EI_N_m2']:.5g} N m^2, rho = {rep['rho_kg_per_m']:.4g} kg/m, L = {rep['L_m']:.4g} m")
+    print(f"{'i':>3} {'beta_i L':>12} {'omega_i [rad/s]':>16} {'f_i [Hz]':>10} {'mass fraction':>14}")
+    for md in rep["modes"]:
+        print(f"{md['i']:>3} {md['beta_L']:>12.8f} {md['omega_rad_s']:>16.4f} {md['f_Hz']:>10.4f} {md['mass_fraction']:>14.4f}")
+    s = rep["static_at_theta_a_0"]
+    print(f"static tip sag at theta_a = 0:  {s['tip_sag_m'] * 1e3:.4f} mm  (closed form -rho g L^4/(8 EI): {s['tip_sag_closed_form_m'] * 1e3:.4f} mm)")
+    print(f"static base torque (30):        {s['base_torque_eq30_N_m'] * 1e3:.4f} mN m (closed form rho g L^2/2: {s['base_torque_closed_form_N_m'] * 1e3:.4f} mN m;"
+          " (30) converges slowly in n)")
+    return 0
+
+
+def write_csv(path: Path, cols: dict, meta: list[str] | None = None) -> None:
+    """A CSV with a header 'name [unit]' and '#' metadata lines."""
+    names = list(cols)
+    data = np.column_stack([np.asarray(cols[n][0], dtype=float) for n in names])
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with open(path, "w") as fh:
+        for line in meta or []:
+            fh.write(f"# {line}\n")
+        fh.write(",".join(f"{n} [{cols[n][1]}]" for n in names) + "\n")
+        np.savetxt(fh, data, delimiter=",", fmt="%.10g")
+
+
+def _reference(args, p):
+    from ._reference import preset, read_reference_csv
+
+    if args.reference:
+        return read_reference_csv(p, args.reference)
+    return preset(p, args.preset, args.duration)
+
+
+def cmd_simulate(args) -> int:
+    import time
+
+    from ._simulate import simulate
+
+    p = _params(args)
+    ref = _reference(args, p)
+    t0 = time.perf_counter()
+    res = simulate(p, ref, friction=args.friction, output_substeps=args.output_substeps)
+    np.asarray(res.theta_w)
+    dt = time.perf_counter() - t0
+    out = Path(args.out)
+    sel = res.fine if res.fine is not None else res
+    meta = [
+        "mrhs-jax simulation (model output, not a measurement)",
+        f"reference: {args.reference or 'preset ' + args.preset}; params: {', '.join(args.params) if args.params else 'defaults'}",
+        f"friction: {res.friction}; n_modes: {p.n_modes}; wheel_load: {p.wheel_load}; angle_unit: {p.angle_unit}; Ts: {p.Ts} s",
+        "units: cu = controller voltage unit",
+    ]
+    write_csv(out, sel.columns(), meta)
+    print(f"simulated {float(ref.t[-1] - ref.t[0]):.2f} s ({ref.n_ticks} ticks, {res.friction} friction) in {dt:.2f} s -> {out}")
+    if args.plot:
+        from ._plotting import plot_simulation
+
+        plot_simulation(res, args.plot)
+        print(f"figures -> {args.plot}")
+    return 0
+
+
+def _add_params(sp):
+    sp.add_argument("--params", action="append", metavar="FILE", help="partial TOML file overriding the defaults (repeatable)")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(prog="mrhs", description="MRHS simulator and identification (mrhs-jax)")
+    sub = ap.add_subparsers(dest="cmd", required=True)
+
+    sp = sub.add_parser("params", help="print the parameters (defaults plus overrides) as TOML with units")
+    _add_params(sp)
+    sp.set_defaults(func=cmd_params)
+
+    sp = sub.add_parser("modes", help="beam modes: beta_i L, omega_i, f_i, mass fractions, static sag and torque")
+    _add_params(sp)
+    sp.add_argument("--n", type=int, default=None, help="number of modes (default: the parameters' n_modes)")
+    sp.add_argument("--json", action="store_true", help="print JSON")
+    sp.set_defaults(func=cmd_modes)
+
+    sp = sub.add_parser("simulate", help="closed-loop simulation to CSV (and figures)")
+    _add_params(sp)
+    g = sp.add_mutually_exclusive_group()
+    g.add_argument("--preset", default="paper-like", help="reference preset (paper-like, validation, ring, rest)")
+    g.add_argument("--reference", metavar="FILE", help="reference CSV: t [s], p_b [m] or theta_w [rad], theta_a [deg|rad]")
+    sp.add_argument("--duration", type=float, default=None, help="duration in s (presets)")
+    sp.add_argument("--friction", choices=["exact", "smooth"], default="exact")
+    sp.add_argument("--output-substeps", type=int, default=1, help="samples per 10 ms period in the CSV")
+    sp.add_argument("--out", required=True, help="output CSV")
+    sp.add_argument("--plot", metavar="PNG", help="figure file (paper's Figures 3-6 layout)")
+    sp.set_defaults(func=cmd_simulate)
+
+    try:
+        from identification.cli import add_commands as _add_ident
+
+        _add_ident(sub, _add_params)
+    except ImportError:
+        pass
+    try:
+        from ._batch_cli import add_commands as _add_batch
+
+        _add_batch(sub, _add_params)
+    except ImportError:
+        pass
+    return ap
+
+
+def main(argv: list[str] | None = None) -> int:
+    from ._params import ParameterError
+    from ._reference import ReferenceError
+    from ._simulate import SimulationError
+
+    ap = build_parser()
+    args = ap.parse_args(argv)
+    known = (ParameterError, ReferenceError, SimulationError, CLIError, FileNotFoundError)
+    try:
+        from identification._log import LogError
+
+        known = known + (LogError,)
+    except ImportError:
+        pass
+    try:
+        return args.func(args)
+    except known as exc:
+        print(f"mrhs {args.cmd}: error: {exc}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
