@@ -416,6 +416,7 @@ def build_params(numeric: dict[str, tuple[Any, str]], options: dict[str, Any]) -
     if not (0 < Ts <= 1.0):
         raise ParameterError(f"model.Ts = {Ts} s is outside the allowed range (0, 1] s")
     vals: dict[str, Any] = {}
+    src = {k: w for k, (_, w) in numeric.items()}
     for key, spec in SPEC.items():
         if key not in numeric:
             raise ParameterError(f"missing parameter {key} ({spec.doc}, {spec.unit})")
@@ -432,13 +433,13 @@ def build_params(numeric: dict[str, tuple[Any, str]], options: dict[str, Any]) -
         vals[key] = v * DEG if (spec.internal == "rad" and spec.unit == "deg") else v
     # cross-field physics
     if not vals["platform.e"] < vals["platform.R"]:
-        raise ParameterError(f"platform.e = {vals['platform.e']:g} m must be smaller than platform.R = {vals['platform.R']:g} m (eq. (1) is invertible only for e < R)")
+        raise ParameterError(f"{src['platform.e']}: platform.e = {vals['platform.e']:g} m must be smaller than platform.R = {vals['platform.R']:g} m (eq. (1) is invertible only for e < R)")
     for m in ("wheel_motor", "antenna_motor"):
         if vals[f"{m}.VfK"] > vals[f"{m}.VfS"]:
-            raise ParameterError(f"{m}.VfK = {vals[m + '.VfK']:g} cu exceeds {m}.VfS = {vals[m + '.VfS']:g} cu: kinetic friction cannot exceed stiction")
+            raise ParameterError(f"{src[m + '.VfK']}: {m}.VfK = {vals[m + '.VfK']:g} cu exceeds {m}.VfS = {vals[m + '.VfS']:g} cu: kinetic friction cannot exceed stiction")
         ticks = vals[f"{m}.L"] / Ts
         if abs(ticks - round(ticks)) > 1e-9:
-            raise ParameterError(f"{m}.L = {vals[m + '.L']:g} s is not a whole number of control periods (Ts = {Ts:g} s)")
+            raise ParameterError(f"{src[m + '.L']}: {m}.L = {vals[m + '.L']:g} s is not a whole number of control periods (Ts = {Ts:g} s)")
 
     def motor(m):
         return Motor(A=_f(vals[f"{m}.A"]), B=_f(vals[f"{m}.B"]), VfS=_f(vals[f"{m}.VfS"]), VfK=_f(vals[f"{m}.VfK"]),
