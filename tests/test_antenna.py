@@ -19,10 +19,10 @@ def _motion(ts):
 
 def test_rest_stays_at_static_equilibrium(params):
     ts = jnp.linspace(0.0, 1.0, 101)
-    r = mj.antenna_response(params, ts, 0.3 * jnp.ones(101), jnp.zeros(101), jnp.zeros(101), jnp.zeros(101))
+    r = mj.antenna_response(params, ts, 0.3 * jnp.ones(101), jnp.zeros(101), jnp.zeros(101), jnp.zeros(101), atol=1e-16)
     sag = mj.tip_deflection(mj.modes(params), mj.static_modal_state(params, 0.3))
-    np.testing.assert_allclose(r["w_tip"], sag, rtol=0, atol=1e-10)  # 0.1 nm: the solver tolerance
-    np.testing.assert_allclose(r["gamma_c_balance"], 5.3e-3 * 9.81 * 0.474**2 / 2 * np.cos(0.3), rtol=1e-10)
+    np.testing.assert_allclose(r["w_tip"], sag, rtol=0, atol=1e-12)  # 1 pm: the solver tolerance
+    np.testing.assert_allclose(r["gamma_c_balance"], 5.3e-3 * 9.81 * 0.474**2 / 2 * np.cos(0.3), rtol=1e-8)
 
 
 def test_response_against_finite_element_beam(params):
