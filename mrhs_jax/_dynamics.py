@@ -91,14 +91,12 @@ def _residual(params: Params, m: Modes, q, qd, qdd, V, Vf, stuck):
     return res, (g_w, g_a, E[:3])
 
 
-def accelerations(params: Params, m: Modes, q, qd, V, Vf, stuck):
-    """Solve the coupled system for q_dd.
+def accelerations_generic(params: Params, m: Modes, q, qd, V, Vf, stuck):
+    """Solve the coupled system for q_dd from the autodiff Lagrangian (any kinetics).
 
-    **Arguments:** `q`, `qd` state and rates; `V` applied voltages (cu) ``(2,)``
-    [wheel, antenna]; `Vf` friction voltages (cu) ``(2,)`` (ignored for a stuck motor);
-    `stuck` booleans ``(2,)``.
-
-    **Returns:** ``(qdd, Loads)``.
+    The residual of every row is affine in q_dd; its matrix is obtained by forward
+    differentiation and the (n+2)x(n+2) system solved by LU. This is the reference
+    implementation; :func:`accelerations` is the fast path, checked against it.
     """
     k = q.shape[0]
     zero = jnp.zeros(k, dtype=q.dtype)
@@ -107,9 +105,81 @@ def accelerations(params: Params, m: Modes, q, qd, V, Vf, stuck):
     M = jax.jacfwd(f)(zero)
     qdd = jnp.linalg.solve(M, -r0)
     _, (g_w, g_a, forces) = _residual(params, m, q, qd, qdd, V, Vf, stuck)
+    return qdd, _loads(params, V, g_w, g_a, forces)
+
+
+def _loads(params, V, g_w, g_a, forces):
     wm, am = params.wheel_motor, params.antenna_motor
     v_req = jnp.stack([V[0] - g_w / wm.k_t, V[1] - g_a / am.k_t])
-    return qdd, Loads(gamma_w=g_w, gamma_a=g_a, v_required=v_req, forces=forces)
+    return Loads(gamma_w=g_w, gamma_a=g_a, v_required=v_req, forces=forces)
+
+
+def accelerations(params: Params, m: Modes, q, qd, V, Vf, stuck):
+    """Solve the coupled system for q_dd.
+
+    **Arguments:** `q`, `qd` state and rates; `V` applied voltages (cu) ``(2,)``
+    [wheel, antenna]; `Vf` friction voltages (cu) ``(2,)`` (ignored for a stuck motor);
+    `stuck` booleans ``(2,)``.
+
+    **Returns:** ``(qdd, Loads)``.
+
+    For the paper's first-order beam the rows are the corrected (11)-(13) and (26)
+    (identical to the autodiff derivation, tests/test_dynamics.py); the modal block of the
+    mass matrix is the identity (24), so the modes are eliminated (Schur complement) and a
+    2x2 system in [theta_w_dd, theta_a_dd] is solved in closed form: a few dozen flops
+    instead of an LU, which is what makes the closed loop fast. ``antenna_kinetics =
+    "full"`` uses :func:`accelerations_generic`.
+    """
+    if params.antenna_kinetics != "first_order":
+        return accelerations_generic(params, m, q, qd, V, Vf, stuck)
+    pl, an = params.platform, params.antenna
+    wm, am = params.wheel_motor, params.antenna_motor
+    c_w, c_a = params.motor_unit_per_rad(wm), params.motor_unit_per_rad(am)
+    th_w, th_a, phi = q[0], q[1], q[2:]
+    thd_w, thd_a, phid = qd[0], qd[1], qd[2:]
+    dp, dh, ddp, ddh = platform_derivatives(params, th_w)
+    s, c = jnp.sin(th_a), jnp.cos(th_a)
+    rho, L, g = an.rho, an.L, pl.g
+    Mt = pl.M_b + rho * L
+    a1 = rho * L**2 / 2.0
+    iw, iwd = m.S0 @ phi, m.S0 @ phid
+    A_sn = a1 * s + iw * c  # (rho L^2/2 sin + int w cos)
+    A_cs = a1 * c - iw * s  # (rho L^2/2 cos - int w sin)
+    # platform accelerations: p_dd = dp x_w + p0, h_dd = dh x_w + h0
+    p0, h0 = ddp * thd_w**2, ddh * thd_w**2
+    # modal rows (26): phi_dd = F - S1 x_a - S0 (n_w x_w + n0), with n = -s p_dd + c h_dd
+    n_w, n0 = -s * dp + c * dh, -s * p0 + c * h0
+    F = -(m.omega**2) * phi - g * c * m.S0 - 2.0 * m.zeta * m.omega * phid
+    # S0.phi_dd and S1.phi_dd as affine functions of (x_w, x_a)
+    S00, S01, S11 = m.S0 @ m.S0, m.S0 @ m.S1, m.S1 @ m.S1
+    s0F, s1F = m.S0 @ F, m.S1 @ F
+    i0 = (s0F - S00 * n0, -S00 * n_w, -S01)  # S0.phi_dd = i0[0] + i0[1] x_w + i0[2] x_a
+    i1 = (s1F - S01 * n0, -S01 * n_w, -S11)  # S1.phi_dd
+    # (11), (12): F_a, F_r affine in (x_w, x_a)
+    Fa = (Mt * p0 - s * i0[0] - A_cs * thd_a**2 - 2.0 * iwd * thd_a * c, Mt * dp - s * i0[1], -s * i0[2] - A_sn)
+    Fr = (Mt * h0 + c * i0[0] + g * Mt - A_sn * thd_a**2 - 2.0 * iwd * thd_a * s, Mt * dh + c * i0[1], c * i0[2] + A_cs)
+    # (13) minus J_a theta_dd, eq. (36)
+    Ga = (i1[0] + g * a1 * c - A_sn * p0 + A_cs * h0, i1[1] - A_sn * dp + A_cs * dh, rho * L**3 / 3.0 + i1[2])
+    if params.wheel_load == "paper":
+        kp, kh = -pl.R / 4.0, 0.0
+    else:
+        kp, kh = dp / 4.0, dh / 4.0
+    Gw = tuple(kp * a + kh * b for a, b in zip(Fa, Fr))
+    # motor rows in cu: coefficient of x_w, of x_a, constant
+    rw = (Gw[1] / wm.k_t + c_w / wm.A, Gw[2] / wm.k_t, Gw[0] / wm.k_t + wm.B * c_w * thd_w / wm.A + Vf[0] - V[0])
+    ra = (Ga[1] / am.k_t, Ga[2] / am.k_t + c_a / am.A, Ga[0] / am.k_t + am.B * c_a * thd_a / am.A + Vf[1] - V[1])
+    # a stuck motor's row becomes x_j = 0
+    rw = tuple(jnp.where(stuck[0], v, r) for v, r in zip((1.0, 0.0, 0.0), rw))
+    ra = tuple(jnp.where(stuck[1], v, r) for v, r in zip((0.0, 1.0, 0.0), ra))
+    det = rw[0] * ra[1] - rw[1] * ra[0]
+    x_w = (-rw[2] * ra[1] + ra[2] * rw[1]) / det
+    x_a = (-ra[2] * rw[0] + rw[2] * ra[0]) / det
+    phidd = F - m.S1 * x_a - m.S0 * (n_w * x_w + n0)
+    qdd = jnp.concatenate([jnp.stack([x_w, x_a]), phidd])
+    g_w = Gw[0] + Gw[1] * x_w + Gw[2] * x_a
+    g_a = Ga[0] + Ga[1] * x_w + Ga[2] * x_a
+    forces = jnp.stack([Fa[0] + Fa[1] * x_w + Fa[2] * x_a, Fr[0] + Fr[1] * x_w + Fr[2] * x_a, g_a + an.J_a * x_a])
+    return qdd, _loads(params, V, g_w, g_a, forces)
 
 
 def motor_velocities(params: Params, qd):

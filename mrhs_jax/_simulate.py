@@ -46,6 +46,7 @@ from ._modal import (
 )
 from ._params import Params
 from ._reference import Reference
+from ._solver import RK4
 
 STATUS = {0: "ok", 1: "non-finite state", 2: "too many stick-slip events in one control period"}
 
@@ -57,10 +58,14 @@ class SimulationError(RuntimeError):
     """A simulation failed: the message says what happened and when."""
 
 
-def default_substeps(n_modes: int) -> int:
-    """Solver steps per control period: omega_max h <= 0.9 for the nominal rod, at least 8."""
+def default_substeps(n_modes: int, Ts: float = 0.01) -> int:
+    """Solver steps per control period: omega_max h <= 1 for the nominal rod, at least 8.
+
+    RK4 is stable to omega h = 2.83; 1 keeps the phase error of the highest mode
+    moderate and the smooth-friction stiffness (A V_f^S / v_s) well inside the region.
+    """
     w = _NOMINAL_OMEGA_MAX.get(n_modes, 63.3 * (((n_modes - 0.5) / 0.5968) ** 2))
-    return max(8, int(math.ceil(0.01 * w / 0.9)))
+    return max(8, int(math.ceil(Ts * w / 1.0)))
 
 
 class SimulationResult(eqx.Module):
@@ -314,7 +319,7 @@ def simulate(
     - `output_substeps`: also record the state this many times per period (``result.fine``).
     - `compensator`: replace the control laws, a pair (wheel, antenna) of
       :class:`AbstractCompensator`.
-    - `solver`: a diffrax solver (default ``Tsit5()``); `adjoint`: a diffrax adjoint for
+    - `solver`: a diffrax solver (default :class:`RK4`, fixed step); `adjoint`: a diffrax adjoint for
       the smooth path (default ``RecursiveCheckpointAdjoint()``; use ``ForwardMode()``
       for forward-mode sensitivities).
     - `max_events`: stick-slip switches allowed per period before failing.
@@ -331,10 +336,10 @@ def simulate(
         raise ValueError("the exact stick-slip path is not differentiable; use friction='smooth' with an adjoint")
     cfg = _Config(
         friction=friction,
-        substeps=int(substeps or default_substeps(params.n_modes)),
+        substeps=int(substeps or default_substeps(params.n_modes, params.Ts)),
         output_substeps=int(output_substeps),
         max_events=int(max_events),
-        solver=solver if solver is not None else diffrax.Tsit5(),
+        solver=solver if solver is not None else RK4(),
         adjoint=adjoint if adjoint is not None else diffrax.RecursiveCheckpointAdjoint(),
         compensators=tuple(compensator) if compensator is not None else (DeadbandCompensator(), DeadbandCompensator()),
     )
