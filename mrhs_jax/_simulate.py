@@ -71,7 +71,8 @@ def default_substeps(n_modes: int, Ts: float = 0.01) -> int:
 class SimulationResult(eqx.Module):
     """Every signal of a closed-loop run, SI units, shape ``(K,)`` unless stated.
 
-    Angles ``theta_w``, ``theta_a`` (rad) and rates (rad/s); ``phi`` ``(K, n)``; platform
+    Angles ``theta_w``, ``theta_a`` (rad) and rates (rad/s); modal coordinates ``phi`` and
+    rates ``phi_d`` ``(K, n)``; platform
     ``p_b``, ``h_b`` and tip ``p_t``, ``h_t`` (m); ``w_tip`` (m, eq. (31)); ``gamma_c``
     (N m, eq. (30)) and ``gamma_c_balance`` (N m, moment balance); applied voltages
     ``V_w``, ``V_a`` (cu); load torques ``gamma_w_load``, ``gamma_a_load`` (N m, (35)/(36));
@@ -86,6 +87,7 @@ class SimulationResult(eqx.Module):
     theta_w_d: jax.Array
     theta_a_d: jax.Array
     phi: jax.Array
+    phi_d: jax.Array
     p_b: jax.Array
     h_b: jax.Array
     p_t: jax.Array
@@ -108,6 +110,12 @@ class SimulationResult(eqx.Module):
     friction: str = eqx.field(static=True, default=EXACT)
     fine: "SimulationResult | None" = None
 
+    def state(self) -> jax.Array:
+        """The plant state y = [theta_w, theta_a, phi, rates] at every sample, ``(K, 2n + 4)``."""
+        q = jnp.concatenate([jnp.stack([self.theta_w, self.theta_a], -1), self.phi], -1)
+        qd = jnp.concatenate([jnp.stack([self.theta_w_d, self.theta_a_d], -1), self.phi_d], -1)
+        return jnp.concatenate([q, qd], -1)
+
     def columns(self) -> dict[str, tuple[np.ndarray, str]]:
         """Named columns with units, for CSV output and plots."""
         cols = [
@@ -126,6 +134,7 @@ class _Config(eqx.Module):
     substeps: int = eqx.field(static=True)
     output_substeps: int = eqx.field(static=True)
     max_events: int = eqx.field(static=True)
+    quantization: bool = eqx.field(static=True)
     solver: diffrax.AbstractSolver
     adjoint: diffrax.AbstractAdjoint
     compensators: tuple
@@ -237,24 +246,29 @@ def _record(params: Params, m, cfg: _Config, smoothing, y, V, mode):
     w_tip = tip_deflection(m, phi)
     p_t, h_t = tip_position(params, p_b, h_b, th_a, w_tip)
     return dict(
-        theta_w=th_w, theta_a=th_a, theta_w_d=qd[0], theta_a_d=qd[1], phi=phi, p_b=p_b, h_b=h_b, p_t=p_t, h_t=h_t,
+        theta_w=th_w, theta_a=th_a, theta_w_d=qd[0], theta_a_d=qd[1], phi=phi, phi_d=qd[2:], p_b=p_b, h_b=h_b, p_t=p_t, h_t=h_t,
         w_tip=w_tip, gamma_c=coupling_torque_printed(params, m, phi),
         gamma_c_balance=coupling_torque_balance(params, m, qdd[2:], th_a, qdd[1], p_dd, h_dd),
         V_w=V[0], V_a=V[1], gamma_w_load=loads.gamma_w, gamma_a_load=loads.gamma_a, stuck=stuck,
     )
 
 
+TRACE_COUNT = [0]  # incremented each time the closed loop is traced (tests check no retrace)
+
+
 @eqx.filter_jit
-def _run(params: Params, ref: Reference, cfg: _Config, smoothing):
+def _run(params: Params, ref: Reference, cfg: _Config, smoothing, y_init):
+    TRACE_COUNT[0] += 1
     m = modes(params)
     wm, am = params.wheel_motor, params.antenna_motor
     wc, ac = params.wheel_control, params.antenna_control
     c_w, c_a = params.motor_unit_per_rad(wm), params.motor_unit_per_rad(am)
     comp_w, comp_a = cfg.compensators
-    y0 = _initial_state(params, ref, m)
+    y0 = _initial_state(params, ref, m) if y_init is None else y_init
     buf_w = jnp.zeros(params.delay_ticks(wm))
     buf_a = jnp.zeros(params.delay_ticks(am))
-    mode0 = jnp.zeros(2, dtype=jnp.int32)
+    # motors at rest start stuck; a motor given an initial velocity starts slipping that way
+    mode0 = jnp.sign(motor_velocities(params, y0[params.n_modes + 2 :])).astype(jnp.int32)
     h = params.Ts / cfg.output_substeps
 
     def tick(carry, r):
@@ -263,6 +277,8 @@ def _run(params: Params, ref: Reference, cfg: _Config, smoothing):
         q, _ = split_state(params, y)
         enc_w = encoder_counts(q[0], wm.rad_per_count)
         enc_a = encoder_counts(q[1], am.rad_per_count)
+        if not cfg.quantization:
+            enc_w, enc_a = q[0] / wm.rad_per_count, q[1] / am.rad_per_count
         u_w = control_command(comp_w, wc, th_w_ref * c_w, enc_w * wm.rad_per_count * c_w, c_w)
         u_a = control_command(comp_a, ac, th_a_ref * c_a, enc_a * am.rad_per_count * c_a, c_a)
         V_w, buf_w = push_delay(buf_w, u_w)
@@ -304,6 +320,8 @@ def simulate(
     solver: diffrax.AbstractSolver | None = None,
     adjoint: diffrax.AbstractAdjoint | None = None,
     max_events: int = 8,
+    quantization: bool = True,
+    initial_state=None,
     check: bool = True,
 ) -> SimulationResult:
     """Simulate the closed-loop MRHS for a reference.
@@ -323,6 +341,11 @@ def simulate(
       the smooth path (default ``RecursiveCheckpointAdjoint()``; use ``ForwardMode()``
       for forward-mode sensitivities).
     - `max_events`: stick-slip switches allowed per period before failing.
+    - `quantization`: read the encoders to the nearest count (default). ``False`` feeds
+      the exact angles back (for accuracy and gradient studies without count flips).
+    - `initial_state`: ``(q, qd)`` with q = [theta_w, theta_a, phi...] (rad, rad,
+      kg^(1/2) m) and rates; default: at rest on the references' first values with the
+      rod in static equilibrium (MODEL.md section 2). Motors start stuck (exact friction).
     - `check`: raise :class:`SimulationError` on failure (outside JAX transforms).
 
     **Returns:** a :class:`SimulationResult` at the control ticks (its ``fine`` attribute
@@ -339,11 +362,18 @@ def simulate(
         substeps=int(substeps or default_substeps(params.n_modes, params.Ts)),
         output_substeps=int(output_substeps),
         max_events=int(max_events),
+        quantization=bool(quantization),
         solver=solver if solver is not None else RK4(),
         adjoint=adjoint if adjoint is not None else diffrax.RecursiveCheckpointAdjoint(),
         compensators=tuple(compensator) if compensator is not None else (DeadbandCompensator(), DeadbandCompensator()),
     )
-    outs, status, fail_index = _run(params, reference, cfg, jnp.asarray(smoothing, dtype=jnp.float64))
+    y_init = None
+    if initial_state is not None:
+        q0, qd0 = (jnp.asarray(a, dtype=jnp.float64) for a in initial_state)
+        if q0.shape != (params.n_modes + 2,) or qd0.shape != q0.shape:
+            raise ValueError(f"initial_state must be (q, qd) of shape ({params.n_modes + 2},) each: theta_w, theta_a, {params.n_modes} modes")
+        y_init = jnp.concatenate([q0, qd0])
+    outs, status, fail_index = _run(params, reference, cfg, jnp.asarray(smoothing, dtype=jnp.float64), y_init)
     k = output_substeps
     t_fine = (reference.t[:, None] + params.Ts / k * jnp.arange(k)[None, :]).reshape(-1)
     traced = isinstance(status, jax.core.Tracer)

@@ -1,0 +1,227 @@
+"""The closed-loop simulator: statics, friction, units, energy, variants, spectrum, transforms."""
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import mrhs_jax as mj
+from mrhs_jax import _simulate
+
+
+class Constant(mj.AbstractCompensator):
+    """Open loop: a constant command whatever the error."""
+
+    V: float
+
+    def __call__(self, error, ctrl, unit_per_rad):
+        return self.V + 0.0 * error
+
+
+def _still(params, duration=0.3, theta_a=0.0):
+    t = np.array([0.0, duration])
+    return mj.reference_from_arrays(params, t, p_b=np.zeros(2), theta_a=np.full(2, theta_a))
+
+
+def test_rest_does_not_drift(params):
+    ref = mj.reference_preset(params, "rest", duration=2.0)
+    r = mj.simulate(params, ref)
+    assert r.friction == "exact" and int(r.status) == 0
+    np.testing.assert_array_equal(np.asarray(r.theta_w), float(ref.theta_w[0]))
+    np.testing.assert_array_equal(np.asarray(r.theta_a), 0.0)
+    sag = float(mj.tip_deflection(mj.modes(params), mj.static_modal_state(params, 0.0)))
+    np.testing.assert_allclose(r.w_tip, sag, rtol=1e-9)
+    np.testing.assert_allclose(r.gamma_c_balance, 5.3e-3 * 9.81 * 0.474**2 / 2, rtol=1e-9)
+    assert np.all(np.asarray(r.stuck))
+    np.testing.assert_array_equal(np.asarray(r.V_w), 0.0)
+
+
+@pytest.mark.parametrize("V, moves", [(330.0, False), (350.0, True), (-339.0, False), (-345.0, True)])
+def test_wheel_motor_sticks_below_VfS_and_breaks_away_above(params1, V, moves):
+    r = mj.simulate(params1, _still(params1), compensator=(Constant(V), Constant(0.0)))
+    dth = float(r.theta_w[-1] - r.theta_w[0])
+    if moves:
+        assert abs(dth) > 1e-3 and np.sign(dth) == np.sign(V)
+    else:
+        assert dth == 0.0 and np.all(np.asarray(r.stuck)[:, 0])
+
+
+@pytest.mark.parametrize("V, moves", [(23.7, False), (24.0, True), (-12.0, False), (-12.3, True)])
+def test_antenna_stiction_includes_the_rod_weight(params1, V, moves):
+    # at theta_a = 0 the rod's weight needs 5.84 mN m / k_t = 5.84 cu: the motor holds for
+    # -18 + 5.84 <= V <= 18 + 5.84 and breaks away outside
+    r = mj.simulate(params1, _still(params1), compensator=(Constant(0.0), Constant(V)))
+    dth = float(r.theta_a[-1] - r.theta_a[0])
+    assert (abs(dth) > 1e-4) == moves
+    if moves:
+        assert np.sign(dth) == np.sign(V)
+
+
+def _sweep(params, amp_deg=5.0, f=0.5, duration=2.0):
+    t = np.arange(0.0, duration + 1e-9, params.Ts)
+    th = np.radians(amp_deg) * np.sin(2 * np.pi * f * t) * np.clip(t / 0.5, 0, 1)
+    return mj.reference_from_arrays(params, t, p_b=np.zeros_like(t), theta_a=th)
+
+
+def test_antenna_follows_sweep_in_counts_and_sticks_in_degrees(params1):
+    ref = _sweep(params1)
+    r = mj.simulate(params1, ref)
+    err = np.degrees(np.sqrt(np.mean((np.asarray(r.theta_a) - np.asarray(ref.theta_a)) ** 2)))
+    assert err < 0.5 and np.ptp(np.degrees(np.asarray(r.theta_a))) > 8.0
+    pdeg = mj.with_options(params1, angle_unit="degrees")
+    rd = mj.simulate(pdeg, ref)
+    # in degrees, breakaway needs V_f^S / K_c = 40 degrees of error: a 5 degree sweep never moves it
+    assert float(np.max(np.abs(np.asarray(rd.theta_a)))) == 0.0
+
+
+def test_smooth_friction_function():
+    v = jnp.linspace(-50, 50, 20001)
+    f = mj.smooth_friction(v, 340.0, 18.6, 1.0)
+    assert float(jnp.max(f)) == pytest.approx(340.0, rel=2e-4)
+    np.testing.assert_allclose(mj.smooth_friction(jnp.array([40.0, -40.0]), 340.0, 18.6, 1.0), [18.6, -18.6], rtol=1e-12)
+    assert float(mj.smooth_friction(0.0, 340.0, 18.6, 1.0)) == 0.0
+
+
+@pytest.mark.parametrize("V", [400.0, 300.0])
+def test_smooth_friction_converges_to_exact(params1, V):
+    ref = _still(params1, 0.4)
+    comp = (Constant(V), Constant(0.0))
+    exact = np.asarray(mj.simulate(params1, ref, compensator=comp).theta_w)
+    errs = []
+    for vs in (4.0, 1.0, 0.25):
+        sm = mj.simulate(params1, ref, friction="smooth", smoothing=(vs, 100.0), compensator=comp, substeps=160)
+        assert sm.friction == "smooth"
+        errs.append(float(np.max(np.abs(np.asarray(sm.theta_w) - exact))))
+    # first-order convergence in the smoothing scale (creep below V_f^S is ~ v_s)
+    assert errs[2] < errs[1] < errs[0] and errs[0] / errs[2] > 4.0
+    assert errs[2] < 0.1 * 0.0209  # a tenth of an encoder count of the wheel
+
+
+def test_conservative_part_keeps_its_energy(params1):
+    """Motors removed (B = 0, no friction, no command), zeta = 0, virtual-work wheel load, g = 0."""
+    p = mj.with_options(params1, wheel_load="virtual_work").replace(
+        **{"platform.g": 0.0, "wheel_motor.B": 0.0, "antenna_motor.B": 0.0, "wheel_motor.VfS": 0.0, "wheel_motor.VfK": 0.0,
+           "antenna_motor.VfS": 0.0, "antenna_motor.VfK": 0.0, "wheel_control.Kc": 0.0, "wheel_control.Vf_ff": 0.0,
+           "wheel_control.Vf_min": 0.0, "antenna_control.Kc": 0.0, "antenna_control.Vf_ff": 0.0, "antenna_control.Vf_min": 0.0})
+    q0, qd0 = jnp.array([0.3, 0.2, 2e-4]), jnp.array([3.0, 1.5, 0.05])
+    r = mj.simulate(p, _still(p, 1.0), friction="smooth", initial_state=(q0, qd0), substeps=40)
+    m = mj.modes(p)
+    E = np.asarray(jax.vmap(lambda y: mj.mechanical_energy(p, m, y))(r.state()))
+    assert np.ptp(np.asarray(r.theta_w)) > 0.5 and np.ptp(np.asarray(r.theta_a)) > 0.5  # it really moved
+    assert np.ptp(E) / E[0] < 1e-7
+    # with the paper's wheel load (no cam torque) the same system is not conservative
+    rp = mj.simulate(mj.with_options(p, wheel_load="paper"), _still(p, 1.0), friction="smooth", initial_state=(q0, qd0), substeps=40)
+    Ep = np.asarray(jax.vmap(lambda y: mj.mechanical_energy(p, m, y))(rp.state()))
+    assert np.ptp(Ep) / Ep[0] > 1e-4
+
+
+def test_wheel_load_variants_differ_by_the_cam_torque(params1):
+    m = mj.modes(params1)
+    pv = mj.with_options(params1, wheel_load="virtual_work")
+    from mrhs_jax._dynamics import accelerations
+
+    rng = np.random.default_rng(0)
+    for _ in range(3):
+        q = jnp.asarray(np.concatenate([rng.normal(size=2), 1e-5 * rng.normal(size=1)]))
+        qd = jnp.asarray(rng.normal(size=3))
+        V, Vf, st = jnp.array([800.0, 10.0]), jnp.array([18.6, 0.0]), jnp.array([False, False])
+        _, lp = accelerations(params1, m, q, qd, V, Vf, jnp.array([True, True]))
+        _, lv = accelerations(pv, m, q, qd, V, Vf, jnp.array([True, True]))
+        # motors held: the same motion, so the same F_a, F_r; the loads differ by
+        # (F_a (-e sin) + F_r e cos) / 4, the cam torque of the eccentric wheel
+        np.testing.assert_allclose(lp.forces, lv.forces, rtol=1e-12)
+        F_a, F_r = lp.forces[0], lp.forces[1]
+        th = q[0] + params1.platform.varphi
+        e = params1.platform.e
+        np.testing.assert_allclose(lv.gamma_w - lp.gamma_w, (-F_a * e * jnp.sin(th) + F_r * e * jnp.cos(th)) / 4, rtol=1e-10)
+        del st
+    # at rest the cam torque is M g e cos(theta_w + varphi) / 4, up to 43 mN m per wheel
+    assert float(3.5 * 9.81 * 0.005 / 4) == pytest.approx(0.0429, abs=1e-4)
+    ref = mj.reference_preset(params1, "paper-like", duration=6.0)
+    rp, rv = mj.simulate(params1, ref), mj.simulate(pv, ref)
+    # the cam torque shows in the wheel command: the virtual-work run needs more voltage
+    # on the way up the cam and less on the way down
+    dV = np.asarray(rv.V_w) - np.asarray(rp.V_w)
+    assert np.sqrt(np.mean(dV**2)) > 30.0
+    np.testing.assert_allclose(np.asarray(rv.p_b)[-1], np.asarray(rp.p_b)[-1], atol=5e-3)
+
+
+def test_first_mode_in_gamma_c_spectrum(params1):
+    ref = mj.reference_preset(params1, "ring", duration=8.0)
+    r = mj.simulate(params1, ref, output_substeps=4)
+    t = np.asarray(r.fine.t)
+    g = np.asarray(r.fine.gamma_c_balance)
+    sel = t > 1.0
+    from mrhs_jax._plotting import spectrum
+
+    f, X = spectrum(t[sel], g[sel])
+    # refine the peak by zero padding
+    x = (g[sel] - g[sel].mean()) * np.hanning(sel.sum())
+    n = 16 * x.size
+    F = np.abs(np.fft.rfft(x, n))
+    ff = np.fft.rfftfreq(n, t[1] - t[0])
+    peak = ff[np.argmax(F * (ff > 2.0))]
+    assert peak == pytest.approx(10.07, abs=0.1)
+    assert f[np.argmax(X * (f > 2))] == pytest.approx(10.07, abs=0.5)
+
+
+def test_gradients_through_simulate_match_finite_differences(params1):
+    ref = _sweep(params1, amp_deg=3.0, f=1.0, duration=0.4)
+
+    def loss(x):
+        p = params1.replace(EI=x[0], rho=x[1], **{"antenna_motor.A": x[2]})
+        r = mj.simulate(p, ref, friction="smooth", quantization=False)
+        return jnp.mean(r.gamma_c_balance**2) * 1e4 + jnp.mean((r.theta_a - r.theta_a_ref) ** 2) * 1e3
+
+    x0 = jnp.array([0.08671, 5.3e-3, 11956.0])
+    g = jax.grad(loss)(x0)
+    fd = []
+    for i in range(3):
+        h = 1e-5 * x0[i]
+        e = jnp.zeros(3).at[i].set(h)
+        fd.append((loss(x0 + e) - loss(x0 - e)) / (2 * h))
+    np.testing.assert_allclose(g, np.array(fd), rtol=1e-4)
+    assert np.all(np.abs(np.asarray(g)) > 0)
+
+
+def test_vmap_matches_loop_and_no_retrace(params1):
+    ref = _sweep(params1, duration=0.5)
+    EIs = jnp.array([0.07, 0.08671, 0.11])
+
+    def run(EI):
+        return mj.simulate(params1.replace(EI=EI), ref, friction="smooth").gamma_c_balance
+
+    batch = jax.vmap(run)(EIs)
+    loop = jnp.stack([run(e) for e in EIs])
+    np.testing.assert_allclose(batch, loop, rtol=1e-10, atol=1e-15)
+    assert not np.allclose(batch[0], batch[2])
+    before = _simulate.TRACE_COUNT[0]
+    mj.simulate(params1.replace(EI=0.09), ref, friction="smooth")
+    mj.simulate(params1.replace(EI=0.095, rho=6e-3), ref, friction="smooth")
+    assert _simulate.TRACE_COUNT[0] - before <= 1  # equal structure: one trace at most
+
+
+def test_exact_friction_vmaps(params1):
+    ref = _sweep(params1, duration=0.5)
+    run = lambda A: mj.simulate(params1.replace(**{"antenna_motor.A": A}), ref, check=False).theta_a
+    As = jnp.array([10000.0, 12000.0])
+    np.testing.assert_allclose(jax.vmap(run)(As), jnp.stack([run(a) for a in As]), rtol=1e-12, atol=1e-15)
+
+
+def test_failures_say_what_and_when(params):
+    ref = mj.reference_preset(params, "paper-like", duration=1.0)
+    with pytest.raises(mj.SimulationError, match=r"non-finite state at t = [0-9.]+ s"):
+        mj.simulate(params, ref, friction="smooth", substeps=4)
+    t = np.array([0.0, 0.1])
+    with pytest.raises(mj.ReferenceError, match="top speed"):
+        mj.reference_from_arrays(params, t, p_b=np.array([0.0, 0.2]), theta_a=np.zeros(2))
+
+
+def test_fine_output_and_tick_output_agree(params1):
+    ref = _sweep(params1, duration=0.3)
+    r1 = mj.simulate(params1, ref, friction="smooth")
+    r4 = mj.simulate(params1, ref, friction="smooth", output_substeps=4)
+    assert r4.fine.t.shape[0] == 4 * r1.t.shape[0]
+    np.testing.assert_allclose(r4.fine.theta_a[::4], r4.theta_a)
+    np.testing.assert_allclose(r4.theta_a, r1.theta_a, atol=1e-9)
