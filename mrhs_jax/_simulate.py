@@ -224,7 +224,7 @@ def _integrate(params: Params, m, cfg: _Config, smoothing, y, V, mode, h):
         t, y, mode, nseg = c
         sol = diffrax.diffeqsolve(term, cfg.solver, t, h, dt, y, args=(V, mode), saveat=diffrax.SaveAt(t1=True),
                                   stepsize_controller=diffrax.ConstantStepSize(), max_steps=n + 2, event=event,
-                                  adjoint=diffrax.RecursiveCheckpointAdjoint(), throw=False)
+                                  adjoint=cfg.adjoint, throw=False)
         y1 = sol.ys[-1]
         fired = sol.event_mask if sol.event_mask is not None else [False, False]
         y1, mode1 = _update_modes(params, m, y1, V, mode, (fired[0], fired[1]))
@@ -257,7 +257,7 @@ TRACE_COUNT = [0]  # incremented each time the closed loop is traced (tests chec
 
 
 @eqx.filter_jit
-def _run(params: Params, ref: Reference, cfg: _Config, smoothing, y_init):
+def _run(params: Params, ref: Reference, cfg: _Config, smoothing, y_init, voltages):
     TRACE_COUNT[0] += 1
     m = modes(params)
     wm, am = params.wheel_motor, params.antenna_motor
@@ -273,7 +273,7 @@ def _run(params: Params, ref: Reference, cfg: _Config, smoothing, y_init):
 
     def tick(carry, r):
         y, buf_w, buf_a, mode, bad = carry
-        th_w_ref, th_a_ref = r
+        th_w_ref, th_a_ref, V_given = r
         q, _ = split_state(params, y)
         enc_w = encoder_counts(q[0], wm.rad_per_count)
         enc_a = encoder_counts(q[1], am.rad_per_count)
@@ -283,7 +283,7 @@ def _run(params: Params, ref: Reference, cfg: _Config, smoothing, y_init):
         u_a = control_command(comp_a, ac, th_a_ref * c_a, enc_a * am.rad_per_count * c_a, c_a)
         V_w, buf_w = push_delay(buf_w, u_w)
         V_a, buf_a = push_delay(buf_a, u_a)
-        V = jnp.stack([V_w, V_a])
+        V = jnp.stack([V_w, V_a]) if voltages is None else V_given
         if cfg.friction == EXACT:
             y, mode = _update_modes(params, m, y, V, mode)
 
@@ -299,7 +299,8 @@ def _run(params: Params, ref: Reference, cfg: _Config, smoothing, y_init):
         outs["enc_a"] = jnp.broadcast_to(enc_a, (cfg.output_substeps,))
         return (y, buf_w, buf_a, mode, bad), outs
 
-    _, outs = jax.lax.scan(tick, (y0, buf_w, buf_a, mode0, jnp.array(False)), (ref.theta_w, ref.theta_a))
+    V_seq = jnp.zeros((ref.t.shape[0], 2)) if voltages is None else voltages
+    _, outs = jax.lax.scan(tick, (y0, buf_w, buf_a, mode0, jnp.array(False)), (ref.theta_w, ref.theta_a, V_seq))
     outs = jax.tree_util.tree_map(lambda a: a.reshape((-1,) + a.shape[2:]), outs)
     finite = jnp.all(jnp.isfinite(outs["theta_w"])[:, None] & jnp.isfinite(outs["phi"]), axis=1) & jnp.isfinite(outs["theta_a"])
     bad = (~finite) | outs["overflow"]
@@ -322,6 +323,7 @@ def simulate(
     max_events: int = 8,
     quantization: bool = True,
     initial_state=None,
+    voltages=None,
     check: bool = True,
 ) -> SimulationResult:
     """Simulate the closed-loop MRHS for a reference.
@@ -346,6 +348,8 @@ def simulate(
     - `initial_state`: ``(q, qd)`` with q = [theta_w, theta_a, phi...] (rad, rad,
       kg^(1/2) m) and rates; default: at rest on the references' first values with the
       rod in static equilibrium (MODEL.md section 2). Motors start stuck (exact friction).
+    - `voltages`: ``(V_w, V_a)`` arrays ``(K,)`` in cu: replay these applied voltages
+      instead of running the controllers (open loop, e.g. from a log's recorded commands).
     - `check`: raise :class:`SimulationError` on failure (outside JAX transforms).
 
     **Returns:** a :class:`SimulationResult` at the control ticks (its ``fine`` attribute
@@ -355,8 +359,6 @@ def simulate(
         raise ValueError(f"friction must be 'exact' or 'smooth', got {friction!r}")
     if output_substeps < 1:
         raise ValueError("output_substeps must be >= 1")
-    if friction == EXACT and adjoint is not None:
-        raise ValueError("the exact stick-slip path is not differentiable; use friction='smooth' with an adjoint")
     cfg = _Config(
         friction=friction,
         substeps=int(substeps or default_substeps(params.n_modes, params.Ts)),
@@ -373,7 +375,12 @@ def simulate(
         if q0.shape != (params.n_modes + 2,) or qd0.shape != q0.shape:
             raise ValueError(f"initial_state must be (q, qd) of shape ({params.n_modes + 2},) each: theta_w, theta_a, {params.n_modes} modes")
         y_init = jnp.concatenate([q0, qd0])
-    outs, status, fail_index = _run(params, reference, cfg, jnp.asarray(smoothing, dtype=jnp.float64), y_init)
+    V_seq = None
+    if voltages is not None:
+        V_seq = jnp.stack([jnp.asarray(v, dtype=jnp.float64) for v in voltages], axis=1)
+        if V_seq.shape != (reference.t.shape[0], 2):
+            raise ValueError(f"voltages must be two arrays of {reference.t.shape[0]} samples (one per tick), got shape {V_seq.shape}")
+    outs, status, fail_index = _run(params, reference, cfg, jnp.asarray(smoothing, dtype=jnp.float64), y_init, V_seq)
     k = output_substeps
     t_fine = (reference.t[:, None] + params.Ts / k * jnp.arange(k)[None, :]).reshape(-1)
     traced = isinstance(status, jax.core.Tracer)

@@ -46,6 +46,7 @@ _UNITS: dict[str, tuple[str, float]] = {
     "N m^2": ("bending stiffness", 1.0),
     "N m": ("torque", 1.0),
     "mN m": ("torque", 1e-3),
+    "N mm": ("torque", 1e-3),
 }
 
 
