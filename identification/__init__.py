@@ -1,1 +1,22 @@
-"""Identification of the MRHS plant from experiment logs (filled in by the fitting work)."""
+"""Identification of the MRHS plant from experiment logs.
+
+- :func:`read_log`, :func:`write_log`: the documented CSV log format (README).
+- :func:`synthesize`: synthetic experiments through sensor models, labelled synthetic.
+- :func:`fit`: weighted least squares by Levenberg-Marquardt (optimistix) or Adam (optax),
+  gradients through the diffrax simulator; standard errors, correlations, identifiability.
+"""
+
+from ._fit import DEFAULT_FREE as DEFAULT_FREE
+from ._fit import FitError as FitError
+from ._fit import FitOptions as FitOptions
+from ._fit import FitResult as FitResult
+from ._fit import default_sigma as default_sigma
+from ._fit import fit as fit
+from ._fit import simulate_log as simulate_log
+from ._log import CHANNELS as CHANNELS
+from ._log import ExperimentLog as ExperimentLog
+from ._log import LogError as LogError
+from ._log import read_log as read_log
+from ._log import write_log as write_log
+from ._synth import SensorModel as SensorModel
+from ._synth import synthesize as synthesize

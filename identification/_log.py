@@ -201,8 +201,9 @@ def read_log(path: str | Path, params=None) -> ExperimentLog:
             big = np.nanmax(np.abs(x)) if np.any(np.isfinite(x)) else 0.0
             if big > lim:
                 r = int(np.nanargmax(np.abs(x)))
-                raise LogError(f"{path}:{rows[r][0]}: column {j + 1} ({n} [{units[j]}]): value {big:g} {units[j]} is implausible; "
-                               f"is the column in {guess}? Write the unit in the header as '{n} [{guess}]'")
+                long = {"deg": "degrees", "mm": "millimetres", "mN m": "millinewton metres"}[guess]
+                raise LogError(f"{path}:{rows[r][0]}: column {j + 1} ({n} [{units[j]}]): value {big:g} {units[j]} is implausible for {n}; "
+                               f"it looks like {long}: write the unit in the header as '{n} [{guess}]'")
         out[n] = x
     return ExperimentLog(t=t, data=out, units=dict(zip(names, units)), meta=meta, comments=comments, path=str(path))
 
@@ -227,11 +228,11 @@ def write_log(path: str | Path, log: ExperimentLog, *, units: dict[str, str] | N
         for c in log.comments:
             fh.write(f"# {c}\n")
         fh.write(",".join(["t [s]"] + [f"{n} [{units[n]}]" for n in names]) + "\n")
-        fmt = {"count": "{:.0f}", "cu": "{:.6g}"}
+        fmt = {"count": "{:.0f}"}
         for i in range(log.t.size):
-            vals = [f"{log.t[i]:.6f}"]
+            vals = [f"{log.t[i]:.9f}"]
             for n, col in zip(names, cols[1:]):
                 x = col[i]
-                vals.append("" if not np.isfinite(x) else fmt.get(units[n], "{:.9g}").format(x))
+                vals.append("" if not np.isfinite(x) else fmt.get(units[n], "{:.12g}").format(x))
             fh.write(",".join(vals) + "\n")
     return path

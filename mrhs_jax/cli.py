@@ -169,12 +169,9 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument("--plot", metavar="PNG", help="figure file (paper's Figures 3-6 layout)")
     sp.set_defaults(func=cmd_simulate)
 
-    try:
-        from identification.cli import add_commands as _add_ident
+    from identification.cli import add_commands as _add_ident
 
-        _add_ident(sub, _add_params)
-    except ImportError:
-        pass
+    _add_ident(sub, _add_params)
     try:
         from ._batch_cli import add_commands as _add_batch
 
@@ -191,13 +188,10 @@ def main(argv: list[str] | None = None) -> int:
 
     ap = build_parser()
     args = ap.parse_args(argv)
-    known = (ParameterError, ReferenceError, SimulationError, CLIError, FileNotFoundError)
-    try:
-        from identification._log import LogError
+    from identification._fit import FitError
+    from identification._log import LogError
 
-        known = known + (LogError,)
-    except ImportError:
-        pass
+    known = (ParameterError, ReferenceError, SimulationError, CLIError, FileNotFoundError, LogError, FitError)
     try:
         return args.func(args)
     except known as exc:

@@ -1,0 +1,560 @@
+"""Fitting the plant to logs by gradients of the residuals through the simulator.
+
+The loss (docs/identification.md) is the maximum-likelihood weighted least squares
+
+    L(theta) = 1/2 sum_logs sum_channels sum_samples ((sim_c(t_i; theta) - meas_c(t_i)) / sigma_c)^2,
+
+with sigma_c the channel's noise level (:data:`DEFAULT_SIGMA`, overridable per fit):
+the encoder quantisation count/sqrt(12), the FT sensor noise, the motion-capture noise.
+Per channel it is N_c RMSE_c^2 / sigma_c^2, so the paper's metric (per-channel RMSE)
+enters scaled by the sensor's own accuracy. The FT sensor's constant offset is a free
+constant per log, eliminated in closed form (the residual's mean is removed).
+
+Free parameters are chosen by name; the optimiser works on unconstrained z with
+theta = theta_0 exp(z) for the positive parameters (so it never leaves physics) and a
+logistic map on bounded ones. Optimisers: optimistix Levenberg-Marquardt on the residual
+vector (Jacobians by forward-mode differentiation through diffrax), or an optax
+first-order method (Adam) on the scalar loss (reverse mode).
+
+The simulation that is fitted: ``loop="replay"`` (default when the log holds the applied
+voltages) drives the plant with the recorded voltages, so the fit does not depend on
+the encoder count flips of a simulated controller; ``loop="closed"`` runs the
+controllers from the logged references. Smooth friction (gradients), initial state at
+rest on the first encoder readings with the rod in static equilibrium.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import time
+
+import diffrax
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+import optimistix as optx
+
+import mrhs_jax as mj
+from mrhs_jax._params import SPEC, VIRTUAL, get_value, resolve_name, set_value, unit_of
+
+from ._log import MEASURED, ExperimentLog, LogError
+
+DEFAULT_FREE = (
+    "antenna.EI", "antenna.rho",
+    "wheel_motor.A", "wheel_motor.B", "wheel_motor.VfS", "wheel_motor.VfK",
+    "antenna_motor.A", "antenna_motor.B", "antenna_motor.VfS",
+)
+
+
+def default_sigma(params) -> dict[str, float]:
+    """Noise level per channel (SI): encoders count/sqrt(12); FT 0.1 mN m; motion capture 0.2 mm."""
+    return {
+        "theta_w": float(params.wheel_motor.rad_per_count) / math.sqrt(12.0),
+        "theta_a": float(params.antenna_motor.rad_per_count) / math.sqrt(12.0),
+        "gamma_c": 1.0e-4,
+        "p_b": 2.0e-4, "h_b": 2.0e-4, "p_t": 2.0e-4, "h_t": 2.0e-4,
+    }
+
+
+# report units: the paper's (mm, degrees, N m)
+REPORT_UNITS = {"theta_w": ("deg", 180 / math.pi), "theta_a": ("deg", 180 / math.pi), "gamma_c": ("N m", 1.0),
+                "p_b": ("mm", 1e3), "h_b": ("mm", 1e3), "p_t": ("mm", 1e3), "h_t": ("mm", 1e3)}
+
+
+class FitError(ValueError):
+    pass
+
+
+# --------------------------------------------------------------------------------------
+# Data prepared for JAX
+# --------------------------------------------------------------------------------------
+
+
+class _Channel(eqx.Module):
+    i0: jax.Array  # index into the fine simulation grid
+    w: jax.Array  # linear-interpolation weight
+    y: jax.Array  # measured values (0 where missing)
+    mask: jax.Array  # 1 where present
+    sigma: float = eqx.field(static=True)
+    offset_free: bool = eqx.field(static=True)
+
+
+class _LogData(eqx.Module):
+    reference: mj.Reference
+    voltages: jax.Array | None
+    q0: jax.Array
+    channels: dict
+    n_samples: int = eqx.field(static=True)
+
+
+K_FINE = 4  # simulation samples per control period for channels off the tick grid
+
+
+def prepare(log: ExperimentLog, params, *, channels=None, sigma=None, loop: str = "auto") -> _LogData:
+    """Turn a log into fixed-shape arrays for the residuals."""
+    Ts = params.Ts
+    ticks = log.ticks(Ts)
+    th_a_ref = log.channel("theta_a_ref")[1]
+    if "theta_w_ref" in log.data:
+        ref = mj.reference_from_arrays(params, ticks, theta_a=th_a_ref, theta_w=log.channel("theta_w_ref")[1], check=False)
+    elif "p_b_ref" in log.data:
+        ref = mj.reference_from_arrays(params, ticks, theta_a=th_a_ref, p_b=log.channel("p_b_ref")[1], check=False)
+    else:
+        raise LogError(f"{log.path}: the log needs theta_w_ref or p_b_ref (the platform reference)")
+    has_v = all(n in log.data and np.all(np.isfinite(_on_ticks(log, n, ticks))) for n in ("V_w", "V_a"))
+    if loop == "auto":
+        loop = "closed"
+    if loop == "replay":
+        if not has_v:
+            raise LogError(f"{log.path}: loop 'replay' needs the applied voltages V_w and V_a on every tick")
+        V = jnp.stack([jnp.asarray(_on_ticks(log, "V_w", ticks)), jnp.asarray(_on_ticks(log, "V_a", ticks))], axis=1)
+    elif loop == "closed":
+        V = None
+    else:
+        raise FitError(f"loop must be 'auto', 'replay' or 'closed', got {loop!r}")
+    # initial state: first encoder readings (else the references), at rest, rod in equilibrium
+    th_w0 = _first(log, "theta_w", float(ref.theta_w[0]))
+    th_a0 = _first(log, "theta_a", float(ref.theta_a[0]))
+    m = mj.modes(params)
+    phi0 = mj.static_modal_state(params, th_a0, m)
+    q0 = jnp.concatenate([jnp.array([th_w0, th_a0]), phi0])
+    sig = {**default_sigma(params), **(sigma or {})}
+    use = [c for c in (channels or MEASURED) if c in log.data]
+    if not use:
+        raise LogError(f"{log.path}: none of the channels {', '.join(channels or MEASURED)} is in the log")
+    tf = ticks[0] + Ts / K_FINE * np.arange(ticks.size * K_FINE)
+    chans = {}
+    total = 0
+    for c in use:
+        t, y = log.channel(c)
+        keep = (t >= tf[0]) & (t <= tf[-1])
+        t, y = t[keep], y[keep]
+        if t.size == 0:
+            continue
+        pos = (t - tf[0]) / (Ts / K_FINE)
+        i0 = np.clip(np.floor(pos).astype(int), 0, tf.size - 2)
+        w = pos - i0
+        chans[c] = _Channel(i0=jnp.asarray(i0), w=jnp.asarray(w), y=jnp.asarray(y), mask=jnp.ones(t.size), sigma=float(sig[c]),
+                            offset_free=(c == "gamma_c"))
+        total += t.size
+    return _LogData(reference=ref, voltages=V, q0=q0, channels=chans, n_samples=total)
+
+
+def _on_ticks(log, name, ticks):
+    t, x = log.channel(name)
+    out = np.full(ticks.size, np.nan)
+    idx = np.searchsorted(np.round(t, 9), np.round(ticks, 9))
+    idx = np.clip(idx, 0, t.size - 1)
+    ok = np.abs(t[idx] - ticks) < 1e-9 if t.size else np.zeros(ticks.size, bool)
+    out[ok] = x[idx[ok]]
+    return out
+
+
+def _first(log, name, default):
+    if name not in log.data:
+        return default
+    t, x = log.channel(name)
+    return float(x[0]) if x.size else default
+
+
+# --------------------------------------------------------------------------------------
+# Parameter transforms
+# --------------------------------------------------------------------------------------
+
+
+@dataclasses.dataclass(frozen=True)
+class FreeSet:
+    names: tuple[str, ...]
+    initial: tuple[float, ...]  # internal (SI) units
+    kind: tuple[str, ...]  # "log" or "logistic" or "linear"
+    bounds: tuple[tuple[float, float], ...]
+
+    @classmethod
+    def build(cls, params, names):
+        names = tuple(dict.fromkeys(resolve_name(n) for n in names))
+        init, kinds, bounds = [], [], []
+        for n in names:
+            if n.endswith("_motor.L"):
+                raise FitError(f"{n} is a whole number of control periods and cannot be fitted by gradients; compare fits at fixed delays")
+            if n.endswith("deg_per_count") or "_control." in n:
+                raise FitError(f"{n} is known to the experimenter (encoder or controller constant) and is not fitted")
+            v = np.asarray(get_value(params, n), dtype=float)
+            if v.ndim:
+                raise FitError(f"{n} is an array ({v.size} values); fit it as a scalar by setting one value in the parameters")
+            v = float(v)
+            if n == "antenna.zeta":
+                kind = "logistic"  # [0, 1)
+            elif n in VIRTUAL or SPEC[n].lower == 0:
+                kind = "log"  # positive: theta = theta_0 exp(z)
+            else:
+                kind = "linear"
+            if kind == "log" and not v > 0:
+                raise FitError(f"{n} starts at {v:g}: a positive parameter is fitted in log scale and needs a positive initial value")
+            lo = SPEC[n].lower if n in SPEC else 0.0
+            hi = SPEC[n].upper if n in SPEC else math.inf
+            init.append(v)
+            kinds.append(kind)
+            bounds.append((lo, hi))
+        return cls(names, tuple(init), tuple(kinds), tuple(bounds))
+
+    def to_params(self, base, z):
+        p = base
+        for i, (n, v0, k, (lo, hi)) in enumerate(zip(self.names, self.initial, self.kind, self.bounds)):
+            if k == "log":
+                val = v0 * jnp.exp(z[i])
+            elif k == "logistic":
+                u0 = (v0 - lo) / (hi - lo)
+                u0 = min(max(u0, 1e-9), 1 - 1e-9)
+                val = lo + (hi - lo) * jax.nn.sigmoid(z[i] + math.log(u0 / (1 - u0)))
+            else:
+                val = v0 + z[i] * max(abs(v0), 1.0)
+            p = set_value(p, n, val)
+        return p
+
+    def values(self, base, z):
+        p = self.to_params(base, z)
+        return np.array([float(get_value(p, n)) for n in self.names])
+
+    def dvalue_dz(self, base, z):
+        """Diagonal of d theta / d z (for the covariance in theta)."""
+        return np.asarray(jax.jacfwd(lambda zz: jnp.stack([get_value(self.to_params(base, zz), n) for n in self.names]))(jnp.asarray(z)))
+
+
+# --------------------------------------------------------------------------------------
+# Residuals and loss
+# --------------------------------------------------------------------------------------
+
+
+@dataclasses.dataclass(frozen=True)
+class FitOptions:
+    friction: str = "smooth"
+    smoothing: tuple[float, float] = (5.0, 100.0)
+    substeps: int | None = None
+    loop: str = "auto"
+    quantization: bool = True
+    stage1_steps: int = 10
+
+
+def _simulate_log(p, d: _LogData, opts: FitOptions, adjoint):
+    V = None if d.voltages is None else (d.voltages[:, 0], d.voltages[:, 1])
+    qd0 = jnp.zeros_like(d.q0)
+    # rod in static equilibrium for the current parameters
+    q0 = jnp.concatenate([d.q0[:2], mj.static_modal_state(p, d.q0[1])])
+    return mj.simulate(p, d.reference, friction=opts.friction, smoothing=opts.smoothing, substeps=opts.substeps, output_substeps=K_FINE,
+                       initial_state=(q0, qd0), voltages=V, adjoint=adjoint, quantization=opts.quantization, check=False).fine
+
+
+def log_residuals(p, d: _LogData, opts: FitOptions, adjoint=None):
+    """Weighted residuals of one log, as a dict channel -> array (NaN-free, fixed shape)."""
+    sim = _simulate_log(p, d, opts, adjoint)
+    out = {}
+    for c, ch in d.channels.items():
+        x = getattr(sim, "gamma_c_balance" if c == "gamma_c" else c)
+        pred = (1 - ch.w) * x[ch.i0] + ch.w * x[ch.i0 + 1]
+        r = (pred - ch.y) * ch.mask
+        if ch.offset_free:
+            r = r - jnp.sum(r) / jnp.sum(ch.mask) * ch.mask
+        out[c] = r / ch.sigma
+    return out, sim
+
+
+def residual_vector(z, args):
+    free, base, data, opts, adjoint = args
+    p = free.to_params(base, z)
+    rs = []
+    for d in data:
+        r, _ = log_residuals(p, d, opts, adjoint)
+        rs.extend(r[c] for c in sorted(r))
+    return jnp.concatenate(rs)
+
+
+# --------------------------------------------------------------------------------------
+# The fit
+# --------------------------------------------------------------------------------------
+
+
+@dataclasses.dataclass
+class FitResult:
+    names: list[str]
+    values: np.ndarray
+    initial: np.ndarray
+    stderr: np.ndarray
+    correlation: np.ndarray
+    singular_values: np.ndarray
+    unidentifiable: list[str]
+    rmse: list[dict]
+    loss: float
+    initial_loss: float
+    converged: bool
+    iterations: int
+    history: list[dict]
+    params: object
+    method: str
+    elapsed_s: float
+    n_residuals: int
+    reduced_chi2: float
+
+    def to_json(self, reference_params=None) -> dict:
+        pars = {}
+        for i, n in enumerate(self.names):
+            entry = {"value": float(self.values[i]), "stderr": float(self.stderr[i]), "unit": unit_of(n), "initial": float(self.initial[i])}
+            if reference_params is not None:
+                ref = float(get_value(reference_params, n))
+                entry["reference"] = ref
+                entry["relative_error"] = (float(self.values[i]) - ref) / ref if ref != 0 else None
+                entry["error_in_stderr"] = (float(self.values[i]) - ref) / float(self.stderr[i]) if self.stderr[i] > 0 else None
+            pars[n] = entry
+        return {
+            "parameters": pars,
+            "rmse": self.rmse,
+            "converged": bool(self.converged),
+            "iterations": int(self.iterations),
+            "loss": float(self.loss),
+            "initial_loss": float(self.initial_loss),
+            "reduced_chi2": float(self.reduced_chi2),
+            "n_residuals": int(self.n_residuals),
+            "method": self.method,
+            "elapsed_s": float(self.elapsed_s),
+            "correlation": {"names": self.names, "matrix": np.asarray(self.correlation).tolist()},
+            "identifiability": {"singular_values": np.asarray(self.singular_values).tolist(), "not_separable": self.unidentifiable},
+            "history": self.history,
+        }
+
+
+class ScaledLevenbergMarquardt(optx.AbstractGaussNewton):
+    """optimistix's Levenberg-Marquardt (damped Newton descent in a classical trust region)
+    with the trust region enlarged whenever the model predicts the decrease well
+    (ratio > 0.75, as in Nocedal and Wright) rather than only above 0.99."""
+
+    rtol: float
+    atol: float
+    norm: object
+    descent: optx.DampedNewtonDescent
+    search: optx.ClassicalTrustRegion
+    verbose: object
+
+    def __init__(self, rtol, atol, verbose=False):
+        self.rtol, self.atol = rtol, atol
+        self.norm = optx.max_norm
+        self.descent = optx.DampedNewtonDescent()
+        self.search = optx.ClassicalTrustRegion(high_cutoff=0.75, low_cutoff=0.25, high_constant=2.0, low_constant=0.25)
+        self.verbose = verbose if callable(verbose) else (lambda **kw: None)
+
+
+def _progress_printer(stream):
+    t0 = time.perf_counter()
+
+    def show(step, loss, step_size, accepted):
+        print(f"  iter {int(step):3d}  loss {float(loss):.6e}  step {float(step_size):.3e}  accepted {int(accepted):3d}  ({time.perf_counter() - t0:5.1f} s)",
+              file=stream, flush=True)
+
+    return show
+
+
+def fit(logs, params, *, free=DEFAULT_FREE, method: str = "lm", options: FitOptions = FitOptions(), progress=None, **kw) -> FitResult:
+    """Fit the free parameters to one or several logs (shared parameters).
+
+    With ``options.loop = "auto"`` (default) and the applied voltages in every log, the
+    fit runs in two stages: a few Levenberg-Marquardt steps on the closed loop (the
+    controllers keep the simulation near the data even far from the optimum, but the
+    quantised feedback makes the residuals piecewise smooth), then the replay of the
+    logged voltages to convergence (smooth in the parameters, exact gradients). Without
+    voltages: the closed loop only. ``"closed"`` and ``"replay"`` force one stage.
+    See :func:`fit_stage` for the arguments.
+    """
+    logs = list(logs)
+    has_v = all(all(n in lg.data for n in ("V_w", "V_a")) for lg in logs)
+    if options.loop != "auto" or not has_v:
+        opts = dataclasses.replace(options, loop="closed" if options.loop == "auto" else options.loop)
+        return fit_stage(logs, params, free=free, method=method, options=opts, progress=progress, **kw)
+    if progress is not None:
+        print(" stage 1: closed loop", file=progress, flush=True)
+    kw1 = dict(kw)
+    kw1["max_steps"] = min(options.stage1_steps, kw.get("max_steps", 60))
+    kw1["starts"] = kw.get("starts", 1)
+    r1 = fit_stage(logs, params, free=free, method=method, options=dataclasses.replace(options, loop="closed"), progress=progress, **kw1)
+    if progress is not None:
+        print(" stage 2: replay of the logged voltages", file=progress, flush=True)
+    kw2 = dict(kw)
+    kw2["starts"] = 1
+    kw2.setdefault("round_steps", 100)
+    r2 = fit_stage(logs, r1.params, free=free, method=method, options=dataclasses.replace(options, loop="replay"), progress=progress, **kw2)
+    r2.initial = r1.initial
+    r2.initial_loss = r1.initial_loss
+    r2.iterations = r1.iterations + r2.iterations
+    r2.history = [{"stage": 1, **h} for h in r1.history] + [{"stage": 2, **h} for h in r2.history]
+    r2.elapsed_s = r1.elapsed_s + r2.elapsed_s
+    r2.method = f"{method}: closed loop ({r1.iterations} steps), then replay of the logged voltages"
+    # the paper's comparison: the closed-loop simulation with the estimates against the logs
+    closed = dataclasses.replace(options, loop="closed")
+    data_c = [prepare(lg, r2.params, channels=kw.get("channels"), sigma=kw.get("sigma"), loop="closed") for lg in logs]
+    r2.rmse = channel_rmse(r2.params, data_c, logs, closed)
+    return r2
+
+
+def fit_stage(logs, params, *, free=DEFAULT_FREE, method: str = "lm", options: FitOptions = FitOptions(), channels=None, sigma=None,
+        max_steps: int = 60, rtol: float = 1e-6, atol: float = 1e-6, starts: int = 1, round_steps: int = 10, round_rtol: float = 1e-3, seed: int = 0, learning_rate: float = 0.02,
+        progress=None) -> FitResult:
+    """One fit of the free parameters to one or several logs (shared parameters).
+
+    **Arguments:**
+
+    - `logs`: :class:`ExperimentLog` s; `params`: initial and fixed values.
+    - `free`: parameter names (dotted or aliases, ``"EI"`` included).
+    - `method`: ``"lm"`` (optimistix Levenberg-Marquardt, forward-mode Jacobians) or
+      ``"adam"`` (optax, reverse-mode gradients of the scalar loss).
+    - `options`: simulation options; `channels`, `sigma`: channels used and their noise.
+    - `starts`: multi-start: also start from this many random points (+-30% log-normal).
+    - `progress`: a stream (e.g. ``sys.stderr``) for one line per iteration, or None.
+
+    **Returns:** a :class:`FitResult` with estimates, standard errors from the
+    Gauss-Newton approximation, correlations, singular values of the scaled sensitivity
+    Jacobian, and per-channel RMSE.
+    """
+    t_start = time.perf_counter()
+    logs = list(logs)
+    if not logs:
+        raise FitError("no logs to fit")
+    fs = FreeSet.build(params, free)
+    loop = "closed" if options.loop == "auto" else options.loop
+    data = tuple(prepare(lg, params, channels=channels, sigma=sigma, loop=loop) for lg in logs)
+    n_free = len(fs.names)
+    fwd = diffrax.ForwardMode()
+    args_fwd = (fs, params, data, options, fwd)
+    args_rev = (fs, params, data, options, None)
+    res_fwd = eqx.filter_jit(residual_vector)
+    history: list[dict] = []
+    z0 = jnp.zeros(n_free)
+    loss0 = 0.5 * float(jnp.sum(res_fwd(z0, args_fwd) ** 2))
+
+    def run_lm(zinit):
+        """optimistix LM in rounds: the quantised closed loop makes the residuals piecewise
+        smooth (an encoder count flips), which shrinks the trust region to nothing near
+        a flip; each round restarts the trust region from the best point so far."""
+        show = _progress_printer(progress) if progress is not None else None
+        done = [0]
+
+        def verbose(**kw):
+            if show is None:
+                return
+            jax.debug.callback(lambda k, *a: show(k + done[0], *a), kw["num_steps"][1], kw["loss_last_accepted_step"][1],
+                               kw["step_size"][1], kw["accepted_steps"][1])
+
+        solver = ScaledLevenbergMarquardt(rtol=rtol, atol=atol, verbose=verbose)
+        z = zinit
+        loss = 0.5 * float(jnp.sum(res_fwd(z, args_fwd) ** 2))
+        ok = False
+        while done[0] < max_steps:
+            n = min(round_steps, max_steps - done[0])
+            sol = optx.least_squares(residual_vector, solver, z, args=args_fwd, max_steps=n, throw=False, options={"jac": "fwd"})
+            steps = int(sol.stats["num_steps"])
+            done[0] += max(steps, 1)
+            z_new = sol.value
+            loss_new = 0.5 * float(jnp.sum(res_fwd(z_new, args_fwd) ** 2))
+            history.append({"iteration": done[0], "loss": loss_new})
+            improved = loss - loss_new
+            if loss_new < loss:
+                z, loss = z_new, loss_new
+            if sol.result == optx.RESULTS.successful or improved <= round_rtol * loss:
+                ok = True
+                break
+        return z, loss, ok, done[0]
+
+    def run_adam(zinit):
+        opt = optax.adam(learning_rate)
+        loss_fn = eqx.filter_jit(lambda z: 0.5 * jnp.sum(residual_vector(z, args_rev) ** 2))
+        vg = eqx.filter_jit(jax.value_and_grad(lambda z: 0.5 * jnp.sum(residual_vector(z, args_rev) ** 2)))
+        z, state = zinit, opt.init(zinit)
+        best = (math.inf, z)
+        prev = math.inf
+        ok = False
+        it = 0
+        for it in range(1, max_steps + 1):
+            loss, g = vg(z)
+            loss = float(loss)
+            if loss < best[0]:
+                best = (loss, z)
+            upd, state = opt.update(g, state, z)
+            z = optax.apply_updates(z, upd)
+            step = float(jnp.linalg.norm(upd))
+            history.append({"iteration": it, "loss": loss, "step": step})
+            if progress is not None:
+                print(f"  iter {it:3d}  loss {loss:.6e}  step {step:.3e}", file=progress, flush=True)
+            if abs(prev - loss) <= rtol * abs(loss) + atol and step < 1e-6:
+                ok = True
+                break
+            prev = loss
+        del loss_fn
+        return best[1], best[0], ok, it
+
+    runner = run_lm if method == "lm" else run_adam if method == "adam" else None
+    if runner is None:
+        raise FitError(f"method must be 'lm' or 'adam', got {method!r}")
+    rng = np.random.default_rng(seed)
+    starts_z = [z0] + [jnp.asarray(rng.normal(0.0, 0.3, n_free)) for _ in range(max(starts, 1) - 1)]
+    best = None
+    for k, zs in enumerate(starts_z):
+        if progress is not None and len(starts_z) > 1:
+            print(f" start {k + 1}/{len(starts_z)}", file=progress, flush=True)
+        z, loss, ok, iters = runner(zs)
+        history.append({"start": k, "loss": loss, "converged": ok, "iterations": iters})
+        if best is None or loss < best[1]:
+            best = (z, loss, ok, iters)
+    z, loss, ok, iters = best
+    # uncertainty: Gauss-Newton at the optimum
+    J = np.asarray(eqx.filter_jit(jax.jacfwd(residual_vector))(z, args_fwd))
+    r = np.asarray(res_fwd(z, args_fwd))
+    N = r.size
+    dof = max(N - n_free, 1)
+    s2 = float(r @ r) / dof
+    D = fs.dvalue_dz(params, z).diagonal()
+    values = fs.values(params, z)
+    U, S, Vt = np.linalg.svd(J, full_matrices=False)
+    Sinv2 = np.where(S > S[0] * 1e-12, 1.0 / np.maximum(S, 1e-300) ** 2, 0.0)
+    cov_z = (Vt.T * Sinv2) @ Vt * s2
+    cov = cov_z * np.outer(D, D)
+    stderr = np.sqrt(np.maximum(np.diag(cov), 0.0))
+    corr = cov / np.outer(np.maximum(stderr, 1e-300), np.maximum(stderr, 1e-300))
+    # J's columns are d r / d z; for log parameters z = d log theta: a scaled sensitivity
+    unident = []
+    for i, sv in enumerate(S):
+        if sv < 1e-6 * S[0]:
+            v = Vt[i]
+            comps = [f"{'+' if v[j] > 0 else '-'}{abs(v[j]):.2f} log {fs.names[j]}" for j in np.argsort(-np.abs(v)) if abs(v[j]) > 0.1]
+            unident.append(f"singular value {sv:.2e} (relative {sv / S[0]:.1e}): the data cannot separate " + " ".join(comps)
+                           + ("; only the product EI is identifiable" if {"antenna.E", "antenna.I"} <= set(fs.names) else ""))
+            stderr_bad = [fs.names[j] for j in range(n_free) if abs(v[j]) > 0.1]
+            for nm in stderr_bad:
+                stderr[fs.names.index(nm)] = math.inf
+    p_fit = fs.to_params(params, z)
+    rmse = channel_rmse(p_fit, data, logs, dataclasses.replace(options, loop=loop))
+    return FitResult(
+        names=list(fs.names), values=values, initial=np.array(fs.initial), stderr=stderr, correlation=corr, singular_values=S,
+        unidentifiable=unident, rmse=rmse, loss=loss, initial_loss=loss0, converged=ok, iterations=iters, history=history,
+        params=p_fit, method=method, elapsed_s=time.perf_counter() - t_start, n_residuals=N, reduced_chi2=s2,
+    )
+
+
+def channel_rmse(p, data, logs, options: FitOptions) -> list[dict]:
+    """Per-log, per-channel RMSE (FT offset removed) in the paper's units."""
+    out = []
+    for d, lg in zip(data, logs):
+        r, _ = log_residuals(p, d, options)
+        row = {"log": lg.path}
+        for c, rc in r.items():
+            ch = d.channels[c]
+            raw = np.asarray(rc) * ch.sigma
+            n = float(np.sum(np.asarray(ch.mask)))
+            u, f = REPORT_UNITS[c]
+            row[c] = {"rmse": float(np.sqrt(np.sum(raw**2) / n)) * f, "unit": u, "noise": ch.sigma * f, "samples": int(n)}
+        out.append(row)
+    return out
+
+
+def simulate_log(p, log: ExperimentLog, options: FitOptions = FitOptions(), channels=None):
+    """The model's closed-loop run for a log (reports, validation): (simulation, prepared data)."""
+    d = prepare(log, p, channels=channels, loop="closed" if options.loop == "auto" else options.loop)
+    return _simulate_log(p, d, options, None), d

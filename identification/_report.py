@@ -1,0 +1,135 @@
+"""Fit reports: JSON, a Markdown summary, and figures (trajectories, residuals, correlations)."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+
+import mrhs_jax as mj
+from mrhs_jax._params import MODEL_OPTIONS, SPEC, unit_of
+
+from ._fit import REPORT_UNITS, FitOptions, simulate_log
+from ._log import ExperimentLog
+
+
+def params_from_meta(log: ExperimentLog):
+    """The parameters recorded in a synthetic log's metadata, or None."""
+    raw = log.meta.get("params")
+    if not raw:
+        return None
+    rec = json.loads(raw)
+    tables: dict = {}
+    for k, v in rec.items():
+        if k in SPEC:
+            sec, name = k.split(".")
+            tables.setdefault(sec, {})[name] = v
+        elif k in MODEL_OPTIONS:
+            tables.setdefault("model", {})[k] = v
+    return mj.load_params(tables)
+
+
+def _fmt(x):
+    return "inf" if not np.isfinite(x) else f"{x:.6g}"
+
+
+def markdown(result, reference, ref_label: str, logs, validation=None) -> str:
+    js = result.to_json(reference)
+    lines = [
+        "# mrhs-jax fit report",
+        "",
+        f"Logs: {', '.join(lg.path for lg in logs)}" + (" (SYNTHETIC)" if any(lg.synthetic for lg in logs) else ""),
+        f"Method: {result.method}; converged: {result.converged}; iterations: {result.iterations}; "
+        f"loss {result.initial_loss:.6g} -> {result.loss:.6g}; reduced chi^2 {result.reduced_chi2:.4g}; {result.elapsed_s:.1f} s",
+        "",
+        f"## Parameters (reference: {ref_label})",
+        "",
+        "| parameter | estimate | std. error | unit | initial | reference | rel. error | (est - ref) / s.e. |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    for n, e in js["parameters"].items():
+        rel = e.get("relative_error")
+        z = e.get("error_in_stderr")
+        lines.append(f"| {n} | {_fmt(e['value'])} | {_fmt(e['stderr'])} | {e['unit']} | {_fmt(e['initial'])} | {_fmt(e.get('reference', np.nan))} | "
+                     f"{'' if rel is None else f'{rel:+.3%}'} | {'' if z is None else f'{z:+.2f}'} |")
+    lines += ["", "## Per-channel RMSE (paper's units; FT offset removed)", "", "| log | channel | RMSE | noise level | samples |", "|---|---|---|---|---|"]
+    for row in js["rmse"] + (validation or []):
+        for c, v in row.items():
+            if c == "log":
+                continue
+            lines.append(f"| {row['log']} | {c} | {v['rmse']:.4g} {v['unit']} | {v['noise']:.3g} {v['unit']} | {v['samples']} |")
+    if result.unidentifiable:
+        lines += ["", "## Identifiability", ""] + [f"- {u}" for u in result.unidentifiable]
+    sv = np.asarray(result.singular_values)
+    lines += ["", f"Singular values of the scaled sensitivity Jacobian (relative): {', '.join(f'{x:.2e}' for x in sv / sv[0])}", ""]
+    return "\n".join(lines) + "\n"
+
+
+def plot_fit(result, logs, options: FitOptions, outdir: Path):
+    """trajectories_N.png (simulated against logged), residuals_N.png, correlation.png."""
+    from mrhs_jax._plotting import _plt, plot_simulation
+
+    plt = _plt()
+    files = []
+    for k, lg in enumerate(logs):
+        sim, d = simulate_log(result.params, lg, options)
+        meas = {}
+        for c in ("p_b", "h_b", "theta_a", "gamma_c", "p_t", "h_t"):
+            if c in lg.data:
+                t, x = lg.channel(c)
+                if c == "gamma_c" and c in d.channels:
+                    # show the log with its fitted offset removed
+                    ch = d.channels[c]
+                    pred = (1 - np.asarray(ch.w)) * np.asarray(sim.gamma_c_balance)[np.asarray(ch.i0)] + np.asarray(ch.w) * np.asarray(sim.gamma_c_balance)[np.asarray(ch.i0) + 1]
+                    x = x - np.mean(x - pred)
+                meas[c] = (t, x)
+        files.append(plot_simulation(sim, outdir / f"trajectories_{k}.png", measured=meas, title=f"fitted model against {Path(lg.path).name}"))
+        chans = list(d.channels)
+        fig, ax = plt.subplots(len(chans), 1, figsize=(11, 1.8 * len(chans)), sharex=True)
+        ax = np.atleast_1d(ax)
+        from ._fit import log_residuals
+
+        r, _ = log_residuals(result.params, d, options)
+        for a, c in zip(ax, chans):
+            ch = d.channels[c]
+            tf = np.asarray(sim.t)
+            t = (1 - np.asarray(ch.w)) * tf[np.asarray(ch.i0)] + np.asarray(ch.w) * tf[np.asarray(ch.i0) + 1]
+            u, f = REPORT_UNITS[c]
+            a.plot(t, np.asarray(r[c]) * ch.sigma * f, ".", ms=1.5)
+            a.axhline(0, color="k", lw=0.5)
+            a.set_ylabel(f"{c} [{u}]", fontsize=8)
+            a.grid(alpha=0.3)
+        ax[-1].set_xlabel("t [s]")
+        fig.suptitle(f"residuals (simulation - log), {Path(lg.path).name}")
+        fig.tight_layout()
+        fn = outdir / f"residuals_{k}.png"
+        fig.savefig(fn, dpi=100)
+        plt.close(fig)
+        files.append(fn)
+    fig, a = plt.subplots(figsize=(6.5, 5.5))
+    C = np.nan_to_num(np.asarray(result.correlation))
+    im = a.imshow(C, vmin=-1, vmax=1, cmap="RdBu_r")
+    a.set_xticks(range(len(result.names)), result.names, rotation=60, ha="right", fontsize=7)
+    a.set_yticks(range(len(result.names)), result.names, fontsize=7)
+    fig.colorbar(im, ax=a, label="correlation")
+    a.set_title("parameter correlations (Gauss-Newton)")
+    fig.tight_layout()
+    fn = outdir / "correlation.png"
+    fig.savefig(fn, dpi=100)
+    plt.close(fig)
+    files.append(fn)
+    return files
+
+
+def write_report(result, logs, options, outdir, reference, ref_label, validation=None, plots=True):
+    outdir = Path(outdir)
+    outdir.mkdir(parents=True, exist_ok=True)
+    (outdir / "report.md").write_text(markdown(result, reference, ref_label, logs, validation))
+    files = [outdir / "report.md"]
+    if plots:
+        files += plot_fit(result, logs, options, outdir)
+    return files
+
+
+__all__ = ["params_from_meta", "write_report", "markdown", "unit_of"]

@@ -1,0 +1,101 @@
+"""``mrhs synth`` and ``mrhs fit``."""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+
+def cmd_synth(args) -> int:
+    import mrhs_jax as mj
+    from mrhs_jax._reference import preset, read_reference_csv
+
+    from ._log import write_log
+    from ._synth import SensorModel, synthesize
+
+    p = mj.load_params(*(args.params or []))
+    ref = read_reference_csv(p, args.reference) if args.reference else preset(p, args.preset, args.duration)
+    sensors = SensorModel(**json.loads(args.sensors)) if args.sensors else SensorModel()
+    label = f"{'reference ' + args.reference if args.reference else 'preset ' + args.preset}; params: {', '.join(args.params) if args.params else 'defaults (Tables II, III)'}"
+    log = synthesize(p, ref, seed=args.seed, sensors=sensors, friction=args.friction, label=label)
+    write_log(args.out, log, params=p)
+    print(f"synthetic log ({float(ref.t[-1] - ref.t[0]):.2f} s, seed {args.seed}, {args.friction} friction) -> {args.out}")
+    return 0
+
+
+def cmd_fit(args) -> int:
+    import mrhs_jax as mj
+
+    from ._fit import DEFAULT_FREE, FitOptions, channel_rmse, fit, prepare
+    from ._log import read_log
+    from ._report import params_from_meta, write_report
+
+    base = mj.load_params(*(args.params or []))
+    logs = [read_log(f, base) for f in args.logs]
+    init = mj.load_params(*(args.params or []), args.init) if args.init else base
+    free = [s for s in ",".join(args.free).split(",") if s] if args.free else list(DEFAULT_FREE)
+    opts = FitOptions(loop=args.loop)
+    print(f"fitting {len(free)} parameters ({', '.join(free)}) to {len(logs)} log(s) by {args.method}", file=sys.stderr)
+    res = fit(logs, init, free=free, method=args.method, options=opts, max_steps=args.max_steps, starts=args.starts,
+              channels=args.channels.split(",") if args.channels else None, progress=None if args.quiet else sys.stderr)
+    truth = params_from_meta(logs[0]) if logs[0].synthetic else None
+    reference, ref_label = (truth, "the parameters that made the synthetic log") if truth is not None else (base, "the model parameters (Tables II and III unless overridden)")
+    out = res.to_json(reference)
+    out["logs"] = [lg.path for lg in logs]
+    out["synthetic_logs"] = [lg.synthetic for lg in logs]
+    validation = None
+    if args.validate:
+        vlogs = [read_log(f, base) for f in args.validate]
+        vloop = "replay" if args.loop == "replay" else "closed"
+        vdata = [prepare(v, res.params, loop=vloop) for v in vlogs]
+        validation = channel_rmse(res.params, vdata, vlogs, FitOptions(loop=vloop))
+        out["validation_rmse"] = validation
+    Path(args.out).parent.mkdir(parents=True, exist_ok=True)
+    Path(args.out).write_text(json.dumps(out, indent=2))
+    print(f"{'converged' if res.converged else 'NOT converged'} after {res.iterations} iterations, loss {res.initial_loss:.4g} -> {res.loss:.4g}, "
+          f"{res.elapsed_s:.1f} s -> {args.out}")
+    for n, e in out["parameters"].items():
+        rel = e.get("relative_error")
+        print(f"  {n:22s} {e['value']:12.6g} +- {e['stderr']:.3g} {e['unit']:9s}" + ("" if rel is None else f"  ({rel:+.2%} from reference)"))
+    for row in out["rmse"] + (validation or []):
+        print(f"  RMSE {Path(row['log']).name}: " + ", ".join(f"{c} {v['rmse']:.3g} {v['unit']}" for c, v in row.items() if c != "log"))
+    for u in res.unidentifiable:
+        print(f"  warning: {u}")
+    if args.report:
+        files = write_report(res, logs, opts, args.report, reference, ref_label, validation, plots=not args.no_plots)
+        (Path(args.report) / "fit.json").write_text(json.dumps(out, indent=2))
+        print(f"report -> {args.report} ({', '.join(Path(f).name for f in files)})")
+    return 0
+
+
+def add_commands(sub, add_params) -> None:
+    sp = sub.add_parser("synth", help="synthetic experiment log through sensor models (labelled synthetic)")
+    add_params(sp)
+    g = sp.add_mutually_exclusive_group()
+    g.add_argument("--preset", default="paper-like")
+    g.add_argument("--reference", metavar="FILE")
+    sp.add_argument("--duration", type=float, default=None)
+    sp.add_argument("--seed", type=int, required=True)
+    sp.add_argument("--friction", choices=["smooth", "exact"], default="smooth", help="friction of the simulated robot (default smooth, as fitted)")
+    sp.add_argument("--sensors", metavar="JSON", help='sensor model overrides, e.g. \'{"ft_noise": 2e-4}\'')
+    sp.add_argument("--out", required=True)
+    sp.set_defaults(func=cmd_synth)
+
+    sp = sub.add_parser("fit", help="fit plant parameters to experiment logs")
+    add_params(sp)
+    sp.add_argument("logs", nargs="+", metavar="LOG")
+    sp.add_argument("--free", action="append", metavar="NAMES", help="comma-separated parameters to fit (default: EI, rho, both motors' A, B, VfS, wheel VfK)")
+    sp.add_argument("--init", metavar="FILE", help="partial parameter file with the initial values")
+    sp.add_argument("--method", choices=["lm", "adam"], default="lm")
+    sp.add_argument("--loop", choices=["auto", "replay", "closed"], default="auto",
+                    help="auto: closed loop, then replay of the logged voltages when recorded; or one of them only")
+    sp.add_argument("--channels", help="comma-separated channels to fit (default: all measured ones present)")
+    sp.add_argument("--max-steps", type=int, default=60)
+    sp.add_argument("--starts", type=int, default=1, help="multi-start: number of starting points")
+    sp.add_argument("--validate", nargs="+", metavar="LOG", help="logs to reproduce with the fitted parameters (RMSE reported)")
+    sp.add_argument("--out", required=True, help="fit.json")
+    sp.add_argument("--report", metavar="DIR", help="write report.md and figures here")
+    sp.add_argument("--no-plots", action="store_true")
+    sp.add_argument("--quiet", action="store_true", help="no per-iteration progress")
+    sp.set_defaults(func=cmd_fit)

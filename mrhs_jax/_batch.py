@@ -1,0 +1,200 @@
+"""Batch simulation, Monte Carlo and forward-mode sensitivities.
+
+- :func:`batch_simulate`: ``jax.vmap`` of :func:`mrhs_jax.simulate` over a batch of
+  parameters (and optionally of references), in chunks of bounded size, each chunk
+  sharded over all local devices along the batch axis with ``jax.sharding``. The same
+  call runs on a laptop (one CPU device), on a multi-GPU host, and on several hosts once
+  ``jax.distributed.initialize()`` has been called (each host then runs its devices'
+  share of every chunk: pass the same inputs on every host).
+- :func:`monte_carlo`: parameters drawn from a Gaussian (e.g. a fit's covariance),
+  simulated in a batch, summarised by percentile bands.
+- :func:`sensitivities`: time-resolved scaled sensitivities
+  (d y_c / d theta_j) theta_j / scale_c by forward-mode differentiation through the
+  simulator (smooth friction, unquantised feedback), and a ranking per channel.
+"""
+
+from __future__ import annotations
+
+import math
+
+import diffrax
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jax.sharding import Mesh, NamedSharding, PartitionSpec
+
+from ._params import Params, get_value, resolve_name, set_value
+from ._reference import Reference
+from ._simulate import STATUS, SimulationError, SimulationResult, simulate
+
+
+def batch_params(base: Params, values: dict) -> Params:
+    """A batched :class:`Params`: every leaf gets a leading axis of size B.
+
+    `values` maps parameter names to arrays of shape ``(B,)`` (internal SI units);
+    parameters not named are repeated from `base`.
+    """
+    arrs = {resolve_name(k): jnp.asarray(v, dtype=jnp.float64) for k, v in values.items()}
+    sizes = {a.shape[0] for a in arrs.values()}
+    if len(sizes) != 1:
+        raise ValueError(f"all batched parameters need the same length, got {sorted(sizes)}")
+    B = sizes.pop()
+
+    def one(i):
+        p = base
+        for k, a in arrs.items():
+            p = set_value(p, k, a[i])
+        return p
+
+    return jax.tree_util.tree_map(lambda *xs: jnp.stack(xs), *[one(i) for i in range(B)])
+
+
+def batch_size(params_batch: Params) -> int:
+    return int(jax.tree_util.tree_leaves(params_batch)[0].shape[0])
+
+
+def _devices():
+    return jax.devices()
+
+
+def batch_simulate(
+    params_batch: Params,
+    reference: Reference,
+    *,
+    chunk_size: int = 256,
+    batched_reference: bool = False,
+    devices=None,
+    raise_on_failure: bool = True,
+    **sim_kwargs,
+) -> SimulationResult:
+    """Simulate a batch of parameter sets (and references) and stack the results.
+
+    **Arguments:**
+
+    - `params_batch`: a :class:`Params` whose leaves have a leading batch axis
+      (:func:`batch_params`).
+    - `reference`: one :class:`Reference`, or a batch of them when `batched_reference`.
+    - `chunk_size`: runs per compiled call; memory grows with it, not with the batch.
+      The last chunk is padded (so no recompilation), the padding dropped.
+    - `devices`: the devices to shard each chunk over (default: all of ``jax.devices()``);
+      the chunk is rounded up to a multiple of their number.
+    - `sim_kwargs`: passed to :func:`mrhs_jax.simulate` (``friction``, ``substeps``...).
+
+    **Returns:** a :class:`SimulationResult` with a leading batch axis on every array.
+    Results are identical to a loop of :func:`mrhs_jax.simulate` (tested).
+
+    **Raises:** :class:`SimulationError` listing the failed members (unless
+    `raise_on_failure` is False; then inspect ``result.status``).
+    """
+    devs = list(devices) if devices is not None else _devices()
+    nd = len(devs)
+    B = batch_size(params_batch)
+    chunk = max(1, min(chunk_size, B))
+    chunk = int(math.ceil(chunk / nd) * nd)
+    mesh = Mesh(np.asarray(devs), ("batch",))
+    shard = NamedSharding(mesh, PartitionSpec("batch"))
+    kw = dict(sim_kwargs)
+    kw["check"] = False
+
+    @eqx.filter_jit
+    def run_chunk(pb, ref):
+        if batched_reference:
+            return jax.vmap(lambda p, r: simulate(p, r, **kw))(pb, ref)
+        return jax.vmap(lambda p: simulate(p, ref, **kw))(pb)
+
+    outs = []
+    for start in range(0, B, chunk):
+        idx = np.arange(start, start + chunk)
+        idx = np.minimum(idx, B - 1)  # pad with the last member
+        take = lambda x: jax.device_put(jnp.asarray(x)[idx], shard) if eqx.is_array(x) else x  # noqa: E731
+        pb = jax.tree_util.tree_map(take, params_batch)
+        rb = jax.tree_util.tree_map(take, reference) if batched_reference else reference
+        res = run_chunk(pb, rb)
+        n_real = min(chunk, B - start)
+        outs.append(jax.tree_util.tree_map(lambda a: np.asarray(a)[:n_real] if eqx.is_array(a) else a, res))
+    result = jax.tree_util.tree_map(lambda *xs: np.concatenate(xs) if isinstance(xs[0], np.ndarray) else xs[0], *outs)
+    result = jax.tree_util.tree_map(lambda a: jnp.asarray(a) if isinstance(a, np.ndarray) else a, result)
+    status = np.asarray(result.status)
+    if raise_on_failure and np.any(status != 0):
+        bad = np.nonzero(status)[0]
+        what = "; ".join(f"member {i}: {STATUS[int(status[i])]} at sample {int(np.asarray(result.fail_index)[i])}" for i in bad[:10])
+        raise SimulationError(f"{bad.size} of {B} simulations failed ({what}{'; ...' if bad.size > 10 else ''})")
+    return result
+
+
+def monte_carlo(base: Params, reference: Reference, names, mean, cov, n: int, *, seed: int = 0, positive: bool = True,
+                percentiles=(5.0, 50.0, 95.0), channels=("p_t", "h_t", "gamma_c_balance", "w_tip"), **kw):
+    """Monte Carlo over parameter uncertainty.
+
+    Draws ``n`` parameter vectors from N(mean, cov) (internal units, names as in
+    :func:`batch_params`; `positive` reflects draws below zero to their absolute value and
+    says how many), simulates them with :func:`batch_simulate`, and returns
+    ``dict(samples, result, bands)`` where ``bands[channel]`` is an array
+    ``(len(percentiles), K)`` of percentiles over the batch at each tick.
+    """
+    names = [resolve_name(k) for k in names]
+    mean = np.asarray(mean, dtype=float)
+    cov = np.asarray(cov, dtype=float)
+    rng = np.random.default_rng(seed)
+    # a zero or singular covariance is allowed: draw through an eigen-decomposition
+    w, V = np.linalg.eigh(0.5 * (cov + cov.T))
+    L = V * np.sqrt(np.clip(w, 0.0, None))
+    X = mean + rng.standard_normal((n, mean.size)) @ L.T
+    n_neg = int(np.sum(X <= 0)) if positive else 0
+    if positive:
+        X = np.abs(X)
+    pb = batch_params(base, {k: X[:, i] for i, k in enumerate(names)})
+    res = batch_simulate(pb, reference, **kw)
+    bands = {c: np.percentile(np.asarray(getattr(res, c)), percentiles, axis=0) for c in channels}
+    return dict(samples=X, names=names, result=res, bands=bands, percentiles=tuple(percentiles), n_reflected=n_neg)
+
+
+def covariance_from_fit(fit_json: dict):
+    """(names, values, covariance) from a ``fit.json`` written by ``mrhs fit``."""
+    pars = fit_json["parameters"]
+    names = list(pars)
+    se = np.array([pars[k]["stderr"] for k in names], dtype=float)
+    if not np.all(np.isfinite(se)):
+        bad = [k for k, s in zip(names, se) if not np.isfinite(s)]
+        raise ValueError(f"fit.json has parameters without a finite standard error ({', '.join(bad)}): not identifiable, no covariance")
+    C = np.asarray(fit_json["correlation"]["matrix"], dtype=float)
+    return names, np.array([pars[k]["value"] for k in names]), C * np.outer(se, se)
+
+
+SENS_CHANNELS = ("theta_w", "theta_a", "p_b", "h_b", "p_t", "h_t", "w_tip", "gamma_c_balance")
+
+
+def sensitivities(params: Params, reference: Reference, names, *, channels=SENS_CHANNELS, **kw):
+    """Scaled sensitivities by forward-mode differentiation through the simulator.
+
+    S[c][k, j] = d y_c(t_k) / d theta_j * theta_j / scale_c with scale_c the RMS of y_c
+    about its mean (a dimensionless "percent of output variation per percent of
+    parameter"). Smooth friction and unquantised feedback (the quantiser has no
+    derivative); ``kw`` goes to :func:`mrhs_jax.simulate`.
+
+    **Returns:** ``dict(S={channel: (K, P)}, ranking={channel: [(name, rms of S)]}, t, names)``.
+    """
+    names = [resolve_name(k) for k in names]
+    theta0 = jnp.stack([jnp.asarray(get_value(params, k), dtype=jnp.float64) for k in names])
+    kw = {"friction": "smooth", "quantization": False, **kw, "adjoint": diffrax.ForwardMode(), "check": False}
+
+    def outputs(logs):
+        p = params
+        for k, j in zip(names, range(len(names))):
+            p = set_value(p, k, theta0[j] * jnp.exp(logs[j]))
+        r = simulate(p, reference, **kw)
+        return {c: getattr(r, c) for c in channels}
+
+    z = jnp.zeros(len(names))
+    y0 = outputs(z)
+    J = eqx.filter_jit(jax.jacfwd(outputs))(z)  # d y / d log theta = theta d y / d theta
+    S, ranking = {}, {}
+    for c in channels:
+        y = np.asarray(y0[c])
+        scale = float(np.sqrt(np.mean((y - y.mean()) ** 2)))
+        scale = scale if scale > 0 else max(float(np.max(np.abs(y))), 1e-300)
+        S[c] = np.asarray(J[c]) / scale
+        rms = np.sqrt(np.mean(S[c] ** 2, axis=0))
+        ranking[c] = sorted(zip(names, rms.tolist()), key=lambda kv: -kv[1])
+    return dict(S=S, ranking=ranking, t=np.asarray(reference.t), names=names, outputs={c: np.asarray(v) for c, v in y0.items()})

@@ -1,0 +1,208 @@
+"""``mrhs sweep`` and ``mrhs sensitivity``.
+
+A sweep spec is a small TOML file::
+
+    preset = "paper-like"      # or reference = "ref.csv"
+    duration = 4.0             # s (presets)
+    friction = "exact"         # simulation options
+    chunk_size = 64
+
+    [grid]                     # full factorial grid (values in the parameter's file unit)
+    "antenna.E" = [1.0e11, 1.15e11, 1.3e11]
+    "antenna_motor.k_t" = [8e-4, 1e-3]
+
+    [random]                   # or random samples, uniform in [low, high]
+    n = 256
+    seed = 0
+    "antenna.rho" = { low = 4.5e-3, high = 6.0e-3 }
+
+The sweep writes ``sweep.csv`` (one row per run: the parameters and summary metrics, with
+units in the header) and ``sweep.png`` (each metric against each swept parameter).
+"""
+
+from __future__ import annotations
+
+import itertools
+import json
+import time
+import tomllib
+from pathlib import Path
+
+import numpy as np
+
+METRICS = {
+    "theta_a_rmse": ("deg", "RMS of theta_a - theta_a* (tracking)"),
+    "p_b_rmse": ("mm", "RMS of p_b - p_b* (tracking)"),
+    "w_tip_max": ("mm", "max |w(L)|"),
+    "gamma_c_max": ("mN m", "max |Gamma_c| (moment balance)"),
+    "h_t_ptp": ("mm", "peak-to-peak tip height"),
+}
+
+
+def metrics(res) -> dict[str, np.ndarray]:
+    deg = 180 / np.pi
+    th = np.asarray(res.theta_a) - np.asarray(res.theta_a_ref)
+    pb = np.asarray(res.p_b) - np.asarray(res.p_b_ref)
+    return {
+        "theta_a_rmse": np.sqrt(np.mean(th**2, axis=-1)) * deg,
+        "p_b_rmse": np.sqrt(np.mean(pb**2, axis=-1)) * 1e3,
+        "w_tip_max": np.max(np.abs(np.asarray(res.w_tip)), axis=-1) * 1e3,
+        "gamma_c_max": np.max(np.abs(np.asarray(res.gamma_c_balance)), axis=-1) * 1e3,
+        "h_t_ptp": np.ptp(np.asarray(res.h_t), axis=-1) * 1e3,
+    }
+
+
+def _samples(spec: dict, path) -> dict[str, np.ndarray]:
+    from ._params import resolve_name
+
+    if "grid" in spec and "random" in spec:
+        raise ValueError(f"{path}: give either [grid] or [random], not both")
+    if "grid" in spec:
+        names = list(spec["grid"])
+        vals = [np.asarray(spec["grid"][k], dtype=float) for k in names]
+        combos = np.array(list(itertools.product(*vals)))
+        out = {k: combos[:, i] for i, k in enumerate(names)}
+    elif "random" in spec:
+        r = dict(spec["random"])
+        n = int(r.pop("n", 64))
+        rng = np.random.default_rng(int(r.pop("seed", 0)))
+        out = {}
+        for k, v in r.items():
+            if not (isinstance(v, dict) and "low" in v and "high" in v):
+                raise ValueError(f"{path}: [random] {k} must be {{ low = ..., high = ... }}")
+            out[k] = rng.uniform(float(v["low"]), float(v["high"]), n)
+    else:
+        raise ValueError(f"{path}: a sweep needs a [grid] or a [random] table")
+    for k in out:
+        resolve_name(k)
+    return out
+
+
+def cmd_sweep(args) -> int:
+    from ._batch import batch_params, batch_simulate
+    from ._params import SPEC, get_value, load_params, resolve_name
+    from ._reference import preset, read_reference_csv
+    from ._units import DEG
+
+    path = Path(args.spec)
+    try:
+        spec = tomllib.loads(path.read_text())
+    except (FileNotFoundError, tomllib.TOMLDecodeError) as exc:
+        raise ValueError(f"{path}: {exc}") from None
+    p = load_params(*(args.params or []))
+    ref = read_reference_csv(p, spec["reference"]) if "reference" in spec else preset(p, spec.get("preset", "paper-like"), spec.get("duration"))
+    samples = _samples(spec, path)
+    # file units -> internal units (degrees for angles), checked against the physics ranges
+    from ._params import check_value
+
+    internal = {}
+    for k, v in samples.items():
+        name = resolve_name(k)
+        if name in SPEC:
+            for x in v:
+                check_value(SPEC[name], float(x), str(path))
+            internal[name] = v * DEG if SPEC[name].internal == "rad" and SPEC[name].unit == "deg" else v
+        else:
+            internal[name] = v
+    pb = batch_params(p, internal)
+    t0 = time.perf_counter()
+    res = batch_simulate(pb, ref, chunk_size=int(spec.get("chunk_size", 64)), friction=spec.get("friction", "exact"), raise_on_failure=False)
+    dt = time.perf_counter() - t0
+    m = metrics(res)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    from ._params import unit_of
+
+    cols = [(k, samples[k], unit_of(k)) for k in samples] + [(k, v, METRICS[k][0]) for k, v in m.items()]
+    cols.append(("status", np.asarray(res.status), "1"))
+    with open(out / "sweep.csv", "w") as fh:
+        fh.write(f"# mrhs sweep {path}: {len(next(iter(samples.values())))} runs, {dt:.1f} s\n")
+        fh.write(",".join(f"{n} [{u}]" for n, _, u in cols) + "\n")
+        for i in range(len(cols[0][1])):
+            fh.write(",".join(f"{float(c[1][i]):.8g}" for c in cols) + "\n")
+    n_bad = int(np.sum(np.asarray(res.status) != 0))
+    print(f"{len(cols[0][1])} runs in {dt:.1f} s ({n_bad} failed) -> {out / 'sweep.csv'}")
+    try:
+        from ._plotting import _plt
+
+        plt = _plt()
+        names = list(samples)
+        fig, ax = plt.subplots(len(METRICS), len(names), figsize=(3.5 * len(names), 2.2 * len(METRICS)), squeeze=False)
+        for i, (mk, (u, doc)) in enumerate(METRICS.items()):
+            for j, k in enumerate(names):
+                ax[i, j].plot(samples[k], m[mk], ".", ms=3)
+                ax[i, j].set_xlabel(f"{k} [{unit_of(k)}]", fontsize=7)
+                ax[i, j].set_ylabel(f"{mk} [{u}]", fontsize=7)
+                ax[i, j].grid(alpha=0.3)
+        fig.tight_layout()
+        fig.savefig(out / "sweep.png", dpi=90)
+        plt.close(fig)
+        print(f"figure -> {out / 'sweep.png'}")
+    except RuntimeError as exc:
+        print(f"no figure: {exc}")
+    del get_value
+    return 0
+
+
+def cmd_sensitivity(args) -> int:
+    from ._batch import sensitivities
+    from ._params import load_params
+    from ._reference import preset
+
+    p = load_params(*(args.params or []))
+    ref = preset(p, args.preset, args.duration)
+    names = [s for s in args.names.split(",") if s]
+    t0 = time.perf_counter()
+    out = sensitivities(p, ref, names)
+    dt = time.perf_counter() - t0
+    d = Path(args.out)
+    d.mkdir(parents=True, exist_ok=True)
+    chans = list(out["ranking"])
+    R = np.array([[dict(out["ranking"][c])[n] for n in out["names"]] for c in chans])
+    with open(d / "ranking.csv", "w") as fh:
+        fh.write("# RMS over time of the scaled sensitivity (d y / d theta) theta / RMS(y), forward mode, smooth friction, unquantised\n")
+        fh.write("channel,rank,parameter,scaled_sensitivity [1]\n")
+        for c in chans:
+            for r, (n, v) in enumerate(out["ranking"][c], start=1):
+                fh.write(f"{c},{r},{n},{v:.6g}\n")
+    (d / "sensitivity.json").write_text(json.dumps({"ranking": out["ranking"], "elapsed_s": dt}, indent=2))
+    print(f"sensitivities of {len(chans)} outputs to {len(names)} parameters in {dt:.1f} s -> {d / 'ranking.csv'}")
+    for c in chans:
+        top = out["ranking"][c][:3]
+        print(f"  {c:16s} " + ", ".join(f"{n} {v:.3g}" for n, v in top))
+    try:
+        from ._plotting import _plt
+
+        plt = _plt()
+        fig, ax = plt.subplots(figsize=(1.2 * len(names) + 3, 0.5 * len(chans) + 2))
+        im = ax.imshow(np.log10(np.maximum(R, 1e-6)), cmap="viridis", aspect="auto")
+        ax.set_xticks(range(len(names)), out["names"], rotation=50, ha="right", fontsize=8)
+        ax.set_yticks(range(len(chans)), chans, fontsize=8)
+        for i in range(len(chans)):
+            for j in range(len(names)):
+                ax.text(j, i, f"{R[i, j]:.2g}", ha="center", va="center", fontsize=6, color="w")
+        fig.colorbar(im, ax=ax, label="log10 scaled sensitivity")
+        ax.set_title("scaled sensitivity (RMS over time)")
+        fig.tight_layout()
+        fig.savefig(d / "sensitivity.png", dpi=100)
+        plt.close(fig)
+        print(f"heat map -> {d / 'sensitivity.png'}")
+    except RuntimeError as exc:
+        print(f"no figure: {exc}")
+    return 0
+
+
+def add_commands(sub, add_params) -> None:
+    sp = sub.add_parser("sweep", help="batch simulations over a grid or random samples of parameters")
+    add_params(sp)
+    sp.add_argument("spec", help="sweep spec (TOML, see mrhs_jax/_batch_cli.py)")
+    sp.add_argument("--out", required=True, help="output folder")
+    sp.set_defaults(func=cmd_sweep)
+    sp = sub.add_parser("sensitivity", help="scaled sensitivities of the outputs to the parameters (forward mode)")
+    add_params(sp)
+    sp.add_argument("--preset", default="paper-like")
+    sp.add_argument("--duration", type=float, default=None)
+    sp.add_argument("--names", default="antenna.EI,antenna.rho,wheel_motor.A,wheel_motor.B,wheel_motor.VfS,wheel_motor.VfK,wheel_motor.k_t,"
+                    "antenna_motor.A,antenna_motor.B,antenna_motor.VfS,antenna_motor.k_t,platform.e,platform.M_b")
+    sp.add_argument("--out", required=True)
+    sp.set_defaults(func=cmd_sensitivity)

@@ -1,0 +1,83 @@
+"""The log format: round trip, labelling, and errors that name file, line and column."""
+
+import json
+
+import numpy as np
+import pytest
+
+import mrhs_jax as mj
+from identification import LogError, read_log, synthesize, write_log
+
+
+@pytest.fixture(scope="module")
+def short_log(params1):
+    ref = mj.reference_preset(params1, "paper-like", duration=1.0)
+    return synthesize(params1, ref, seed=7)
+
+
+def test_synthetic_log_is_labelled_and_round_trips(tmp_path, short_log, params1):
+    f = write_log(tmp_path / "log.csv", short_log, params=params1)
+    text = f.read_text()
+    assert "# synthetic: true" in text and "# seed: 7" in text and "SYNTHETIC DATA" in text
+    assert "t [s],theta_w [count],theta_a [count],gamma_c [N m],p_b [mm]" in text
+    before = f.read_bytes()
+    back = read_log(f, params1)
+    assert f.read_bytes() == before  # the reader never modifies its input
+    assert back.synthetic and back.meta["seed"] == "7"
+    rec = json.loads(back.meta["params"])
+    assert rec["antenna.E"] == 1.15e11 and rec["n_modes"] == 1
+    for k, v in short_log.data.items():
+        np.testing.assert_array_equal(np.isfinite(back.data[k]), np.isfinite(v))
+        np.testing.assert_allclose(back.data[k][np.isfinite(v)], v[np.isfinite(v)], rtol=1e-10, atol=1e-12)
+    # channels at different rates: encoders every 10 ms, motion capture at 120 Hz
+    t_enc, _ = back.channel("theta_a")
+    t_moc, _ = back.channel("p_b")
+    assert np.allclose(np.diff(t_enc), 0.01) and np.median(np.diff(t_moc)) == pytest.approx(1 / 120, rel=1e-6)
+    # encoders read whole counts
+    counts = back.data["theta_a"][np.isfinite(back.data["theta_a"])] / float(params1.antenna_motor.rad_per_count)
+    np.testing.assert_allclose(counts, np.round(counts), atol=1e-6)
+
+
+def _write(tmp_path, text):
+    f = tmp_path / "bad.csv"
+    f.write_text(text)
+    return f
+
+
+@pytest.mark.parametrize(
+    "text, words",
+    [
+        ("t [s],theta_a [count]\n0.0,1\n0.01,2\n0.01,3\n", [":4:", "column 1 (t)", "does not increase"]),
+        ("t [s],thetaa [count]\n0.0,1\n", [":1:", "column 2", "'thetaa'", "not a known channel"]),
+        ("t [s],theta_a\n0.0,1\n", [":1:", "column 2", "has no unit"]),
+        ("t [s],gamma_c [furlong]\n0.0,1\n", [":1:", "column 2 (gamma_c)", "unknown unit"]),
+        ("t [s],gamma_c [mm]\n0.0,1\n", [":1:", "column 2 (gamma_c)", "length", "torque"]),
+        ("t [s],theta_a [rad]\n0.0,0.1\n0.01,45.0\n", [":3:", "column 2 (theta_a [rad])", "degrees", "'theta_a [deg]'"]),
+        ("t [s],p_t [m]\n0.0,474.0\n", [":2:", "p_t", "mm"]),
+        ("t [s],theta_a [count]\n0.0,1,2\n", [":2:", "3 values", "2 columns"]),
+        ("t [s],theta_a [count]\n0.0,abc\n", [":2:", "column 2 (theta_a)", "'abc' is not a number"]),
+        ("# only comments\n", ["no header line"]),
+        ("theta_a [count],t [s]\n1,0.0\n", [":1:", "first column must be the time"]),
+    ],
+)
+def test_malformed_logs_name_file_line_column(tmp_path, text, words):
+    f = _write(tmp_path, text)
+    with pytest.raises(LogError) as exc:
+        read_log(f)
+    msg = str(exc.value)
+    assert str(f) in msg
+    for w in words:
+        assert w in msg, (w, msg)
+
+
+def test_missing_samples_and_missing_channel(tmp_path):
+    f = _write(tmp_path, "t [s],theta_a [deg],gamma_c [mN m]\n0.0,1.0,\n0.01,nan,5.8\n0.02,1.2,5.9\n")
+    lg = read_log(f)
+    t, x = lg.channel("gamma_c")
+    np.testing.assert_allclose(t, [0.01, 0.02])
+    np.testing.assert_allclose(x, [5.8e-3, 5.9e-3])
+    np.testing.assert_allclose(lg.channel("theta_a")[1], np.radians([1.0, 1.2]))
+    with pytest.raises(LogError, match="no channel 'p_b'"):
+        lg.channel("p_b")
+    with pytest.raises(LogError, match="theta_a_ref"):
+        lg.ticks(0.01)
