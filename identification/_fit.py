@@ -165,6 +165,10 @@ def _first(log, name, default):
 # --------------------------------------------------------------------------------------
 
 
+SEARCH_FACTOR = 4.0  # a positive parameter is searched within [initial / 4, initial * 4]
+LOG_RANGE = math.log(SEARCH_FACTOR)
+
+
 @dataclasses.dataclass(frozen=True)
 class FreeSet:
     names: tuple[str, ...]
@@ -204,7 +208,10 @@ class FreeSet:
         p = base
         for i, (n, v0, k, (lo, hi)) in enumerate(zip(self.names, self.initial, self.kind, self.bounds)):
             if k == "log":
-                val = v0 * jnp.exp(z[i])
+                # within a factor SEARCH_FACTOR of the initial value: a Gauss-Newton step
+                # from far away cannot throw the plant into a range where the fixed-step
+                # integration is unstable
+                val = v0 * jnp.exp(LOG_RANGE * jnp.tanh(z[i] / LOG_RANGE))
             elif k == "logistic":
                 u0 = (v0 - lo) / (hi - lo)
                 u0 = min(max(u0, 1e-9), 1 - 1e-9)
@@ -217,6 +224,10 @@ class FreeSet:
     def values(self, base, z):
         p = self.to_params(base, z)
         return np.array([float(get_value(p, n)) for n in self.names])
+
+    def at_bound(self, z) -> list[str]:
+        """Parameters whose search came within 2% of the edge of its range."""
+        return [n for n, k, zi in zip(self.names, self.kind, np.asarray(z)) if k == "log" and abs(np.tanh(zi / LOG_RANGE)) > 0.98]
 
     def dvalue_dz(self, base, z):
         """Diagonal of d theta / d z (for the covariance in theta)."""
@@ -268,7 +279,13 @@ def residual_vector(z, args):
     for d in data:
         r, _ = log_residuals(p, d, opts, adjoint)
         rs.extend(r[c] for c in sorted(r))
-    return jnp.concatenate(rs)
+    r = jnp.concatenate(rs)
+    # a simulation that fails (a step far outside the basin can make the fixed-step
+    # integration unstable) gives a huge, finite residual: the optimiser rejects the step
+    return jnp.where(jnp.isfinite(r), r, FAILED_RESIDUAL)
+
+
+FAILED_RESIDUAL = 1.0e6
 
 
 # --------------------------------------------------------------------------------------
@@ -380,7 +397,8 @@ def fit(logs, params, *, free=DEFAULT_FREE, method: str = "lm", options: FitOpti
         print(" stage 2: replay of the logged voltages", file=progress, flush=True)
     kw2 = dict(kw)
     kw2["starts"] = 1
-    kw2.setdefault("round_steps", 100)
+    kw2.setdefault("round_steps", 8)
+    kw2.setdefault("round_rtol", 1e-6)
     r2 = fit_stage(logs, r1.params, free=free, method=method, options=dataclasses.replace(options, loop="replay"), progress=progress, **kw2)
     r2.initial = r1.initial
     r2.initial_loss = r1.initial_loss
@@ -453,8 +471,10 @@ def fit_stage(logs, params, *, free=DEFAULT_FREE, method: str = "lm", options: F
             steps = int(sol.stats["num_steps"])
             done[0] += max(steps, 1)
             z_new = sol.value
-            loss_new = 0.5 * float(jnp.sum(res_fwd(z_new, args_fwd) ** 2))
+            loss_new = 0.5 * float(jnp.sum(res_fwd(z_new, args_fwd) ** 2)) if bool(jnp.all(jnp.isfinite(z_new))) else math.inf
             history.append({"iteration": done[0], "loss": loss_new})
+            if not math.isfinite(loss_new):
+                break
             improved = loss - loss_new
             if loss_new < loss:
                 z, loss = z_new, loss_new
@@ -512,12 +532,16 @@ def fit_stage(logs, params, *, free=DEFAULT_FREE, method: str = "lm", options: F
     s2 = float(r @ r) / dof
     D = fs.dvalue_dz(params, z).diagonal()
     values = fs.values(params, z)
+    if not np.all(np.isfinite(J)):
+        raise FitError("the Jacobian at the estimate is not finite: the simulation fails near the optimum; check the initial values and the logs")
     U, S, Vt = np.linalg.svd(J, full_matrices=False)
     Sinv2 = np.where(S > S[0] * 1e-12, 1.0 / np.maximum(S, 1e-300) ** 2, 0.0)
     cov_z = (Vt.T * Sinv2) @ Vt * s2
     cov = cov_z * np.outer(D, D)
     stderr = np.sqrt(np.maximum(np.diag(cov), 0.0))
-    corr = cov / np.outer(np.maximum(stderr, 1e-300), np.maximum(stderr, 1e-300))
+    d = np.sqrt(np.maximum(np.diag(cov), 0.0))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        corr = np.where(np.outer(d, d) > 0, cov / np.outer(d, d), np.nan)
     # J's columns are d r / d z; for log parameters z = d log theta: a scaled sensitivity
     unident = []
     for i, sv in enumerate(S):
@@ -529,6 +553,8 @@ def fit_stage(logs, params, *, free=DEFAULT_FREE, method: str = "lm", options: F
             stderr_bad = [fs.names[j] for j in range(n_free) if abs(v[j]) > 0.1]
             for nm in stderr_bad:
                 stderr[fs.names.index(nm)] = math.inf
+    for nm in fs.at_bound(z):
+        unident.append(f"{nm} ended at the edge of its search range (initial value x/÷ {SEARCH_FACTOR:g}): start nearer, or the data do not hold it")
     p_fit = fs.to_params(params, z)
     rmse = channel_rmse(p_fit, data, logs, dataclasses.replace(options, loop=loop))
     return FitResult(

@@ -83,7 +83,7 @@ def plot_fit(result, logs, options: FitOptions, outdir: Path):
                     ch = d.channels[c]
                     pred = (1 - np.asarray(ch.w)) * np.asarray(sim.gamma_c_balance)[np.asarray(ch.i0)] + np.asarray(ch.w) * np.asarray(sim.gamma_c_balance)[np.asarray(ch.i0) + 1]
                     x = x - np.mean(x - pred)
-                meas[c] = (t, x)
+                meas["gamma_c_balance" if c == "gamma_c" else c] = (t, x)
         files.append(plot_simulation(sim, outdir / f"trajectories_{k}.png", measured=meas, title=f"fitted model against {Path(lg.path).name}"))
         chans = list(d.channels)
         fig, ax = plt.subplots(len(chans), 1, figsize=(11, 1.8 * len(chans)), sharex=True)

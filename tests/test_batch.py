@@ -1,0 +1,99 @@
+"""Batches, sharding, chunking, Monte Carlo and sensitivities."""
+
+import os
+import subprocess
+import sys
+import textwrap
+
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import mrhs_jax as mj
+from mrhs_jax._batch import batch_params, batch_simulate, monte_carlo, sensitivities
+
+
+@pytest.fixture(scope="module")
+def setup(params1):
+    ref = mj.reference_preset(params1, "paper-like", duration=0.8)
+    pb = batch_params(params1, {"EI": jnp.array([0.07, 0.08671, 0.1, 0.12, 0.09]), "antenna_motor.k_t": jnp.array([8e-4, 1e-3, 1.2e-3, 1e-3, 9e-4])})
+    return params1, ref, pb
+
+
+@pytest.mark.parametrize("friction", ["smooth", "exact"])
+def test_batch_equals_loop(setup, friction):
+    p, ref, pb = setup
+    res = batch_simulate(pb, ref, friction=friction, chunk_size=8)
+    for i in range(5):
+        q = p.replace(EI=float(pb.antenna.E[i] * pb.antenna.I[i]), **{"antenna_motor.k_t": float(pb.antenna_motor.k_t[i])})
+        one = mj.simulate(q, ref, friction=friction)
+        np.testing.assert_allclose(res.gamma_c_balance[i], one.gamma_c_balance, rtol=1e-9, atol=1e-14)
+        np.testing.assert_allclose(res.theta_a[i], one.theta_a, rtol=1e-9, atol=1e-14)
+    assert res.theta_a.shape == (5, ref.t.shape[0])
+
+
+def test_chunking_does_not_change_results(setup):
+    p, ref, pb = setup
+    a = batch_simulate(pb, ref, friction="smooth", chunk_size=2)  # 3 chunks, the last padded
+    b = batch_simulate(pb, ref, friction="smooth", chunk_size=5)
+    np.testing.assert_array_equal(np.asarray(a.p_t), np.asarray(b.p_t))
+    np.testing.assert_array_equal(np.asarray(a.gamma_c), np.asarray(b.gamma_c))
+
+
+def test_sharded_over_two_host_devices_equals_unsharded():
+    code = textwrap.dedent("""
+        import jax, numpy as np, jax.numpy as jnp
+        import mrhs_jax as mj
+        from mrhs_jax._batch import batch_params, batch_simulate
+        assert len(jax.devices()) == 2, jax.devices()
+        p = mj.default_params(n_modes=1)
+        ref = mj.reference_preset(p, "paper-like", duration=0.5)
+        pb = batch_params(p, {"rho": jnp.linspace(4.5e-3, 6e-3, 5)})
+        a = batch_simulate(pb, ref, friction="smooth", chunk_size=4)
+        b = batch_simulate(pb, ref, friction="smooth", chunk_size=4, devices=jax.devices()[:1])
+        np.testing.assert_allclose(np.asarray(a.gamma_c_balance), np.asarray(b.gamma_c_balance), rtol=1e-12, atol=1e-15)
+        print("SHARDED-OK", np.asarray(a.gamma_c_balance).shape)
+    """)
+    env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=2", JAX_PLATFORMS="cpu")
+    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=600)
+    assert out.returncode == 0, out.stderr[-3000:]
+    assert "SHARDED-OK (5," in out.stdout
+
+
+def test_failures_in_a_batch_are_reported(setup):
+    p, ref, pb = setup
+    with pytest.raises(mj.SimulationError, match="of 5 simulations failed"):
+        batch_simulate(pb, ref, friction="smooth", substeps=2)
+
+
+def test_monte_carlo_zero_covariance_collapses_onto_nominal(setup):
+    p, ref, _ = setup
+    mc = monte_carlo(p, ref, ["EI", "rho"], [0.08671, 5.3e-3], np.zeros((2, 2)), 6, friction="smooth")
+    nominal = mj.simulate(p, ref, friction="smooth")
+    for band in mc["bands"]["p_t"]:
+        np.testing.assert_allclose(band, nominal.p_t, rtol=1e-12, atol=1e-15)
+    mc2 = monte_carlo(p, ref, ["EI"], [0.08671], np.array([[0.005**2]]), 16, friction="smooth", seed=1)
+    lo, mid, hi = mc2["bands"]["gamma_c_balance"]
+    assert np.all(lo <= mid + 1e-15) and np.all(mid <= hi + 1e-15) and np.max(hi - lo) > 0
+
+
+def test_sensitivities_match_finite_differences(params1):
+    ref = mj.reference_preset(params1, "paper-like", duration=0.6)
+    names = ["EI", "antenna_motor.A", "wheel_motor.B"]
+    out = sensitivities(params1, ref, names, channels=("theta_a", "gamma_c_balance", "p_b"))
+    for c in ("theta_a", "gamma_c_balance", "p_b"):
+        y = out["outputs"][c]
+        scale = np.sqrt(np.mean((y - y.mean()) ** 2))
+        for j, n in enumerate(names):
+            th = float(mj.get_value(params1, n))
+            h = 1e-5
+
+            def run(f):
+                r = mj.simulate(params1.replace(**{n: th * f}), ref, friction="smooth", quantization=False)
+                return np.asarray(getattr(r, c))
+
+            fd = (run(np.exp(h)) - run(np.exp(-h))) / (2 * h) / scale
+            np.testing.assert_allclose(out["S"][c][:, j], fd, rtol=2e-4, atol=2e-5 * np.max(np.abs(fd)) + 1e-12)
+    # the antenna gain matters more to theta_a than the wheel's pole does
+    rank = [n for n, _ in out["ranking"]["theta_a"]]
+    assert rank.index("antenna_motor.A") < rank.index("wheel_motor.B")

@@ -1,0 +1,46 @@
+"""The mrhs command line as a user runs it."""
+
+import json
+
+import numpy as np
+
+from mrhs_jax.cli import main
+
+
+def test_modes_json_for_shipped_parameters(capsys):
+    assert main(["modes", "--json"]) == 0
+    rep = json.loads(capsys.readouterr().out)
+    assert round(rep["modes"][0]["f_Hz"], 3) == 10.074
+    assert [round(m["mass_fraction"], 4) for m in rep["modes"]] == [0.6131, 0.1883, 0.0647, 0.0331]
+    s = rep["static_at_theta_a_0"]
+    assert round(s["tip_sag_closed_form_m"] * 1e3, 2) == -3.78 and round(s["base_torque_closed_form_N_m"] * 1e3, 2) == 5.84
+    assert main(["modes", "--n", "2"]) == 0
+    assert "63.13" in capsys.readouterr().out
+
+
+def test_simulate_writes_csv_with_units_and_figure(tmp_path, capsys):
+    ov = tmp_path / "ov.toml"
+    ov.write_text("[model]\nn_modes = 1\n")
+    out, fig = tmp_path / "run.csv", tmp_path / "run.png"
+    assert main(["simulate", "--preset", "ring", "--duration", "0.6", "--params", str(ov), "--out", str(out), "--plot", str(fig)]) == 0
+    lines = out.read_text().splitlines()
+    header = next(ln for ln in lines if not ln.startswith("#"))
+    assert header.startswith("t [s],theta_w [rad],theta_a [rad],p_b [m]") and "gamma_c [N m]" in header and "V_a [cu]" in header
+    assert any("n_modes: 1" in ln for ln in lines if ln.startswith("#"))
+    data = np.loadtxt(out, delimiter=",", comments="#", skiprows=sum(ln.startswith("#") for ln in lines) + 1)
+    assert data.shape == (61, len(header.split(",")))
+    assert np.max(data[:, 2]) > np.radians(9.0)  # the antenna stepped to 10 degrees
+    assert fig.exists() and fig.stat().st_size > 10_000
+
+
+def test_simulate_refuses_bad_reference_file(tmp_path, capsys):
+    ref = tmp_path / "ref.csv"
+    ref.write_text("t [s],p_b [m],theta_a [deg]\n0.0,0.0,0.0\n0.1,0.0,oops\n")
+    out = tmp_path / "run.csv"
+    assert main(["simulate", "--reference", str(ref), "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert f"{ref}:3: column 3 (theta_a): 'oops' is not a number" in err
+    assert not out.exists()
+    ref.write_text("t [s],p_b [m],theta_a [deg]\n0.0,0.0,0.0\n0.1,1.0,0.0\n")
+    assert main(["simulate", "--reference", str(ref), "--out", str(out)]) == 2
+    assert "top speed" in capsys.readouterr().err and not out.exists()

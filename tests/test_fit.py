@@ -1,0 +1,100 @@
+"""Identification on short synthetic logs: recovery, gradients, uncertainty, identifiability."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import mrhs_jax as mj
+import identification as idn
+from identification._fit import FitOptions, FreeSet, prepare, residual_vector
+
+QUIET = idn.SensorModel(ft_noise=0.0, ft_offset=3e-4, ft_drop=0.0, mocap_noise=0.0, mocap_drop=0.0)
+
+
+@pytest.fixture(scope="module")
+def clean_log(params1):
+    ref = mj.reference_preset(params1, "paper-like", duration=1.5)
+    return idn.synthesize(params1, ref, seed=3, sensors=QUIET)
+
+
+def _off(p, names, factor):
+    for n in names:
+        p = mj.set_value(p, n, mj.get_value(p, n) * factor)
+    return p
+
+
+def test_noise_free_recovery_to_high_precision(params1, clean_log):
+    names = ["EI", "rho", "antenna_motor.A", "antenna_motor.B"]
+    start = _off(params1, names, 1.1)
+    res = idn.fit([clean_log], start, free=names, options=FitOptions(loop="replay"), channels=["gamma_c", "p_t", "h_t"], max_steps=40)
+    assert res.converged
+    for n, v in zip(res.names, res.values):
+        truth = float(mj.get_value(params1, n))
+        assert abs(v / truth - 1) < 1e-6, (n, v, truth)
+    js = res.to_json(params1)
+    e = js["parameters"]["antenna.EI"]
+    assert set(e) >= {"value", "stderr", "unit", "initial"} and e["unit"] == "N m^2"
+    assert e["initial"] == pytest.approx(1.1 * 0.08671)
+    assert js["converged"] is True and js["iterations"] > 0
+    assert js["rmse"][0]["gamma_c"]["unit"] == "N m" and js["rmse"][0]["p_t"]["unit"] == "mm"
+    assert js["rmse"][0]["gamma_c"]["rmse"] < 1e-8  # the FT offset is eliminated
+
+
+def test_loss_gradient_matches_finite_differences(params1, clean_log):
+    names = ["EI", "wheel_motor.A", "antenna_motor.B", "wheel_motor.VfK"]
+    fs = FreeSet.build(params1, names)
+    d = (prepare(clean_log, params1, loop="replay"),)
+    args = (fs, params1, d, FitOptions(loop="replay"), None)
+    z = jnp.array([0.05, -0.03, 0.02, 0.04])
+    loss = lambda zz: 0.5 * jnp.sum(residual_vector(zz, args) ** 2)
+    g = jax.grad(loss)(z)
+    h = 1e-6
+    fd = np.array([(loss(z.at[i].add(h)) - loss(z.at[i].add(-h))) / (2 * h) for i in range(4)])
+    np.testing.assert_allclose(np.asarray(g), fd, rtol=1e-4)
+    # forward mode (what Levenberg-Marquardt uses) agrees with reverse mode
+    import diffrax
+
+    args_f = (fs, params1, d, FitOptions(loop="replay"), diffrax.ForwardMode())
+    J = jax.jacfwd(residual_vector)(z, args_f)
+    np.testing.assert_allclose(J.T @ residual_vector(z, args_f), np.asarray(g), rtol=1e-8)
+
+
+def test_E_and_I_are_only_identifiable_as_EI(params1, clean_log):
+    res = idn.fit([clean_log], params1, free=["antenna.E", "antenna.I", "rho"], options=FitOptions(loop="replay"),
+                  channels=["gamma_c", "p_t"], max_steps=5)
+    assert any("antenna.E" in u and "antenna.I" in u and "EI" in u for u in res.unidentifiable)
+    i = res.names.index("antenna.E")
+    assert not np.isfinite(res.stderr[i])
+
+
+def test_bounds_keep_parameters_physical(params1):
+    fs = FreeSet.build(params1, ["EI", "antenna.zeta" if False else "rho", "wheel_motor.VfK"])
+    for z in (jnp.array([-50.0, -50.0, -50.0]), jnp.array([50.0, 50.0, 50.0])):
+        v = fs.values(params1, z)
+        assert np.all(v > 0) and np.all(np.isfinite(v))
+    with pytest.raises(idn.FitError, match="whole number of control periods"):
+        FreeSet.build(params1, ["wheel_motor.L"])
+    with pytest.raises(idn.FitError, match="positive initial value"):
+        FreeSet.build(params1, ["antenna_motor.VfK"])  # 0 in Table II
+
+
+def test_fit_cli_writes_json_and_report(tmp_path, params1, clean_log, capsys):
+    from mrhs_jax.cli import main
+
+    f = idn.write_log(tmp_path / "log.csv", clean_log, params=params1)
+    ov = tmp_path / "p.toml"
+    ov.write_text("[model]\nn_modes = 1\n")
+    out = tmp_path / "fit.json"
+    rc = main(["fit", str(f), "--params", str(ov), "--free", "EI,rho", "--loop", "replay", "--max-steps", "20", "--out", str(out),
+               "--report", str(tmp_path / "rep"), "--quiet"])
+    assert rc == 0
+    import json
+
+    js = json.loads(out.read_text())
+    assert js["parameters"]["antenna.rho"]["value"] == pytest.approx(5.3e-3, rel=1e-5)
+    assert js["synthetic_logs"] == [True]
+    rep = (tmp_path / "rep" / "report.md").read_text()
+    assert "antenna.EI" in rep and "SYNTHETIC" in rep
+    for png in ("trajectories_0.png", "residuals_0.png", "correlation.png"):
+        assert (tmp_path / "rep" / png).stat().st_size > 5000
