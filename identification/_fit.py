@@ -414,7 +414,7 @@ def fit(logs, params, *, free=DEFAULT_FREE, method: str = "lm", options: FitOpti
 
 
 def fit_stage(logs, params, *, free=DEFAULT_FREE, method: str = "lm", options: FitOptions = FitOptions(), channels=None, sigma=None,
-        max_steps: int = 60, rtol: float = 1e-6, atol: float = 1e-6, starts: int = 1, round_steps: int = 10, round_rtol: float = 1e-3, seed: int = 0, learning_rate: float = 0.02,
+        max_steps: int = 60, rtol: float = 1e-6, atol: float = 1e-6, starts: int = 1, round_steps: int = 10, round_rtol: float = 1e-6, seed: int = 0, learning_rate: float = 0.02,
         progress=None) -> FitResult:
     """One fit of the free parameters to one or several logs (shared parameters).
 

@@ -11,6 +11,11 @@ import jax as _jax
 _jax.config.update("jax_enable_x64", True)
 
 from ._antenna import antenna_response as antenna_response
+from ._batch import batch_params as batch_params
+from ._batch import batch_simulate as batch_simulate
+from ._batch import covariance_from_fit as covariance_from_fit
+from ._batch import monte_carlo as monte_carlo
+from ._batch import sensitivities as sensitivities
 from ._controller import AbstractCompensator as AbstractCompensator
 from ._controller import DeadbandCompensator as DeadbandCompensator
 from ._controller import encoder_counts as encoder_counts

@@ -192,7 +192,66 @@ def cmd_sensitivity(args) -> int:
     return 0
 
 
+def cmd_montecarlo(args) -> int:
+    from ._batch import covariance_from_fit, monte_carlo
+    from ._params import load_params, unit_of
+    from ._reference import preset
+
+    p = load_params(*(args.params or []))
+    fj = json.loads(Path(args.fit).read_text())
+    names, mean, cov = covariance_from_fit(fj)
+    # the fitted values are the centre; the fit's other settings stay as in --params
+    ref = preset(p, args.preset, args.duration)
+    t0 = time.perf_counter()
+    mc = monte_carlo(p, ref, names, mean, cov, args.n, seed=args.seed, friction=args.friction, chunk_size=args.chunk_size)
+    dt = time.perf_counter() - t0
+    d = Path(args.out)
+    d.mkdir(parents=True, exist_ok=True)
+    t = np.asarray(ref.t)
+    units = {"p_t": ("mm", 1e3), "h_t": ("mm", 1e3), "gamma_c_balance": ("mN m", 1e3), "w_tip": ("mm", 1e3)}
+    with open(d / "bands.csv", "w") as fh:
+        fh.write(f"# Monte Carlo: {args.n} draws from N(estimate, covariance) of {args.fit}; percentiles {mc['percentiles']}\n")
+        fh.write("t [s]," + ",".join(f"{c}_p{q:g} [{units[c][0]}]" for c in mc["bands"] for q in mc["percentiles"]) + "\n")
+        for k in range(t.size):
+            fh.write(f"{t[k]:.4f}," + ",".join(f"{mc['bands'][c][i, k] * units[c][1]:.6g}" for c in mc["bands"] for i in range(len(mc["percentiles"]))) + "\n")
+    print(f"{args.n} runs in {dt:.1f} s ({mc['n_reflected']} draws reflected to positive) -> {d / 'bands.csv'}")
+    for n, v, s in zip(names, mean, np.sqrt(np.diag(cov))):
+        print(f"  {n:22s} {v:.6g} +- {s:.3g} {unit_of(n)}")
+    try:
+        from ._plotting import _plt
+
+        plt = _plt()
+        fig, ax = plt.subplots(len(mc["bands"]), 1, figsize=(10, 2.3 * len(mc["bands"])), sharex=True)
+        for a, (c, b) in zip(ax, mc["bands"].items()):
+            u, f = units[c]
+            a.fill_between(t, b[0] * f, b[-1] * f, alpha=0.35, label=f"{mc['percentiles'][0]:g}-{mc['percentiles'][-1]:g}%")
+            a.plot(t, b[len(b) // 2] * f, lw=1.0, label="median")
+            a.set_ylabel(f"{c} [{u}]")
+            a.grid(alpha=0.3)
+            a.legend(fontsize=7)
+        ax[-1].set_xlabel("t [s]")
+        fig.suptitle(f"Monte Carlo over the fit's covariance ({args.n} runs)")
+        fig.tight_layout()
+        fig.savefig(d / "bands.png", dpi=100)
+        plt.close(fig)
+        print(f"figure -> {d / 'bands.png'}")
+    except RuntimeError as exc:
+        print(f"no figure: {exc}")
+    return 0
+
+
 def add_commands(sub, add_params) -> None:
+    sp = sub.add_parser("montecarlo", help="Monte Carlo over a fit's covariance: percentile bands of tip position and Gamma_c")
+    add_params(sp)
+    sp.add_argument("--fit", required=True, help="fit.json from mrhs fit")
+    sp.add_argument("--n", type=int, default=256)
+    sp.add_argument("--seed", type=int, default=0)
+    sp.add_argument("--preset", default="paper-like")
+    sp.add_argument("--duration", type=float, default=None)
+    sp.add_argument("--friction", choices=["exact", "smooth"], default="exact")
+    sp.add_argument("--chunk-size", type=int, default=128)
+    sp.add_argument("--out", required=True)
+    sp.set_defaults(func=cmd_montecarlo)
     sp = sub.add_parser("sweep", help="batch simulations over a grid or random samples of parameters")
     add_params(sp)
     sp.add_argument("spec", help="sweep spec (TOML, see mrhs_jax/_batch_cli.py)")

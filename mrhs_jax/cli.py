@@ -172,12 +172,9 @@ def build_parser() -> argparse.ArgumentParser:
     from identification.cli import add_commands as _add_ident
 
     _add_ident(sub, _add_params)
-    try:
-        from ._batch_cli import add_commands as _add_batch
+    from ._batch_cli import add_commands as _add_batch
 
-        _add_batch(sub, _add_params)
-    except ImportError:
-        pass
+    _add_batch(sub, _add_params)
     return ap
 
 
@@ -191,7 +188,7 @@ def main(argv: list[str] | None = None) -> int:
     from identification._fit import FitError
     from identification._log import LogError
 
-    known = (ParameterError, ReferenceError, SimulationError, CLIError, FileNotFoundError, LogError, FitError)
+    known = (ParameterError, ReferenceError, SimulationError, CLIError, FileNotFoundError, LogError, FitError, ValueError)
     try:
         return args.func(args)
     except known as exc:

@@ -27,8 +27,10 @@ def test_batch_equals_loop(setup, friction):
     for i in range(5):
         q = p.replace(EI=float(pb.antenna.E[i] * pb.antenna.I[i]), **{"antenna_motor.k_t": float(pb.antenna_motor.k_t[i])})
         one = mj.simulate(q, ref, friction=friction)
-        np.testing.assert_allclose(res.gamma_c_balance[i], one.gamma_c_balance, rtol=1e-9, atol=1e-14)
-        np.testing.assert_allclose(res.theta_a[i], one.theta_a, rtol=1e-9, atol=1e-14)
+        # vmap fuses the arithmetic differently: equal to rounding, amplified near zero crossings
+        for c in ("gamma_c_balance", "theta_a", "p_t"):
+            a, b = np.asarray(getattr(res, c)[i]), np.asarray(getattr(one, c))
+            np.testing.assert_allclose(a, b, rtol=1e-9, atol=1e-9 * np.max(np.abs(b)))
     assert res.theta_a.shape == (5, ref.t.shape[0])
 
 
@@ -61,9 +63,13 @@ def test_sharded_over_two_host_devices_equals_unsharded():
 
 
 def test_failures_in_a_batch_are_reported(setup):
-    p, ref, pb = setup
-    with pytest.raises(mj.SimulationError, match="of 5 simulations failed"):
-        batch_simulate(pb, ref, friction="smooth", substeps=2)
+    p, ref, _ = setup
+    # member 1 has a negative stiffness (set past the checks): its state turns non-finite
+    pb = batch_params(p, {"antenna.E": jnp.array([1.15e11, -1.15e11, 1.2e11])})
+    with pytest.raises(mj.SimulationError, match=r"1 of 3 simulations failed \(member 1: non-finite state"):
+        batch_simulate(pb, ref, friction="smooth")
+    res = batch_simulate(pb, ref, friction="smooth", raise_on_failure=False)
+    assert list(np.asarray(res.status)) == [0, 1, 0]
 
 
 def test_monte_carlo_zero_covariance_collapses_onto_nominal(setup):
@@ -78,6 +84,10 @@ def test_monte_carlo_zero_covariance_collapses_onto_nominal(setup):
 
 
 def test_sensitivities_match_finite_differences(params1):
+    # without the dead band and the minimum push (and unquantised) the loop is smooth, so finite
+    # differences are a fair judge; with it, a perturbed run can switch the dead band at
+    # some tick, which no derivative sees
+    params1 = params1.replace(**{"wheel_control.e_min": 0.0, "antenna_control.e_min": 0.0, "wheel_control.Vf_min": 0.0, "wheel_control.Vf_ff": 0.0})
     ref = mj.reference_preset(params1, "paper-like", duration=0.6)
     names = ["EI", "antenna_motor.A", "wheel_motor.B"]
     out = sensitivities(params1, ref, names, channels=("theta_a", "gamma_c_balance", "p_b"))
@@ -86,14 +96,15 @@ def test_sensitivities_match_finite_differences(params1):
         scale = np.sqrt(np.mean((y - y.mean()) ** 2))
         for j, n in enumerate(names):
             th = float(mj.get_value(params1, n))
-            h = 1e-5
+            h = 1e-5  # the closed loop is stiff: the FD error falls as h^2 down to here (checked)
 
             def run(f):
                 r = mj.simulate(params1.replace(**{n: th * f}), ref, friction="smooth", quantization=False)
                 return np.asarray(getattr(r, c))
 
             fd = (run(np.exp(h)) - run(np.exp(-h))) / (2 * h) / scale
-            np.testing.assert_allclose(out["S"][c][:, j], fd, rtol=2e-4, atol=2e-5 * np.max(np.abs(fd)) + 1e-12)
+            # FD noise is relative to the channel's largest sensitivity, not to this parameter's
+            np.testing.assert_allclose(out["S"][c][:, j], fd, rtol=1e-3, atol=3e-4 * np.max(np.abs(out["S"][c])))
     # the antenna gain matters more to theta_a than the wheel's pole does
     rank = [n for n, _ in out["ranking"]["theta_a"]]
     assert rank.index("antenna_motor.A") < rank.index("wheel_motor.B")

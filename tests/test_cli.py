@@ -44,3 +44,24 @@ def test_simulate_refuses_bad_reference_file(tmp_path, capsys):
     ref.write_text("t [s],p_b [m],theta_a [deg]\n0.0,0.0,0.0\n0.1,1.0,0.0\n")
     assert main(["simulate", "--reference", str(ref), "--out", str(out)]) == 2
     assert "top speed" in capsys.readouterr().err and not out.exists()
+
+
+def test_sweep_and_sensitivity_commands(tmp_path, capsys):
+    ov = tmp_path / "ov.toml"
+    ov.write_text("[model]\nn_modes = 1\n")
+    spec = tmp_path / "sweep.toml"
+    spec.write_text('preset = "paper-like"\nduration = 0.4\nfriction = "smooth"\n[grid]\n"antenna.E" = [1.0e11, 1.3e11]\n"antenna_motor.k_t" = [8e-4, 1.2e-3]\n')
+    assert main(["sweep", str(spec), "--params", str(ov), "--out", str(tmp_path / "sw")]) == 0
+    lines = (tmp_path / "sw" / "sweep.csv").read_text().splitlines()
+    assert lines[1].startswith("antenna.E [Pa],antenna_motor.k_t [N m/cu],theta_a_rmse [deg]")
+    rows = np.array([[float(x) for x in ln.split(",")] for ln in lines[2:]])
+    assert rows.shape[0] == 4 and np.all(rows[:, -1] == 0)  # all ran
+    assert (tmp_path / "sw" / "sweep.png").exists()
+    bad = tmp_path / "bad.toml"
+    bad.write_text('[grid]\n"antenna.E" = [-1.0]\n')
+    assert main(["sweep", str(bad), "--out", str(tmp_path / "x")]) == 2
+    assert "antenna.E" in capsys.readouterr().err
+    assert main(["sensitivity", "--params", str(ov), "--duration", "0.4", "--names", "EI,rho,antenna_motor.A", "--out", str(tmp_path / "se")]) == 0
+    rank = (tmp_path / "se" / "ranking.csv").read_text().splitlines()
+    assert rank[1] == "channel,rank,parameter,scaled_sensitivity [1]" and len(rank) == 2 + 8 * 3
+    assert (tmp_path / "se" / "sensitivity.png").exists()

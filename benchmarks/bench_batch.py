@@ -1,0 +1,81 @@
+"""Benchmark: batch throughput of 10 s paper-like runs, vmap against a loop and SciPy.
+
+Run:  python3 benchmarks/bench_batch.py [--sizes 1,16,256,1024,4096] [--duration 10]
+
+Simulations per second of ``batch_simulate`` (vmap, chunks of 256, sharded over the
+local devices), of a Python loop over the single jitted run, and of the NumPy/SciPy
+baseline (tests/numpy_model.py, DOP853 rtol 1e-6, one run measured), all in this run;
+peak resident memory after each batch size. The parameters vary across the batch
+(EI and rho by +-10%) so that no run is a copy of another.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import resource
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "tests"))
+
+
+def rss():
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--sizes", default="1,16,256,1024,4096")
+    ap.add_argument("--duration", type=float, default=10.0)
+    ap.add_argument("--friction", default="exact")
+    ap.add_argument("--loop-runs", type=int, default=8)
+    ap.add_argument("--json", default=None)
+    args = ap.parse_args(argv)
+    import jax
+
+    import mrhs_jax as mj
+    from mrhs_jax._batch import batch_params, batch_simulate
+
+    p = mj.default_params()
+    ref = mj.reference_preset(p, "paper-like", duration=args.duration)
+    out = {"duration_s": args.duration, "friction": args.friction, "devices": [str(d) for d in jax.devices()], "batch": {}}
+    # loop over the single jitted run
+    mj.simulate(p, ref, friction=args.friction)
+    t0 = time.perf_counter()
+    for i in range(args.loop_runs):
+        r = mj.simulate(p.replace(EI=0.08671 * (1 + 0.01 * i)), ref, friction=args.friction)
+        jax.block_until_ready(r.theta_w)
+    loop_rate = args.loop_runs / (time.perf_counter() - t0)
+    out["loop_runs_per_s"] = loop_rate
+    print(f"loop over the jitted single run: {loop_rate:.2f} runs/s")
+    from numpy_model import NumpyMRHS
+
+    nm = NumpyMRHS(p)
+    t0 = time.perf_counter()
+    nm.simulate(np.asarray(ref.t), np.asarray(ref.theta_w), np.asarray(ref.theta_a), rtol=1e-6, atol=1e-9, fast=True)
+    scipy_rate = 1.0 / (time.perf_counter() - t0)
+    out["scipy_runs_per_s"] = scipy_rate
+    print(f"SciPy baseline (DOP853 rtol 1e-6, smooth friction): {scipy_rate:.3f} runs/s")
+    rng = np.random.default_rng(0)
+    for B in [int(s) for s in args.sizes.split(",")]:
+        pb = batch_params(p, {"EI": 0.08671 * (1 + 0.1 * rng.uniform(-1, 1, B)), "rho": 5.3e-3 * (1 + 0.1 * rng.uniform(-1, 1, B))})
+        chunk = min(B, 256)
+        batch_simulate(pb, ref, chunk_size=chunk, friction=args.friction)  # compile
+        t0 = time.perf_counter()
+        res = batch_simulate(pb, ref, chunk_size=chunk, friction=args.friction)
+        jax.block_until_ready(res.theta_w)
+        dt = time.perf_counter() - t0
+        out["batch"][B] = {"s": dt, "runs_per_s": B / dt, "vs_loop": B / dt / loop_rate, "vs_scipy": B / dt / scipy_rate, "peak_rss_MiB": rss()}
+        print(f"batch {B:5d}: {dt:8.2f} s, {B / dt:8.2f} runs/s = {B / dt / loop_rate:6.1f}x the loop, {B / dt / scipy_rate:7.1f}x SciPy; "
+              f"peak RSS {rss():.0f} MiB")
+    if args.json:
+        Path(args.json).write_text(json.dumps(out, indent=2))
+    return out
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,90 @@
+"""Benchmark: the whole fit of the shipped paper-like log, and SciPy least_squares on the same problem.
+
+Run:  python3 benchmarks/bench_fit.py [--scipy-max-nfev 300]
+
+1. ``identification.fit`` from data/init_25pct_off.toml (closed loop, then replay; JAX
+   forward-mode Jacobians), compilation included, in this process.
+2. The replay stage's problem (same residuals, same start: the stage-1 estimate) solved
+   by ``scipy.optimize.least_squares`` (trf) with finite-difference Jacobians
+   (``jac="2-point"``), the residuals evaluated by the same jitted JAX simulator, against
+   the replay stage of mrhs-jax from the same start. Both times are measured here.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import resource
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--scipy-max-nfev", type=int, default=300)
+    ap.add_argument("--json", default=None)
+    args = ap.parse_args(argv)
+    t0 = time.perf_counter()
+    import diffrax
+    import jax
+    import jax.numpy as jnp
+    from scipy.optimize import least_squares
+
+    import identification as idn
+    import mrhs_jax as mj
+    from identification._fit import FitOptions, FreeSet, prepare, residual_vector
+
+    base = mj.load_params()
+    init = mj.load_params(ROOT / "data/init_25pct_off.toml")
+    log = idn.read_log(ROOT / "data/logs/paper_like_synthetic.csv", base)
+    t_import = time.perf_counter() - t0
+    t1 = time.perf_counter()
+    res = idn.fit([log], init)
+    t_fit = time.perf_counter() - t1
+    truth = base
+    errs = {n: float(v / float(mj.get_value(truth, n)) - 1) for n, v in zip(res.names, res.values)}
+    out = {"fit_s_including_compilation": t_fit, "imports_s": t_import, "converged": res.converged, "iterations": res.iterations,
+           "loss": res.loss, "relative_errors": errs}
+    print(f"mrhs-jax fit, compilation included: {t_fit:.1f} s ({res.iterations} iterations, converged {res.converged}, loss {res.loss:.6g})")
+    for n, e in errs.items():
+        print(f"  {n:22s} {e:+.3%}")
+
+    # --- same replay problem from the stage-1 estimate: mrhs-jax LM vs SciPy FD least squares
+    r1 = idn.fit([log], init, options=FitOptions(loop="closed"), max_steps=10)
+    start = r1.params
+    fs = FreeSet.build(start, idn.DEFAULT_FREE)
+    d = (prepare(log, start, loop="replay"),)
+    args_r = (fs, start, d, FitOptions(loop="replay"), None)
+    f = jax.jit(lambda z: residual_vector(z, args_r))
+    f(jnp.zeros(len(fs.names))).block_until_ready()
+    t2 = time.perf_counter()
+    r2 = idn.fit([log], start, options=FitOptions(loop="replay"), round_steps=8, round_rtol=1e-6)
+    t_jax = time.perf_counter() - t2
+    nfev = [0]
+
+    def fun(z):
+        nfev[0] += 1
+        return np.asarray(f(jnp.asarray(z)))
+
+    t3 = time.perf_counter()
+    sp = least_squares(fun, np.zeros(len(fs.names)), jac="2-point", method="trf", max_nfev=args.scipy_max_nfev, xtol=1e-10, ftol=1e-10)
+    t_sp = time.perf_counter() - t3
+    loss_sp = 0.5 * float(sp.fun @ sp.fun)
+    out.update(replay_stage={"jax_lm_s": t_jax, "jax_loss": r2.loss, "scipy_fd_s": t_sp, "scipy_loss": loss_sp, "scipy_nfev": nfev[0],
+                             "scipy_status": int(sp.status), "ratio_scipy_over_jax": t_sp / t_jax})
+    print(f"replay stage from the stage-1 estimate: mrhs-jax LM {t_jax:.1f} s (loss {r2.loss:.6g}); SciPy least_squares, "
+          f"FD Jacobians {t_sp:.1f} s ({nfev[0]} residual evaluations, status {sp.status}, loss {loss_sp:.6g}); ratio {t_sp / t_jax:.1f}x")
+    out["peak_rss_MiB"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+    print(f"peak resident memory {out['peak_rss_MiB']:.0f} MiB")
+    if args.json:
+        Path(args.json).write_text(json.dumps(out, indent=2))
+    return out
+
+
+if __name__ == "__main__":
+    sys.exit(0 if main() else 1)
