@@ -15,6 +15,7 @@
 
 from __future__ import annotations
 
+import functools
 import math
 
 import diffrax
@@ -58,6 +59,20 @@ def _devices():
     return jax.devices()
 
 
+@functools.lru_cache(maxsize=64)
+def _chunk_runner(kw_items, batched_reference):
+    """One compiled vmapped simulation per set of options (cached: no recompilation)."""
+    kw = dict(kw_items)
+
+    @eqx.filter_jit
+    def run_chunk(pb, ref):
+        if batched_reference:
+            return jax.vmap(lambda p, r: simulate(p, r, **kw))(pb, ref)
+        return jax.vmap(lambda p: simulate(p, ref, **kw))(pb)
+
+    return run_chunk
+
+
 def batch_simulate(
     params_batch: Params,
     reference: Reference,
@@ -96,12 +111,11 @@ def batch_simulate(
     shard = NamedSharding(mesh, PartitionSpec("batch"))
     kw = dict(sim_kwargs)
     kw["check"] = False
-
-    @eqx.filter_jit
-    def run_chunk(pb, ref):
-        if batched_reference:
-            return jax.vmap(lambda p, r: simulate(p, r, **kw))(pb, ref)
-        return jax.vmap(lambda p: simulate(p, ref, **kw))(pb)
+    items = tuple(sorted(kw.items(), key=lambda kv: kv[0]))
+    try:
+        run_chunk = _chunk_runner(items, batched_reference)
+    except TypeError:  # unhashable options (arrays): compile for this call only
+        run_chunk = _chunk_runner.__wrapped__(items, batched_reference)
 
     outs = []
     for start in range(0, B, chunk):
