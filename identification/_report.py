@@ -68,7 +68,7 @@ def markdown(result, reference, ref_label: str, logs, validation=None) -> str:
 
 def plot_fit(result, logs, options: FitOptions, outdir: Path):
     """trajectories_N.png (simulated against logged), residuals_N.png, correlation.png."""
-    from mrhs_jax._plotting import _plt, plot_simulation
+    from mrhs_jax._plotting import _plt, plot_simulation, save_figure
 
     plt = _plt()
     files = []
@@ -102,11 +102,7 @@ def plot_fit(result, logs, options: FitOptions, outdir: Path):
             a.grid(alpha=0.3)
         ax[-1].set_xlabel("t [s]")
         fig.suptitle(f"residuals (simulation - log), {Path(lg.path).name}")
-        fig.tight_layout()
-        fn = outdir / f"residuals_{k}.png"
-        fig.savefig(fn, dpi=100)
-        plt.close(fig)
-        files.append(fn)
+        files.append(save_figure(fig, outdir / f"residuals_{k}.png"))
     fig, a = plt.subplots(figsize=(6.5, 5.5))
     C = np.nan_to_num(np.asarray(result.correlation))
     im = a.imshow(C, vmin=-1, vmax=1, cmap="RdBu_r")
@@ -114,11 +110,7 @@ def plot_fit(result, logs, options: FitOptions, outdir: Path):
     a.set_yticks(range(len(result.names)), result.names, fontsize=7)
     fig.colorbar(im, ax=a, label="correlation")
     a.set_title("parameter correlations (Gauss-Newton)")
-    fig.tight_layout()
-    fn = outdir / "correlation.png"
-    fig.savefig(fn, dpi=100)
-    plt.close(fig)
-    files.append(fn)
+    files.append(save_figure(fig, outdir / "correlation.png"))
     return files
 
 

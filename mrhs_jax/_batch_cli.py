@@ -123,7 +123,7 @@ def cmd_sweep(args) -> int:
     n_bad = int(np.sum(np.asarray(res.status) != 0))
     print(f"{len(cols[0][1])} runs in {dt:.1f} s ({n_bad} failed) -> {out / 'sweep.csv'}")
     try:
-        from ._plotting import _plt
+        from ._plotting import _plt, save_figure
 
         plt = _plt()
         names = list(samples)
@@ -134,10 +134,7 @@ def cmd_sweep(args) -> int:
                 ax[i, j].set_xlabel(f"{k} [{unit_of(k)}]", fontsize=7)
                 ax[i, j].set_ylabel(f"{mk} [{u}]", fontsize=7)
                 ax[i, j].grid(alpha=0.3)
-        fig.tight_layout()
-        fig.savefig(out / "sweep.png", dpi=90)
-        plt.close(fig)
-        print(f"figure -> {out / 'sweep.png'}")
+        print(f"figure -> {save_figure(fig, out / 'sweep.png', dpi=90)}")
     except RuntimeError as exc:
         print(f"no figure: {exc}")
     del get_value
@@ -171,7 +168,7 @@ def cmd_sensitivity(args) -> int:
         top = out["ranking"][c][:3]
         print(f"  {c:16s} " + ", ".join(f"{n} {v:.3g}" for n, v in top))
     try:
-        from ._plotting import _plt
+        from ._plotting import _plt, save_figure
 
         plt = _plt()
         fig, ax = plt.subplots(figsize=(1.2 * len(names) + 3, 0.5 * len(chans) + 2))
@@ -183,10 +180,7 @@ def cmd_sensitivity(args) -> int:
                 ax.text(j, i, f"{R[i, j]:.2g}", ha="center", va="center", fontsize=6, color="w")
         fig.colorbar(im, ax=ax, label="log10 scaled sensitivity")
         ax.set_title("scaled sensitivity (RMS over time)")
-        fig.tight_layout()
-        fig.savefig(d / "sensitivity.png", dpi=100)
-        plt.close(fig)
-        print(f"heat map -> {d / 'sensitivity.png'}")
+        print(f"heat map -> {save_figure(fig, d / 'sensitivity.png')}")
     except RuntimeError as exc:
         print(f"no figure: {exc}")
     return 0
@@ -218,7 +212,7 @@ def cmd_montecarlo(args) -> int:
     for n, v, s in zip(names, mean, np.sqrt(np.diag(cov))):
         print(f"  {n:22s} {v:.6g} +- {s:.3g} {unit_of(n)}")
     try:
-        from ._plotting import _plt
+        from ._plotting import _plt, save_figure
 
         plt = _plt()
         fig, ax = plt.subplots(len(mc["bands"]), 1, figsize=(10, 2.3 * len(mc["bands"])), sharex=True)
@@ -231,10 +225,7 @@ def cmd_montecarlo(args) -> int:
             a.legend(fontsize=7)
         ax[-1].set_xlabel("t [s]")
         fig.suptitle(f"Monte Carlo over the fit's covariance ({args.n} runs)")
-        fig.tight_layout()
-        fig.savefig(d / "bands.png", dpi=100)
-        plt.close(fig)
-        print(f"figure -> {d / 'bands.png'}")
+        print(f"figure -> {save_figure(fig, d / 'bands.png')}")
     except RuntimeError as exc:
         print(f"no figure: {exc}")
     return 0

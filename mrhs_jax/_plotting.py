@@ -18,6 +18,17 @@ def _plt():
     return plt
 
 
+def save_figure(fig, path, dpi=100) -> Path:
+    """Lay out, save and close a figure; returns the path."""
+    plt = _plt()
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.tight_layout()
+    fig.savefig(path, dpi=dpi)
+    plt.close(fig)
+    return path
+
+
 def spectrum(t, x):
     """One-sided amplitude spectrum of x (mean removed, Hann window): (f in Hz, |X|)."""
     t = np.asarray(t)
@@ -72,9 +83,4 @@ def plot_simulation(sim, path, measured: dict | None = None, title: str = "") ->
     ins.tick_params(labelsize=6)
     ins.set_title("|FFT| [mN m]", fontsize=7)
     fig.suptitle(title or f"MRHS closed loop ({sim.friction} friction)")
-    fig.tight_layout()
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return save_figure(fig, path, dpi=110)

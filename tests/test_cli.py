@@ -65,3 +65,24 @@ def test_sweep_and_sensitivity_commands(tmp_path, capsys):
     rank = (tmp_path / "se" / "ranking.csv").read_text().splitlines()
     assert rank[1] == "channel,rank,parameter,scaled_sensitivity [1]" and len(rank) == 2 + 8 * 3
     assert (tmp_path / "se" / "sensitivity.png").exists()
+
+
+def test_montecarlo_from_a_fit_json(tmp_path, capsys):
+    ov = tmp_path / "ov.toml"
+    ov.write_text("[model]\nn_modes = 1\n")
+    fj = {"parameters": {"antenna.EI": {"value": 0.0867, "stderr": 0.002, "unit": "N m^2", "initial": 0.1},
+                         "antenna.rho": {"value": 5.3e-3, "stderr": 1e-4, "unit": "kg/m", "initial": 6e-3}},
+          "correlation": {"names": ["antenna.EI", "antenna.rho"], "matrix": [[1.0, 0.3], [0.3, 1.0]]}}
+    f = tmp_path / "fit.json"
+    f.write_text(json.dumps(fj))
+    out = tmp_path / "mc"
+    assert main(["montecarlo", "--fit", str(f), "--params", str(ov), "--n", "6", "--duration", "0.3", "--friction", "smooth", "--out", str(out)]) == 0
+    lines = (out / "bands.csv").read_text().splitlines()
+    assert lines[1].startswith("t [s],p_t_p5 [mm],p_t_p50 [mm],p_t_p95 [mm]")
+    vals = np.array([[float(x) for x in ln.split(",")] for ln in lines[2:]])
+    assert vals.shape[0] == 31 and np.all(vals[:, 1] <= vals[:, 2] + 1e-12) and np.all(vals[:, 2] <= vals[:, 3] + 1e-12)
+    assert (out / "bands.png").exists()
+    fj["parameters"]["antenna.rho"]["stderr"] = float("inf")
+    f.write_text(json.dumps(fj))
+    assert main(["montecarlo", "--fit", str(f), "--out", str(out)]) == 2
+    assert "not identifiable" in capsys.readouterr().err
