@@ -30,7 +30,6 @@ def main(argv=None):
     ap.add_argument("--json", default=None)
     args = ap.parse_args(argv)
     t0 = time.perf_counter()
-    import diffrax
     import jax
     import jax.numpy as jnp
     from scipy.optimize import least_squares

@@ -25,9 +25,9 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "tests"))
 
 import jax  # noqa: E402
+from numpy_model import NumpyMRHS  # noqa: E402
 
 import mrhs_jax as mj  # noqa: E402
-from numpy_model import NumpyMRHS  # noqa: E402
 
 
 def peak_rss_mib() -> float:
@@ -104,7 +104,7 @@ def main(argv=None):
     print(f"mrhs-jax, {args.duration:g} s paper-like run, n_modes = {p.n_modes}, {res['substeps']} RK4 steps per 10 ms period")
     for name in ("jax_exact", "jax_smooth_unquantised"):
         print(f"  {name:<26} run {res[name]['run_s'] * 1e3:8.1f} ms   compile {res[name]['compile_s']:.1f} s")
-    print(f"  accuracy (relative RMS vs DOP853 rtol 1e-10): " + ", ".join(f"{c} {e:.1e}" for c, e in jerr.items()))
+    print("  accuracy (relative RMS vs DOP853 rtol 1e-10): " + ", ".join(f"{c} {e:.1e}" for c, e in jerr.items()))
     print("SciPy solve_ivp DOP853 baseline (same equations, NumPy):")
     for k, v in res["scipy"].items():
         print(f"  rtol {k:>6}: run {v['run_s']:7.2f} s, {v['rhs_evals']:7d} RHS evals, errors " + ", ".join(f"{e:.1e}" for e in v["error"].values()))

@@ -61,9 +61,9 @@ from ._reference import from_arrays as reference_from_arrays
 from ._reference import preset as reference_preset
 from ._reference import read_reference_csv as read_reference_csv
 from ._simulate import SimulationError as SimulationError
-from ._simulate import default_substeps as default_substeps
-from ._solver import RK4 as RK4
 from ._simulate import SimulationResult as SimulationResult
+from ._simulate import default_substeps as default_substeps
 from ._simulate import simulate as simulate
+from ._solver import RK4 as RK4
 
 __version__ = "0.1.0"

@@ -25,10 +25,10 @@ from __future__ import annotations
 import itertools
 import json
 import time
-import tomllib
 from pathlib import Path
 
 import numpy as np
+import tomllib
 
 METRICS = {
     "theta_a_rmse": ("deg", "RMS of theta_a - theta_a* (tracking)"),
@@ -128,7 +128,7 @@ def cmd_sweep(args) -> int:
         plt = _plt()
         names = list(samples)
         fig, ax = plt.subplots(len(METRICS), len(names), figsize=(3.5 * len(names), 2.2 * len(METRICS)), squeeze=False)
-        for i, (mk, (u, doc)) in enumerate(METRICS.items()):
+        for i, (mk, (u, _doc)) in enumerate(METRICS.items()):
             for j, k in enumerate(names):
                 ax[i, j].plot(samples[k], m[mk], ".", ms=3)
                 ax[i, j].set_xlabel(f"{k} [{unit_of(k)}]", fontsize=7)

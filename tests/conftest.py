@@ -4,7 +4,6 @@ import jax
 
 jax.config.update("jax_enable_x64", True)
 
-import numpy as np  # noqa: E402
 import pytest  # noqa: E402
 
 import mrhs_jax as mj  # noqa: E402

@@ -25,7 +25,7 @@ class FEBeam:
         # load vectors for a uniform load (per unit q) and a load linear in x (q = x)
         f1 = np.zeros(nd)
         fx = np.zeros(nd)
-        # moment vectors: int x N dx (for rho int x w_tt) 
+        # moment vectors: int x N dx (for rho int x w_tt)
         mx = np.zeros(nd)
         xg, wg = np.polynomial.legendre.leggauss(6)
         for e in range(n_el):

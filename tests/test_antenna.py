@@ -3,10 +3,9 @@
 import jax
 import jax.numpy as jnp
 import numpy as np
-import pytest
+from fe_beam import FEBeam
 
 import mrhs_jax as mj
-from fe_beam import FEBeam
 
 
 def _motion(ts):

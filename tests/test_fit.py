@@ -5,8 +5,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-import mrhs_jax as mj
 import identification as idn
+import mrhs_jax as mj
 from identification._fit import FitOptions, FreeSet, prepare, residual_vector
 
 QUIET = idn.SensorModel(ft_noise=0.0, ft_offset=3e-4, ft_drop=0.0, mocap_noise=0.0, mocap_drop=0.0)

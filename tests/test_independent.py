@@ -2,9 +2,9 @@
 
 import numpy as np
 import pytest
+from numpy_model import NumpyMRHS
 
 import mrhs_jax as mj
-from numpy_model import NumpyMRHS
 
 
 @pytest.mark.parametrize("overrides", [{}, {"model": {"wheel_load": "virtual_work", "n_modes": 2}, "antenna_motor": {"k_t": 1.3e-3},

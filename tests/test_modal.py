@@ -2,10 +2,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from fe_beam import FEBeam
 
 import mrhs_jax as mj
 from mrhs_jax._modal import chi, modal_constants
-from fe_beam import FEBeam
 
 # beta_i L of the clamped-free beam to 24 digits (Blevins, Formulas for Natural Frequency)
 ROOTS = [1.875104068711961166445308, 4.694091132974174576436391, 7.854757438237612564861008, 10.99554073487546699066734]

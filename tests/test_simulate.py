@@ -1,6 +1,5 @@
 """The closed-loop simulator: statics, friction, units, energy, variants, spectrum, transforms."""
 
-import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
