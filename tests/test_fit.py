@@ -101,3 +101,14 @@ def test_fit_cli_writes_json_and_report(tmp_path, params1, clean_log, capsys):
     assert "antenna.EI" in rep and "SYNTHETIC" in rep
     for png in ("trajectories_0.png", "residuals_0.png", "correlation.png"):
         assert (tmp_path / "rep" / png).stat().st_size > 5000
+
+
+def test_adam_first_order_fit_descends(params1, clean_log):
+    names = ["EI", "rho"]
+    start = _off(params1, names, 1.1)
+    res = idn.fit([clean_log], start, free=names, method="adam", options=FitOptions(loop="replay"), channels=["gamma_c", "p_t", "h_t"],
+                  max_steps=60, learning_rate=0.02)
+    assert res.loss < res.initial_loss / 100
+    for n, v in zip(res.names, res.values):
+        assert abs(v / float(mj.get_value(params1, n)) - 1) < 0.01
+    assert len([h for h in res.history if "step" in h]) == res.iterations
