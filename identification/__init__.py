@@ -10,6 +10,7 @@ from ._fit import DEFAULT_FREE as DEFAULT_FREE
 from ._fit import FitError as FitError
 from ._fit import FitOptions as FitOptions
 from ._fit import FitResult as FitResult
+from ._fit import default_channels as default_channels
 from ._fit import default_sigma as default_sigma
 from ._fit import fit as fit
 from ._fit import simulate_log as simulate_log

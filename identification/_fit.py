@@ -59,6 +59,21 @@ def default_sigma(params) -> dict[str, float]:
     }
 
 
+def default_channels(log: ExperimentLog) -> list[str]:
+    """The channels fitted unless named: every measured channel, except an encoder whose
+    motion the motion capture also records (theta_w when p_b is logged, theta_a when p_t
+    or h_t is). An encoder's quantisation error is not white noise: while a shaft is at
+    rest it is a constant offset of up to half a count for as long as it stays there, and
+    weighting it as count/sqrt(12) white noise biased the wheel's A and B by 1.4% on the
+    shipped log (0.4% without the encoders; docs/identification in the README)."""
+    chans = [c for c in MEASURED if c in log.data]
+    if "p_b" in log.data:
+        chans = [c for c in chans if c != "theta_w"]
+    if "p_t" in log.data or "h_t" in log.data:
+        chans = [c for c in chans if c != "theta_a"]
+    return chans
+
+
 # report units: the paper's (mm, degrees, N m)
 REPORT_UNITS = {"theta_w": ("deg", 180 / math.pi), "theta_a": ("deg", 180 / math.pi), "gamma_c": ("N m", 1.0),
                 "p_b": ("mm", 1e3), "h_b": ("mm", 1e3), "p_t": ("mm", 1e3), "h_t": ("mm", 1e3)}
@@ -122,7 +137,7 @@ def prepare(log: ExperimentLog, params, *, channels=None, sigma=None, loop: str 
     phi0 = mj.static_modal_state(params, th_a0, m)
     q0 = jnp.concatenate([jnp.array([th_w0, th_a0]), phi0])
     sig = {**default_sigma(params), **(sigma or {})}
-    use = [c for c in (channels or MEASURED) if c in log.data]
+    use = [c for c in (channels or default_channels(log)) if c in log.data]
     if not use:
         raise LogError(f"{log.path}: none of the channels {', '.join(channels or MEASURED)} is in the log")
     tf = ticks[0] + Ts / K_FINE * np.arange(ticks.size * K_FINE)
@@ -408,7 +423,8 @@ def fit(logs, params, *, free=DEFAULT_FREE, method: str = "lm", options: FitOpti
     r2.method = f"{method}: closed loop ({r1.iterations} steps), then replay of the logged voltages"
     # the paper's comparison: the closed-loop simulation with the estimates against the logs
     closed = dataclasses.replace(options, loop="closed")
-    data_c = [prepare(lg, r2.params, channels=kw.get("channels"), sigma=kw.get("sigma"), loop="closed") for lg in logs]
+    # every measured channel is reported, fitted or not
+    data_c = [prepare(lg, r2.params, channels=list(MEASURED), sigma=kw.get("sigma"), loop="closed") for lg in logs]
     r2.rmse = channel_rmse(r2.params, data_c, logs, closed)
     return r2
 
@@ -556,7 +572,8 @@ def fit_stage(logs, params, *, free=DEFAULT_FREE, method: str = "lm", options: F
     for nm in fs.at_bound(z):
         unident.append(f"{nm} ended at the edge of its search range (initial value x/÷ {SEARCH_FACTOR:g}): start nearer, or the data do not hold it")
     p_fit = fs.to_params(params, z)
-    rmse = channel_rmse(p_fit, data, logs, dataclasses.replace(options, loop=loop))
+    report = [prepare(lg, p_fit, channels=list(MEASURED), sigma=sigma, loop=loop) for lg in logs]
+    rmse = channel_rmse(p_fit, report, logs, dataclasses.replace(options, loop=loop))
     return FitResult(
         names=list(fs.names), values=values, initial=np.array(fs.initial), stderr=stderr, correlation=corr, singular_values=S,
         unidentifiable=unident, rmse=rmse, loss=loss, initial_loss=loss0, converged=ok, iterations=iters, history=history,

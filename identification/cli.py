@@ -28,7 +28,7 @@ def cmd_fit(args) -> int:
     import mrhs_jax as mj
 
     from ._fit import DEFAULT_FREE, FitOptions, channel_rmse, fit, prepare
-    from ._log import read_log
+    from ._log import MEASURED, read_log
     from ._report import params_from_meta, write_report
 
     base = mj.load_params(*(args.params or []))
@@ -48,7 +48,7 @@ def cmd_fit(args) -> int:
     if args.validate:
         vlogs = [read_log(f, base) for f in args.validate]
         vloop = "replay" if args.loop == "replay" else "closed"
-        vdata = [prepare(v, res.params, loop=vloop) for v in vlogs]
+        vdata = [prepare(v, res.params, channels=list(MEASURED), loop=vloop) for v in vlogs]
         validation = channel_rmse(res.params, vdata, vlogs, FitOptions(loop=vloop))
         out["validation_rmse"] = validation
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)
