@@ -328,6 +328,7 @@ class FitResult:
     elapsed_s: float
     n_residuals: int
     reduced_chi2: float
+    warnings: list = dataclasses.field(default_factory=list)
 
     def to_json(self, reference_params=None) -> dict:
         pars = {}
@@ -352,6 +353,7 @@ class FitResult:
             "elapsed_s": float(self.elapsed_s),
             "correlation": {"names": self.names, "matrix": np.asarray(self.correlation).tolist()},
             "identifiability": {"singular_values": np.asarray(self.singular_values).tolist(), "not_separable": self.unidentifiable},
+            "warnings": self.warnings,
             "history": self.history,
         }
 
@@ -427,6 +429,13 @@ def fit(logs, params, *, free=DEFAULT_FREE, method: str = "lm", options: FitOpti
     data_c = [prepare(lg, r2.params, channels=list(MEASURED), sigma=kw.get("sigma"), loop="closed") for lg in logs]
     r2.rmse = channel_rmse(r2.params, data_c, logs, closed)
     return r2
+
+
+def _chi2_warning(s2: float) -> list[str]:
+    if s2 <= 2.0:
+        return []
+    return [f"reduced chi-square {s2:.3g}: the model does not reproduce the logs within the noise levels (a local minimum, "
+            "noise levels set too low, or a model mismatch); try other initial values (--init) or --starts"]
 
 
 def fit_stage(logs, params, *, free=DEFAULT_FREE, method: str = "lm", options: FitOptions = FitOptions(), channels=None, sigma=None,
@@ -577,7 +586,7 @@ def fit_stage(logs, params, *, free=DEFAULT_FREE, method: str = "lm", options: F
     return FitResult(
         names=list(fs.names), values=values, initial=np.array(fs.initial), stderr=stderr, correlation=corr, singular_values=S,
         unidentifiable=unident, rmse=rmse, loss=loss, initial_loss=loss0, converged=ok, iterations=iters, history=history,
-        params=p_fit, method=method, elapsed_s=time.perf_counter() - t_start, n_residuals=N, reduced_chi2=s2,
+        params=p_fit, method=method, elapsed_s=time.perf_counter() - t_start, n_residuals=N, reduced_chi2=s2, warnings=_chi2_warning(s2),
     )
 
 

@@ -61,6 +61,8 @@ def markdown(result, reference, ref_label: str, logs, validation=None) -> str:
             lines.append(f"| {row['log']} | {c} | {v['rmse']:.4g} {v['unit']} | {v['noise']:.3g} {v['unit']} | {v['samples']} |")
     if result.unidentifiable:
         lines += ["", "## Identifiability", ""] + [f"- {u}" for u in result.unidentifiable]
+    if result.warnings:
+        lines += ["", "## Warnings", ""] + [f"- {u}" for u in result.warnings]
     sv = np.asarray(result.singular_values)
     lines += ["", f"Singular values of the scaled sensitivity Jacobian (relative): {', '.join(f'{x:.2e}' for x in sv / sv[0])}", ""]
     return "\n".join(lines) + "\n"

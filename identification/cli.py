@@ -60,7 +60,7 @@ def cmd_fit(args) -> int:
         print(f"  {n:22s} {e['value']:12.6g} +- {e['stderr']:.3g} {e['unit']:9s}" + ("" if rel is None else f"  ({rel:+.2%} from reference)"))
     for row in out["rmse"] + (validation or []):
         print(f"  RMSE {Path(row['log']).name}: " + ", ".join(f"{c} {v['rmse']:.3g} {v['unit']}" for c, v in row.items() if c != "log"))
-    for u in res.unidentifiable:
+    for u in res.unidentifiable + res.warnings:
         print(f"  warning: {u}")
     if args.report:
         files = write_report(res, logs, opts, args.report, reference, ref_label, validation, plots=not args.no_plots)

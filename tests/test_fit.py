@@ -112,3 +112,9 @@ def test_adam_first_order_fit_descends(params1, clean_log):
     for n, v in zip(res.names, res.values):
         assert abs(v / float(mj.get_value(params1, n)) - 1) < 0.01
     assert len([h for h in res.history if "step" in h]) == res.iterations
+
+
+def test_chi2_warning():
+    from identification._fit import _chi2_warning
+
+    assert _chi2_warning(1.1) == [] and "reduced chi-square 23.6" in _chi2_warning(23.6)[0]
