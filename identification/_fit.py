@@ -510,7 +510,6 @@ def fit_stage(logs, params, *, free=DEFAULT_FREE, method: str = "lm", options: F
 
     def run_adam(zinit):
         opt = optax.adam(learning_rate)
-        loss_fn = eqx.filter_jit(lambda z: 0.5 * jnp.sum(residual_vector(z, args_rev) ** 2))
         vg = eqx.filter_jit(jax.value_and_grad(lambda z: 0.5 * jnp.sum(residual_vector(z, args_rev) ** 2)))
         z, state = zinit, opt.init(zinit)
         best = (math.inf, z)
@@ -532,7 +531,6 @@ def fit_stage(logs, params, *, free=DEFAULT_FREE, method: str = "lm", options: F
                 ok = True
                 break
             prev = loss
-        del loss_fn
         return best[1], best[0], ok, it
 
     runner = run_lm if method == "lm" else run_adam if method == "adam" else None

@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 
 import mrhs_jax as mj
-from mrhs_jax._params import MODEL_OPTIONS, SPEC, unit_of
+from mrhs_jax._params import MODEL_OPTIONS, SPEC
 
 from ._fit import REPORT_UNITS, FitOptions, simulate_log
 from ._log import ExperimentLog
@@ -125,5 +125,3 @@ def write_report(result, logs, options, outdir, reference, ref_label, validation
         files += plot_fit(result, logs, options, outdir)
     return files
 
-
-__all__ = ["params_from_meta", "write_report", "markdown", "unit_of"]

@@ -80,7 +80,7 @@ def _samples(spec: dict, path) -> dict[str, np.ndarray]:
 
 def cmd_sweep(args) -> int:
     from ._batch import batch_params, batch_simulate
-    from ._params import SPEC, get_value, load_params, resolve_name
+    from ._params import SPEC, load_params, resolve_name
     from ._reference import preset, read_reference_csv
     from ._units import DEG
 
@@ -137,7 +137,6 @@ def cmd_sweep(args) -> int:
         print(f"figure -> {save_figure(fig, out / 'sweep.png', dpi=90)}")
     except RuntimeError as exc:
         print(f"no figure: {exc}")
-    del get_value
     return 0
 
 
