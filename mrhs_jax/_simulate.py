@@ -59,13 +59,16 @@ class SimulationError(RuntimeError):
 
 
 def default_substeps(n_modes: int, Ts: float = 0.01) -> int:
-    """Solver steps per control period: omega_max h <= 1 for the nominal rod, at least 8.
+    """Solver steps per control period: omega_max h <= 1 for the nominal rod, at least 16.
 
     RK4 is stable to omega h = 2.83; 1 keeps the phase error of the highest mode
-    moderate and the smooth-friction stiffness (A V_f^S / v_s) well inside the region.
+    moderate. The floor of 16 is for the motors with smooth friction (its slope at rest
+    is steep): with n = 1 mode, 8 steps per period were measured 1.2 mm off in the tip
+    height and 1.4 mN m off in Gamma_c after 2 s of the paper-like run (16 steps: 6e-7 m;
+    tests/test_simulate.py).
     """
     w = _NOMINAL_OMEGA_MAX.get(n_modes, 63.3 * (((n_modes - 0.5) / 0.5968) ** 2))
-    return max(8, int(math.ceil(Ts * w / 1.0)))
+    return max(16, int(math.ceil(Ts * w / 1.0)))
 
 
 class SimulationResult(eqx.Module):

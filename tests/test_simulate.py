@@ -224,3 +224,13 @@ def test_fine_output_and_tick_output_agree(params1):
     assert r4.fine.t.shape[0] == 4 * r1.t.shape[0]
     np.testing.assert_allclose(r4.fine.theta_a[::4], r4.theta_a)
     np.testing.assert_allclose(r4.theta_a, r1.theta_a, atol=1e-9)
+
+
+def test_default_step_is_accurate_with_one_mode(params1):
+    # regression: 8 steps per period (the old floor) put the tip 1.2 mm off after 2 s
+    ref = mj.reference_preset(params1, "paper-like", duration=2.0)
+    fine = mj.simulate(params1, ref, friction="smooth", substeps=64, quantization=False)
+    r = mj.simulate(params1, ref, friction="smooth", quantization=False)
+    assert mj.default_substeps(1) >= 16
+    assert float(np.max(np.abs(np.asarray(r.h_t) - np.asarray(fine.h_t)))) < 1e-5  # m; sensor noise is 2e-4
+    assert float(np.max(np.abs(np.asarray(r.gamma_c_balance) - np.asarray(fine.gamma_c_balance)))) < 1e-5  # N m; noise 1e-4
