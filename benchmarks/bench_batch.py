@@ -1,6 +1,11 @@
 """Benchmark: batch throughput of 10 s paper-like runs, vmap against a loop and SciPy.
 
 Run:  python3 benchmarks/bench_batch.py [--sizes 1,16,256,1024,4096] [--duration 10]
+          [--friction exact|smooth] [--cpu-devices N]
+
+With ``--cpu-devices 0`` the batch is sharded over one XLA host device per core
+(:func:`mrhs_jax.use_cpu_cores`); the loop is the single jitted run on one device, as a
+user would run it.
 
 Simulations per second of ``batch_simulate`` (vmap, chunks of 256, sharded over the
 local devices), of a Python loop over the single jitted run, and of the NumPy/SciPy
@@ -34,13 +39,18 @@ def main(argv=None):
     ap.add_argument("--friction", default="exact")
     ap.add_argument("--loop-runs", type=int, default=8)
     ap.add_argument("--json", default=None)
+    ap.add_argument("--cpu-devices", type=int, default=1,
+                    help="CPU host devices for the batch (0: one per core); the loop always runs on the first")
     args = ap.parse_args(argv)
+    import mrhs_jax as mj
+
+    mj.use_cpu_cores(args.cpu_devices or None)
     import jax
 
-    import mrhs_jax as mj
     from mrhs_jax._batch import batch_params, batch_simulate
 
     p = mj.default_params()
+    print(f"devices: {len(jax.devices())} ({jax.devices()[0].platform}); friction {args.friction}")
     ref = mj.reference_preset(p, "paper-like", duration=args.duration)
     out = {"duration_s": args.duration, "friction": args.friction, "devices": [str(d) for d in jax.devices()], "batch": {}}
     # loop over the single jitted run

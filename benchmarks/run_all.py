@@ -20,6 +20,8 @@ def main():
     jobs = [
         ["bench_simulate.py", "--json", str(out / "simulate.json")] + (["--duration", "4"] if a.quick else []),
         ["bench_batch.py", "--json", str(out / "batch.json")] + (["--sizes", "1,16,256", "--duration", "4"] if a.quick else []),
+        ["bench_batch.py", "--cpu-devices", "0", "--json", str(out / "batch_all_cores.json")]
+        + (["--sizes", "1,16,256", "--duration", "4"] if a.quick else ["--sizes", "1,256,1024"]),
         ["bench_fit.py", "--json", str(out / "fit.json")],
     ]
     rc = 0

@@ -20,6 +20,7 @@ from ._controller import AbstractCompensator as AbstractCompensator
 from ._controller import DeadbandCompensator as DeadbandCompensator
 from ._controller import encoder_counts as encoder_counts
 from ._controller import quantize as quantize
+from ._devices import use_cpu_cores as use_cpu_cores
 from ._dynamics import accelerations as accelerations
 from ._dynamics import mechanical_energy as mechanical_energy
 from ._friction import smooth_friction as smooth_friction

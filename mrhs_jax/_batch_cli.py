@@ -230,6 +230,11 @@ def cmd_montecarlo(args) -> int:
     return 0
 
 
+def _add_cpu_devices(sp) -> None:
+    sp.add_argument("--cpu-devices", type=int, default=0, metavar="N",
+                    help="CPU host devices to shard the batch over (default 0: one per core; 1: no sharding)")
+
+
 def add_commands(sub, add_params) -> None:
     sp = sub.add_parser("montecarlo", help="Monte Carlo over a fit's covariance: percentile bands of tip position and Gamma_c")
     add_params(sp)
@@ -240,12 +245,14 @@ def add_commands(sub, add_params) -> None:
     sp.add_argument("--duration", type=float, default=None)
     sp.add_argument("--friction", choices=["exact", "smooth"], default="exact")
     sp.add_argument("--chunk-size", type=int, default=128)
+    _add_cpu_devices(sp)
     sp.add_argument("--out", required=True)
     sp.set_defaults(func=cmd_montecarlo)
     sp = sub.add_parser("sweep", help="batch simulations over a grid or random samples of parameters")
     add_params(sp)
     sp.add_argument("spec", help="sweep spec (TOML, see mrhs_jax/_batch_cli.py)")
     sp.add_argument("--out", required=True, help="output folder")
+    _add_cpu_devices(sp)
     sp.set_defaults(func=cmd_sweep)
     sp = sub.add_parser("sensitivity", help="scaled sensitivities of the outputs to the parameters (forward mode)")
     add_params(sp)

@@ -188,6 +188,14 @@ def main(argv: list[str] | None = None) -> int:
     from identification._fit import FitError
     from identification._log import LogError
 
+    if getattr(args, "cpu_devices", None) is not None:
+        from ._devices import use_cpu_cores
+
+        try:
+            use_cpu_cores(args.cpu_devices or None)
+        except RuntimeError as exc:  # JAX already running in this process (e.g. called from Python)
+            if args.cpu_devices:
+                print(f"mrhs {args.cmd}: note: {exc}; using the existing devices", file=sys.stderr)
     known = (ParameterError, ReferenceError, SimulationError, CLIError, FileNotFoundError, LogError, FitError, ValueError)
     try:
         return args.func(args)

@@ -62,6 +62,26 @@ def test_sharded_over_two_host_devices_equals_unsharded():
     assert "SHARDED-OK (5," in out.stdout
 
 
+def test_use_cpu_cores_gives_host_devices_and_refuses_when_too_late():
+    code = textwrap.dedent("""
+        import jax
+        import mrhs_jax as mj
+        assert mj.use_cpu_cores(3) == 3
+        assert len(jax.devices()) == 3, jax.devices()
+        assert mj.use_cpu_cores(3) == 3  # asking again for the same is fine
+        try:
+            mj.use_cpu_cores(2)
+        except RuntimeError as exc:
+            assert "before the first JAX computation" in str(exc)
+            print("CORES-OK")
+    """)
+    env = {k: v for k, v in os.environ.items() if k != "XLA_FLAGS"}
+    env["JAX_PLATFORMS"] = "cpu"
+    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=300)
+    assert out.returncode == 0, out.stderr[-3000:]
+    assert "CORES-OK" in out.stdout
+
+
 def test_failures_in_a_batch_are_reported(setup):
     p, ref, _ = setup
     # member 1 has a negative stiffness (set past the checks): its state turns non-finite

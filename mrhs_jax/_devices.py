@@ -1,0 +1,41 @@
+"""Use every CPU core for batches: one XLA host device per core.
+
+On a CPU, XLA gives one device to the process and runs a vmapped batch of small
+simulations on roughly one core (its elementwise kernels are too small to be split
+across threads). :func:`batch_simulate` shards each chunk over ``jax.devices()``, so
+asking XLA for one host device per core (``--xla_force_host_platform_device_count``)
+runs the shards on all cores: measured 1.6-1.9x on the 2-core CI machine
+(docs/performance.md). It has to happen before JAX creates its backend, i.e. before
+the first computation; the ``mrhs`` batch commands call it first thing.
+"""
+
+from __future__ import annotations
+
+import os
+import re
+
+_FLAG = "--xla_force_host_platform_device_count"
+
+
+def use_cpu_cores(n: int | None = None) -> int:
+    """Ask XLA for `n` CPU host devices (default: the cores this process may use).
+
+    Returns the number asked for. Has no effect on GPU/TPU devices. Raises
+    ``RuntimeError`` if JAX has already created its backend (then it is too late: call
+    this before the first JAX computation), unless the flag already asks for `n`.
+    """
+    from jax._src import xla_bridge
+
+    if n is None:
+        n = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+    n = max(1, int(n))
+    flags = os.environ.get("XLA_FLAGS", "")
+    m = re.search(_FLAG + r"=(\d+)", flags)
+    if m and int(m.group(1)) == n:
+        return n
+    if xla_bridge.backends_are_initialized():
+        raise RuntimeError(f"use_cpu_cores({n}) must be called before the first JAX computation (the backend already exists); "
+                           f"or set XLA_FLAGS={_FLAG}={n} in the environment")
+    flags = re.sub(_FLAG + r"=\d+", "", flags).strip()
+    os.environ["XLA_FLAGS"] = f"{flags} {_FLAG}={n}".strip()
+    return n
