@@ -262,6 +262,8 @@ class FitOptions:
     loop: str = "auto"
     quantization: bool = True
     stage1_steps: int = 10
+    spectral_init: bool = True
+    stage1_quantization: bool = False  # stage 1 simulates unquantised encoders: smooth residuals (measured: more robust)
 
 
 def _simulate_log(p, d: _LogData, opts: FitOptions, adjoint):
@@ -392,43 +394,179 @@ def fit(logs, params, *, free=DEFAULT_FREE, method: str = "lm", options: FitOpti
     """Fit the free parameters to one or several logs (shared parameters).
 
     With ``options.loop = "auto"`` (default) and the applied voltages in every log, the
-    fit runs in two stages: a few Levenberg-Marquardt steps on the closed loop (the
-    controllers keep the simulation near the data even far from the optimum, but the
-    quantised feedback makes the residuals piecewise smooth), then the replay of the
+    fit runs in stages: (0) EI started from the rod's spectral line
+    (:func:`spectral_stiffness`, when EI is free and the logs hold Gamma_c), (1) a few
+    Levenberg-Marquardt steps on the closed loop (``options.stage1_steps``, 0 to skip:
+    the controllers keep the simulation near the data even far from the optimum, but the
+    quantised feedback makes the residuals piecewise smooth), then (2) the replay of the
     logged voltages to convergence (smooth in the parameters, exact gradients). Without
     voltages: the closed loop only. ``"closed"`` and ``"replay"`` force one stage.
     See :func:`fit_stage` for the arguments.
     """
     logs = list(logs)
     has_v = all(all(n in lg.data for n in ("V_w", "V_a")) for lg in logs)
+    user_initial = np.array([float(get_value(params, n)) for n in dict.fromkeys(resolve_name(n) for n in free)])
+    free_names = [resolve_name(n) for n in free]
+    stages = []
+    if options.spectral_init and ("antenna.EI" in free_names or "antenna.E" in free_names):
+        if progress is not None:
+            print(" stage 0: EI from the rod's spectral line", file=progress, flush=True)
+        params, info = spectral_stiffness(logs, params, options, progress=progress)
+        stages.append(("spectral", info))
     if options.loop != "auto" or not has_v:
         opts = dataclasses.replace(options, loop="closed" if options.loop == "auto" else options.loop)
-        return fit_stage(logs, params, free=free, method=method, options=opts, progress=progress, **kw)
-    if progress is not None:
-        print(" stage 1: closed loop", file=progress, flush=True)
-    kw1 = dict(kw)
-    kw1["max_steps"] = min(options.stage1_steps, kw.get("max_steps", 60))
-    kw1["starts"] = kw.get("starts", 1)
-    r1 = fit_stage(logs, params, free=free, method=method, options=dataclasses.replace(options, loop="closed"), progress=progress, **kw1)
+        r = fit_stage(logs, params, free=free, method=method, options=opts, progress=progress, **kw)
+        r.initial = user_initial
+        return r
+    r1 = None
+    if options.stage1_steps > 0:
+        if progress is not None:
+            print(" stage 1: closed loop", file=progress, flush=True)
+        kw1 = dict(kw)
+        kw1["max_steps"] = min(options.stage1_steps, kw.get("max_steps", 60))
+        kw1["starts"] = kw.get("starts", 1)
+        r1 = fit_stage(logs, params, free=free, method=method, options=dataclasses.replace(options, loop="closed", quantization=options.stage1_quantization),
+                       progress=progress, **kw1)
+        params = r1.params
     if progress is not None:
         print(" stage 2: replay of the logged voltages", file=progress, flush=True)
     kw2 = dict(kw)
-    kw2["starts"] = 1
+    kw2["starts"] = 1 if r1 is not None else kw.get("starts", 1)
     kw2.setdefault("round_steps", 8)
     kw2.setdefault("round_rtol", 1e-6)
-    r2 = fit_stage(logs, r1.params, free=free, method=method, options=dataclasses.replace(options, loop="replay"), progress=progress, **kw2)
-    r2.initial = r1.initial
-    r2.initial_loss = r1.initial_loss
-    r2.iterations = r1.iterations + r2.iterations
-    r2.history = [{"stage": 1, **h} for h in r1.history] + [{"stage": 2, **h} for h in r2.history]
-    r2.elapsed_s = r1.elapsed_s + r2.elapsed_s
-    r2.method = f"{method}: closed loop ({r1.iterations} steps), then replay of the logged voltages"
+    r2 = fit_stage(logs, params, free=free, method=method, options=dataclasses.replace(options, loop="replay"), progress=progress, **kw2)
+    r2.initial = user_initial
+    if r1 is not None:
+        r2.initial_loss = r1.initial_loss
+        r2.iterations = r1.iterations + r2.iterations
+        r2.history = [{"stage": 1, **h} for h in r1.history] + [{"stage": 2, **h} for h in r2.history]
+        r2.elapsed_s = r1.elapsed_s + r2.elapsed_s
+        r2.method = f"{method}: closed loop ({r1.iterations} steps), then replay of the logged voltages"
+    else:
+        r2.method = f"{method}: replay of the logged voltages"
+    if stages:
+        r2.method = "EI from the spectral line; " + r2.method
     # the paper's comparison: the closed-loop simulation with the estimates against the logs
     closed = dataclasses.replace(options, loop="closed")
     # every measured channel is reported, fitted or not
     data_c = [prepare(lg, r2.params, channels=list(MEASURED), sigma=kw.get("sigma"), loop="closed") for lg in logs]
     r2.rmse = channel_rmse(r2.params, data_c, logs, closed)
     return r2
+
+
+# --------------------------------------------------------------------------------------
+# Spectral start of the rod stiffness
+# --------------------------------------------------------------------------------------
+
+
+def ring_frequency(t, x, band=(3.0, 60.0)) -> float:
+    """The frequency (Hz) of the strongest spectral line of `x(t)` in `band`.
+
+    Uniform samples; NaNs filled by linear interpolation; the slow part (a 0.2 s moving
+    average) removed; Hann window, zero-padded FFT, parabolic interpolation of the log
+    magnitude around the peak bin.
+    """
+    t = np.asarray(t, float)
+    x = np.asarray(x, float)
+    ok = np.isfinite(x)
+    if ok.sum() < 16:
+        return math.nan
+    x = np.interp(t, t[ok], x[ok])
+    dt = float(np.median(np.diff(t)))
+    k = max(1, int(round(0.2 / dt)))
+    x = x - np.convolve(x, np.ones(k) / k, mode="same")
+    x = x * np.hanning(x.size)
+    nfft = 1 << int(math.ceil(math.log2(8 * x.size)))
+    X = np.abs(np.fft.rfft(x, nfft))
+    f = np.fft.rfftfreq(nfft, dt)
+    sel = np.nonzero((f >= band[0]) & (f <= band[1]))[0]
+    i = sel[np.argmax(X[sel])]
+    if 0 < i < X.size - 1:
+        a, b, c = np.log(X[i - 1 : i + 2] + 1e-300)
+        den = a - 2 * b + c
+        i = i + (0.5 * (a - c) / den if den < 0 else 0.0)
+    return float(i * (f[1] - f[0]))
+
+
+def ring_window(log, ticks, min_s: float = 0.6):
+    """The ticks of the longest stretch, after some motion, over which both references are
+    constant for at least `min_s` (a ring-down of the rod), as a slice; None if none."""
+    ra = _on_ticks(log, "theta_a_ref", ticks)
+    rw = _on_ticks(log, "theta_w_ref", ticks) if "theta_w_ref" in log.data else _on_ticks(log, "p_b_ref", ticks)
+    still = (np.abs(np.diff(ra)) < 1e-12) & (np.abs(np.diff(rw)) < 1e-12)
+    best, start = None, None
+    for i, q in enumerate(np.append(still, False)):
+        if q and start is None:
+            start = i
+        elif not q and start is not None:
+            if start > 0 and (best is None or i - start > best[1] - best[0]):
+                best = (start, i)
+            start = None
+    dt = float(np.median(np.diff(ticks)))
+    if best is None or (best[1] - best[0]) * dt < min_s:
+        return None
+    return slice(best[0] + 1, best[1] + 1)
+
+
+def spectral_stiffness(logs, params, options: FitOptions = FitOptions(), progress=None, iterations: int = 4, tol: float = 2e-3):
+    """Start EI from the rod's ringing: match the model's FT-sensor spectral line to the logs'.
+
+    A time-domain fit of a ringing rod has a local minimum per slipped cycle; the
+    frequency of the first mode, read from the spectrum of Gamma_c, puts EI (for the
+    current rho) where the phase is right before any time-domain step. The line is read on
+    a ring-down (:func:`ring_window`: references at rest after a motion). The model's line
+    is read from its own closed-loop run on the same samples, so the coupling with the
+    motor and the platform, and most of the estimator's bias, cancel. Fixed point
+    EI <- EI (f_log / f_model)^2, searched in a band of +-40% around the model's first
+    modal frequency (so a controller line elsewhere is not taken), at most `iterations`
+    times, until the relative change is below `tol`; the iterate whose model line is
+    nearest the log's is kept.
+
+    **Returns:** ``(params, info)``; params unchanged when no log has an FT channel.
+    """
+    logs = [lg for lg in logs if "gamma_c" in lg.data]
+    if not logs:
+        return params, {"used": False, "why": "no gamma_c channel"}
+    f1 = float(mj.modes(params).omega[0]) / (2 * math.pi)
+    band = (0.6 * f1, 1.4 * f1)
+    f_log, use, windows = [], [], []
+    for lg in logs:
+        ticks = lg.ticks(params.Ts)
+        win = ring_window(lg, ticks)
+        if win is None:
+            continue
+        t, y = lg.channel("gamma_c")
+        ok = np.isfinite(y)
+        yy = np.interp(ticks, t[ok], y[ok])
+        f_log.append(ring_frequency(ticks[win], yy[win], band))
+        use.append(lg)
+        windows.append(win)
+    if not use:
+        return params, {"used": False, "why": "no ring-down (references at rest for 0.6 s after a motion) in the logs"}
+    logs = use
+    f_log = float(np.nanmean(f_log))
+    p = params
+    hist = []
+    best = (math.inf, params)
+    for _ in range(iterations):
+        f_mod = []
+        for lg, win in zip(logs, windows):
+            sim, d = simulate_log(p, lg, dataclasses.replace(options, loop="closed"), channels=["gamma_c"])
+            f_mod.append(ring_frequency(np.asarray(d.reference.t)[win], np.asarray(sim.gamma_c_balance)[::K_FINE][win], band))
+        f_m = float(np.nanmean(f_mod))
+        if not (math.isfinite(f_log) and math.isfinite(f_m)):
+            return params, {"used": False, "why": "no spectral line found"}
+        if abs(f_m / f_log - 1) < best[0]:
+            best = (abs(f_m / f_log - 1), p)
+        ratio = min(max(f_log / f_m, 0.7), 1.4)
+        EI = float(get_value(p, "antenna.EI"))
+        hist.append({"f_log_Hz": f_log, "f_model_Hz": f_m, "EI": EI})
+        if progress is not None:
+            print(f"  ring: log {f_log:.3f} Hz, model {f_m:.3f} Hz at EI {EI:.5g} N m^2", file=progress, flush=True)
+        if abs(ratio - 1.0) < tol:
+            break
+        p = set_value(p, "antenna.EI", EI * ratio**2)
+    return best[1], {"used": True, "history": hist}
 
 
 def _chi2_warning(s2: float) -> list[str]:

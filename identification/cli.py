@@ -35,7 +35,7 @@ def cmd_fit(args) -> int:
     logs = [read_log(f, base) for f in args.logs]
     init = mj.load_params(*(args.params or []), args.init) if args.init else base
     free = [s for s in ",".join(args.free).split(",") if s] if args.free else list(DEFAULT_FREE)
-    opts = FitOptions(loop=args.loop)
+    opts = FitOptions(loop=args.loop, spectral_init=not args.no_spectral_init, stage1_steps=args.stage1_steps)
     print(f"fitting {len(free)} parameters ({', '.join(free)}) to {len(logs)} log(s) by {args.method}", file=sys.stderr)
     res = fit(logs, init, free=free, method=args.method, options=opts, max_steps=args.max_steps, starts=args.starts,
               channels=args.channels.split(",") if args.channels else None, progress=None if args.quiet else sys.stderr)
@@ -92,6 +92,8 @@ def add_commands(sub, add_params) -> None:
                     help="auto: closed loop, then replay of the logged voltages when recorded; or one of them only")
     sp.add_argument("--channels", help="comma-separated channels to fit (default: all measured ones present)")
     sp.add_argument("--max-steps", type=int, default=60)
+    sp.add_argument("--stage1-steps", type=int, default=10, help="Levenberg-Marquardt steps on the closed loop before the replay (0: none)")
+    sp.add_argument("--no-spectral-init", action="store_true", help="do not start EI from the rod's spectral line in a ring-down")
     sp.add_argument("--starts", type=int, default=1, help="multi-start: number of starting points")
     sp.add_argument("--validate", nargs="+", metavar="LOG", help="logs to reproduce with the fitted parameters (RMSE reported)")
     sp.add_argument("--out", required=True, help="fit.json")

@@ -143,8 +143,11 @@ class NumpyMRHS:
         u = 0.0 if abs(e) <= m["emin"] else np.sign(e) * max(m["Kc"] * abs(e) + m["ff"], m["vmin"])
         return float(np.clip(u, -m["vsat"], m["vsat"]))
 
-    def simulate(self, ref_t, ref_w, ref_a, method="DOP853", rtol=1e-9, atol=1e-12, fast=False):
+    def simulate(self, ref_t, ref_w, ref_a, method="DOP853", rtol=1e-9, atol=1e-12, fast=False, dense=False):
+        """Closed loop at the ticks; with `dense`, also ``out["dense"]``: a list of
+        (t0, solve_ivp dense solution over [0, Ts], V) per tick."""
         n = self.n
+        dense_out = []
         phi0 = -self.g * np.cos(ref_a[0]) * self.S0 / self.omega**2
         y = np.concatenate([[ref_w[0], ref_a[0]], phi0, np.zeros(n + 2)])
         bufs = [[0.0] * self.mot[0]["delay"], [0.0] * self.mot[1]["delay"]]
@@ -159,9 +162,33 @@ class NumpyMRHS:
                 else:
                     V.append(u)
             out.append(np.concatenate([y, V]))
-            sol = solve_ivp(self.rhs_fast if fast else self.rhs, (0.0, self.Ts), y, method=method, rtol=rtol, atol=atol, args=(np.array(V),))
+            sol = solve_ivp(self.rhs_fast if fast else self.rhs, (0.0, self.Ts), y, method=method, rtol=rtol, atol=atol, args=(np.array(V),),
+                            dense_output=dense)
+            if dense:
+                dense_out.append((ref_t[k], sol.sol, np.array(V)))
             y = sol.y[:, -1]
         out = np.array(out)
         phi = out[:, 2 : 2 + n]
         return dict(theta_w=out[:, 0], theta_a=out[:, 1], phi=phi, w_tip=phi @ self.psiL, gamma_c=-self.EI * (phi @ self.psidd0),
-                    V_w=out[:, -2], V_a=out[:, -1])
+                    V_w=out[:, -2], V_a=out[:, -1], state=out[:, :-2], dense=dense_out)
+
+    def base_moment(self, y, V):
+        """The base moment by the moment balance of the rod, N m (MODEL.md section 2)."""
+        n = self.n
+        yd = self.rhs(0.0, y, V)
+        th_w, th_a, thd_w = y[0], y[1], y[2 + n]
+        thdd_w, thdd_a, phidd = yd[2 + n], yd[3 + n], yd[4 + n :]
+        a = th_w + self.vphi
+        p_dd = (-self.R - self.e * math.sin(a)) * thdd_w - self.e * math.cos(a) * thd_w**2
+        h_dd = self.e * math.cos(a) * thdd_w - self.e * math.sin(a) * thd_w**2
+        normal = -p_dd * math.sin(th_a) + (h_dd + self.g) * math.cos(th_a)
+        return float(phidd @ self.S1) + self.rho * self.L**3 / 3 * thdd_a + self.rho * self.L**2 / 2 * normal
+
+    def positions(self, y):
+        """Platform (1)-(2) and tip (4)-(5), (31) positions in m: p_b, h_b, p_t, h_t."""
+        th_w, th_a, phi = y[0], y[1], y[2 : 2 + self.n]
+        p_b = -th_w * self.R + self.e * math.cos(th_w + self.vphi)
+        h_b = self.R + self.e * math.sin(th_w + self.vphi)
+        w = float(phi @ self.psiL)
+        pa, ha = p_b + self.d * math.cos(self.alpha), h_b + self.d * math.sin(self.alpha)
+        return p_b, h_b, pa + self.L * math.cos(th_a) - w * math.sin(th_a), ha + self.L * math.sin(th_a) + w * math.cos(th_a)

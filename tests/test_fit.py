@@ -118,3 +118,28 @@ def test_chi2_warning():
     from identification._fit import _chi2_warning
 
     assert _chi2_warning(1.1) == [] and "reduced chi-square 23.6" in _chi2_warning(23.6)[0]
+
+
+def test_ring_frequency_of_a_damped_sinusoid():
+    from identification._fit import ring_frequency
+
+    t = np.arange(0.0, 5.0, 0.01)
+    f = 9.81
+    x = 3.0 + 0.1 * t + 0.02 * np.exp(-0.02 * 2 * np.pi * f * t) * np.sin(2 * np.pi * f * t + 0.3)
+    x[::37] = np.nan  # dropped samples
+    assert ring_frequency(t, x) == pytest.approx(f, abs=0.01)
+
+
+def test_spectral_stiffness_puts_EI_where_the_ring_is(params1):
+    from identification._fit import spectral_stiffness
+
+    ref = mj.reference_preset(params1, "paper-like")  # rings down after 6 s
+    log = idn.synthesize(params1, ref, seed=4)
+    p, info = spectral_stiffness([log], _off(params1, ["EI"], 1.3))
+    assert info["used"] and len(info["history"]) >= 2
+    # from 30% off to within the noise of reading one line (0.25% in frequency)
+    assert float(mj.get_value(p, "EI")) == pytest.approx(0.08671, rel=0.015)
+    # without a ring-down (4 s: still moving) it says so and changes nothing
+    short = idn.synthesize(params1, mj.reference_preset(params1, "paper-like", duration=4.0), seed=4)
+    p2, info2 = spectral_stiffness([short], params1)
+    assert not info2["used"] and "ring-down" in info2["why"] and p2 is params1

@@ -1,0 +1,43 @@
+"""Fit trials of docs/identification.md (not tests: a few minutes each).
+
+    python3 benchmarks/trials/run.py CASE STRATEGY     (from the repository root)
+
+CASE: A (shipped log, +25% start), B (shipped log, mixed +-25% start), C (a log made from
+parameters moved 5-10% with random signs, seed 11, fitted from Tables II-III), D (20%, seed 12).
+STRATEGY: S0 (closed loop with quantised encoders, then replay; no spectral start),
+S1 (S0 with the spectral start of EI), S2 (spectral start, replay only),
+S4 (the default: spectral start, unquantised stage 1, replay).
+"""
+
+import sys
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+import time
+
+from common import FREE, TRUE, F, log_mixed, report, start_from
+
+from identification._log import read_log
+
+case, strat = sys.argv[1], sys.argv[2]
+if case == "A":
+    truth, log = TRUE, read_log("data/logs/paper_like_synthetic.csv", TRUE)
+    p0 = start_from(TRUE, [1.25] * len(FREE))
+elif case == "B":
+    truth, log = TRUE, read_log("data/logs/paper_like_synthetic.csv", TRUE)
+    p0 = start_from(TRUE, [1.25, 0.75] * 4 + [1.25])
+elif case == "C":
+    (truth, log), p0 = log_mixed(11), TRUE
+elif case == "D":
+    (truth, log), p0 = log_mixed(12, 0.2), TRUE
+else:
+    raise SystemExit(f"unknown case {case!r}")
+opts = {
+    "S0": F.FitOptions(spectral_init=False, stage1_quantization=True),
+    "S1": F.FitOptions(stage1_quantization=True),
+    "S2": F.FitOptions(stage1_steps=0),
+    "S4": F.FitOptions(),
+}[strat]
+t = time.perf_counter()
+res = F.fit([log], p0, options=opts, progress=sys.stderr)
+report(res, truth, f"case {case} {strat} ({time.perf_counter() - t:.0f} s)")
