@@ -100,6 +100,8 @@ class _Channel(eqx.Module):
 class _LogData(eqx.Module):
     reference: mj.Reference
     voltages: jax.Array | None
+    meas: jax.Array | None  # encoder angles on the ticks (rad), for the corrected replay
+    fb_gain: jax.Array | None  # factor on the controllers' gains: 0 = plain replay (same compiled code)
     q0: jax.Array
     channels: dict
     n_samples: int = eqx.field(static=True)
@@ -108,7 +110,7 @@ class _LogData(eqx.Module):
 K_FINE = 4  # simulation samples per control period for channels off the tick grid
 
 
-def prepare(log: ExperimentLog, params, *, channels=None, sigma=None, loop: str = "auto") -> _LogData:
+def prepare(log: ExperimentLog, params, *, channels=None, sigma=None, loop: str = "auto", feedback_gain: float = 1.0) -> _LogData:
     """Turn a log into fixed-shape arrays for the residuals."""
     Ts = params.Ts
     ticks = log.ticks(Ts)
@@ -122,14 +124,27 @@ def prepare(log: ExperimentLog, params, *, channels=None, sigma=None, loop: str 
     has_v = all(n in log.data and np.all(np.isfinite(_on_ticks(log, n, ticks))) for n in ("V_w", "V_a"))
     if loop == "auto":
         loop = "closed"
-    if loop == "replay":
+    meas = fb_gain = None
+    if loop in ("replay", "feedback"):
         if not has_v:
-            raise LogError(f"{log.path}: loop 'replay' needs the applied voltages V_w and V_a on every tick")
+            raise LogError(f"{log.path}: loop '{loop}' needs the applied voltages V_w and V_a on every tick")
         V = jnp.stack([jnp.asarray(_on_ticks(log, "V_w", ticks)), jnp.asarray(_on_ticks(log, "V_a", ticks))], axis=1)
+        has_enc = all(n in log.data for n in ("theta_w", "theta_a"))
+        if loop == "feedback" and not has_enc:
+            raise LogError(f"{log.path}: loop 'feedback' needs the encoder channels theta_w and theta_a")
+        if has_enc:
+            # the plain replay carries them too, with gain 0: one compiled residual for both
+            cols = []
+            for n in ("theta_w", "theta_a"):
+                x = _on_ticks(log, n, ticks)
+                ok = np.isfinite(x)
+                cols.append(np.interp(ticks, ticks[ok], x[ok]))
+            meas = jnp.asarray(np.stack(cols, axis=1))
+            fb_gain = jnp.asarray(feedback_gain if loop == "feedback" else 0.0)
     elif loop == "closed":
         V = None
     else:
-        raise FitError(f"loop must be 'auto', 'replay' or 'closed', got {loop!r}")
+        raise FitError(f"loop must be 'auto', 'replay', 'feedback' or 'closed', got {loop!r}")
     # initial state: first encoder readings (else the references), at rest, rod in equilibrium
     th_w0 = _first(log, "theta_w", float(ref.theta_w[0]))
     th_a0 = _first(log, "theta_a", float(ref.theta_a[0]))
@@ -155,7 +170,7 @@ def prepare(log: ExperimentLog, params, *, channels=None, sigma=None, loop: str 
         chans[c] = _Channel(i0=jnp.asarray(i0), w=jnp.asarray(w), y=jnp.asarray(y), mask=jnp.ones(t.size), sigma=float(sig[c]),
                             offset_free=(c == "gamma_c"))
         total += t.size
-    return _LogData(reference=ref, voltages=V, q0=q0, channels=chans, n_samples=total)
+    return _LogData(reference=ref, voltages=V, meas=meas, fb_gain=fb_gain, q0=q0, channels=chans, n_samples=total)
 
 
 def _on_ticks(log, name, ticks):
@@ -187,9 +202,11 @@ LOG_RANGE = math.log(SEARCH_FACTOR)
 @dataclasses.dataclass(frozen=True)
 class FreeSet:
     names: tuple[str, ...]
-    initial: tuple[float, ...]  # internal (SI) units
-    kind: tuple[str, ...]  # "log" or "logistic" or "linear"
-    bounds: tuple[tuple[float, float], ...]
+    # internal (SI) units; for reports only: the transforms read the start from the base
+    # parameters (traced), so that stages with other starts share one compilation
+    initial: tuple[float, ...] = dataclasses.field(compare=False)
+    kind: tuple[str, ...] = ()  # "log" or "logistic" or "linear"
+    bounds: tuple[tuple[float, float], ...] = ()
 
     @classmethod
     def build(cls, params, names):
@@ -221,18 +238,18 @@ class FreeSet:
 
     def to_params(self, base, z):
         p = base
-        for i, (n, v0, k, (lo, hi)) in enumerate(zip(self.names, self.initial, self.kind, self.bounds)):
+        for i, (n, k, (lo, hi)) in enumerate(zip(self.names, self.kind, self.bounds)):
+            v0 = get_value(base, n)
             if k == "log":
                 # within a factor SEARCH_FACTOR of the initial value: a Gauss-Newton step
                 # from far away cannot throw the plant into a range where the fixed-step
                 # integration is unstable
                 val = v0 * jnp.exp(LOG_RANGE * jnp.tanh(z[i] / LOG_RANGE))
             elif k == "logistic":
-                u0 = (v0 - lo) / (hi - lo)
-                u0 = min(max(u0, 1e-9), 1 - 1e-9)
-                val = lo + (hi - lo) * jax.nn.sigmoid(z[i] + math.log(u0 / (1 - u0)))
+                u0 = jnp.clip((v0 - lo) / (hi - lo), 1e-9, 1 - 1e-9)
+                val = lo + (hi - lo) * jax.nn.sigmoid(z[i] + jnp.log(u0 / (1 - u0)))
             else:
-                val = v0 + z[i] * max(abs(v0), 1.0)
+                val = v0 + z[i] * jnp.maximum(jnp.abs(v0), 1.0)
             p = set_value(p, n, val)
         return p
 
@@ -264,6 +281,9 @@ class FitOptions:
     stage1_steps: int = 10
     spectral_init: bool = True
     stage1_quantization: bool = False  # stage 1 simulates unquantised encoders: smooth residuals (measured: more robust)
+    feedback_steps: int = 15
+    feedback_gain: float = 1.0
+    retry: bool = True
 
 
 def _simulate_log(p, d: _LogData, opts: FitOptions, adjoint):
@@ -271,8 +291,15 @@ def _simulate_log(p, d: _LogData, opts: FitOptions, adjoint):
     qd0 = jnp.zeros_like(d.q0)
     # rod in static equilibrium for the current parameters
     q0 = jnp.concatenate([d.q0[:2], mj.static_modal_state(p, d.q0[1])])
+    fb = None
+    if d.meas is not None and d.voltages is not None:
+        # the controllers' own proportional gains, in cu/rad, times d.fb_gain (0: plain replay)
+        k_w = p.wheel_control.Kc * p.motor_unit_per_rad(p.wheel_motor)
+        k_a = p.antenna_control.Kc * p.motor_unit_per_rad(p.antenna_motor)
+        fb = (d.meas[:, 0], d.meas[:, 1], d.fb_gain * jnp.stack([k_w, k_a]))
     return mj.simulate(p, d.reference, friction=opts.friction, smoothing=opts.smoothing, substeps=opts.substeps, output_substeps=K_FINE,
-                       initial_state=(q0, qd0), voltages=V, adjoint=adjoint, quantization=opts.quantization, check=False).fine
+                       initial_state=(q0, qd0), voltages=V, voltage_feedback=fb, adjoint=adjoint, quantization=opts.quantization,
+                       check=False).fine
 
 
 def log_residuals(p, d: _LogData, opts: FitOptions, adjoint=None):
@@ -380,6 +407,19 @@ class ScaledLevenbergMarquardt(optx.AbstractGaussNewton):
         self.verbose = verbose if callable(verbose) else (lambda **kw: None)
 
 
+_PROGRESS = {"show": None, "offset": 0}
+
+
+def _emit(k, loss, step_size, accepted):
+    show = _PROGRESS["show"]
+    if show is not None:
+        show(int(k) + _PROGRESS["offset"], loss, step_size, accepted)
+
+
+def _verbose(**kw):
+    jax.debug.callback(_emit, kw["num_steps"][1], kw["loss_last_accepted_step"][1], kw["step_size"][1], kw["accepted_steps"][1])
+
+
 def _progress_printer(stream):
     t0 = time.perf_counter()
 
@@ -391,17 +431,47 @@ def _progress_printer(stream):
 
 
 def fit(logs, params, *, free=DEFAULT_FREE, method: str = "lm", options: FitOptions = FitOptions(), progress=None, **kw) -> FitResult:
+    """Fit the free parameters to one or several logs; see :func:`_fit_pipeline`.
+
+    When the result is flagged (reduced chi-square above :data:`RETRY_CHI2`) and
+    ``options.retry``, the fit is run again without stage 1 (from the spectral start
+    straight to the corrected replay) and the lower loss is kept; the other outcome is
+    listed in ``warnings``. Measured (docs/identification.md): from the shipped start the
+    first path reaches the noise level and the second does not; on a log made with other
+    parameter values it is the other way round.
+    """
+    r = _fit_pipeline(logs, params, free=free, method=method, options=options, progress=progress, **kw)
+    if not (options.retry and r.reduced_chi2 > RETRY_CHI2 and options.stage1_steps > 0 and options.loop == "auto"):
+        return r
+    if progress is not None:
+        print(f" reduced chi-square {r.reduced_chi2:.3g}: trying again without stage 1", file=progress, flush=True)
+    r2 = _fit_pipeline(logs, params, free=free, method=method, options=dataclasses.replace(options, stage1_steps=0), progress=progress, **kw)
+    best, other = (r2, r) if r2.loss < r.loss else (r, r2)
+    best.elapsed_s = r.elapsed_s + r2.elapsed_s
+    best.warnings = list(best.warnings) + [f"a second path ({other.method}) ended at reduced chi-square {other.reduced_chi2:.3g}; kept the lower"]
+    best.history = [{"attempt": 1 if best is r else 2}] + best.history
+    return best
+
+
+RETRY_CHI2 = 2.0
+
+
+def _fit_pipeline(logs, params, *, free=DEFAULT_FREE, method: str = "lm", options: FitOptions = FitOptions(), progress=None, **kw) -> FitResult:
     """Fit the free parameters to one or several logs (shared parameters).
 
     With ``options.loop = "auto"`` (default) and the applied voltages in every log, the
     fit runs in stages: (0) EI started from the rod's spectral line
     (:func:`spectral_stiffness`, when EI is free and the logs hold Gamma_c), (1) a few
     Levenberg-Marquardt steps on the closed loop (``options.stage1_steps``, 0 to skip:
-    the controllers keep the simulation near the data even far from the optimum, but the
-    quantised feedback makes the residuals piecewise smooth), then (2) the replay of the
-    logged voltages to convergence (smooth in the parameters, exact gradients). Without
-    voltages: the closed loop only. ``"closed"`` and ``"replay"`` force one stage.
-    See :func:`fit_stage` for the arguments.
+    the controllers keep the simulation near the data even far from the optimum; the
+    simulated encoders are unquantised here so that the residuals are smooth), (2a) the
+    replay of the logged voltages corrected towards the logged encoder angles
+    (``options.feedback_steps``; ``voltage_feedback`` of :func:`mrhs_jax.simulate`: an
+    output-error observer that stops an open-loop replay drifting away from the log),
+    then (2) the plain replay to convergence (smooth in the parameters, exact
+    gradients, no bias from the correction). Without voltages: the closed loop only.
+    ``"closed"``, ``"replay"`` and ``"feedback"`` force one stage. See :func:`fit_stage`
+    for the arguments.
     """
     logs = list(logs)
     has_v = all(all(n in lg.data for n in ("V_w", "V_a")) for lg in logs)
@@ -426,26 +496,39 @@ def fit(logs, params, *, free=DEFAULT_FREE, method: str = "lm", options: FitOpti
         kw1["max_steps"] = min(options.stage1_steps, kw.get("max_steps", 60))
         kw1["starts"] = kw.get("starts", 1)
         r1 = fit_stage(logs, params, free=free, method=method, options=dataclasses.replace(options, loop="closed", quantization=options.stage1_quantization),
-                       progress=progress, **kw1)
+                       progress=progress, final=False, **kw1)
         params = r1.params
+    r_fb = None
+    if options.feedback_steps > 0 and all(all(n in lg.data for n in ("theta_w", "theta_a")) for lg in logs):
+        if progress is not None:
+            print(" stage 2a: replay corrected towards the logged encoder angles", file=progress, flush=True)
+        kwf = dict(kw)
+        kwf.setdefault("round_steps", 8)
+        kwf["max_steps"] = min(options.feedback_steps, kw.get("max_steps", 60))
+        kwf["starts"] = 1 if r1 is not None else kw.get("starts", 1)
+        r_fb = fit_stage(logs, params, free=free, method=method, options=dataclasses.replace(options, loop="feedback"), progress=progress, final=False, **kwf)
+        params = r_fb.params
     if progress is not None:
         print(" stage 2: replay of the logged voltages", file=progress, flush=True)
     kw2 = dict(kw)
-    kw2["starts"] = 1 if r1 is not None else kw.get("starts", 1)
+    kw2["starts"] = 1 if (r1 is not None or r_fb is not None) else kw.get("starts", 1)
     kw2.setdefault("round_steps", 8)
     kw2.setdefault("round_rtol", 1e-6)
     r2 = fit_stage(logs, params, free=free, method=method, options=dataclasses.replace(options, loop="replay"), progress=progress, **kw2)
     r2.initial = user_initial
+    if r_fb is not None:
+        r2.initial_loss = r_fb.initial_loss
+        r2.iterations = r_fb.iterations + r2.iterations
+        r2.history = [{"stage": "2a", **h} for h in r_fb.history] + r2.history
+        r2.elapsed_s = r_fb.elapsed_s + r2.elapsed_s
     if r1 is not None:
         r2.initial_loss = r1.initial_loss
         r2.iterations = r1.iterations + r2.iterations
         r2.history = [{"stage": 1, **h} for h in r1.history] + [{"stage": 2, **h} for h in r2.history]
         r2.elapsed_s = r1.elapsed_s + r2.elapsed_s
-        r2.method = f"{method}: closed loop ({r1.iterations} steps), then replay of the logged voltages"
-    else:
-        r2.method = f"{method}: replay of the logged voltages"
-    if stages:
-        r2.method = "EI from the spectral line; " + r2.method
+    parts = (["EI from the spectral line"] if stages else []) + ([f"closed loop ({r1.iterations} steps)"] if r1 is not None else [])
+    parts += [f"replay corrected towards the encoders ({r_fb.iterations} steps)"] if r_fb is not None else []
+    r2.method = f"{method}: " + ", then ".join(parts + ["replay of the logged voltages"])
     # the paper's comparison: the closed-loop simulation with the estimates against the logs
     closed = dataclasses.replace(options, loop="closed")
     # every measured channel is reported, fitted or not
@@ -578,7 +661,7 @@ def _chi2_warning(s2: float) -> list[str]:
 
 def fit_stage(logs, params, *, free=DEFAULT_FREE, method: str = "lm", options: FitOptions = FitOptions(), channels=None, sigma=None,
         max_steps: int = 60, rtol: float = 1e-6, atol: float = 1e-6, starts: int = 1, round_steps: int = 10, round_rtol: float = 1e-6, seed: int = 0, learning_rate: float = 0.02,
-        progress=None) -> FitResult:
+        progress=None, final: bool = True) -> FitResult:
     """One fit of the free parameters to one or several logs (shared parameters).
 
     **Arguments:**
@@ -590,6 +673,7 @@ def fit_stage(logs, params, *, free=DEFAULT_FREE, method: str = "lm", options: F
     - `options`: simulation options; `channels`, `sigma`: channels used and their noise.
     - `starts`: multi-start: also start from this many random points (+-30% log-normal).
     - `progress`: a stream (e.g. ``sys.stderr``) for one line per iteration, or None.
+    - `final`: False for an intermediate stage: estimates only (no covariance, no report RMSE).
 
     **Returns:** a :class:`FitResult` with estimates, standard errors from the
     Gauss-Newton approximation, correlations, singular values of the scaled sensitivity
@@ -601,7 +685,9 @@ def fit_stage(logs, params, *, free=DEFAULT_FREE, method: str = "lm", options: F
         raise FitError("no logs to fit")
     fs = FreeSet.build(params, free)
     loop = "closed" if options.loop == "auto" else options.loop
-    data = tuple(prepare(lg, params, channels=channels, sigma=sigma, loop=loop) for lg in logs)
+    data = tuple(prepare(lg, params, channels=channels, sigma=sigma, loop=loop, feedback_gain=options.feedback_gain) for lg in logs)
+    if loop == "feedback":
+        options = dataclasses.replace(options, loop="replay")  # the gain is in the data: shares the replay's compilation
     n_free = len(fs.names)
     fwd = diffrax.ForwardMode()
     args_fwd = (fs, params, data, options, fwd)
@@ -615,21 +701,17 @@ def fit_stage(logs, params, *, free=DEFAULT_FREE, method: str = "lm", options: F
         """optimistix LM in rounds: the quantised closed loop makes the residuals piecewise
         smooth (an encoder count flips), which shrinks the trust region to nothing near
         a flip; each round restarts the trust region from the best point so far."""
-        show = _progress_printer(progress) if progress is not None else None
+        _PROGRESS["show"] = _progress_printer(progress) if progress is not None else None
         done = [0]
-
-        def verbose(**kw):
-            if show is None:
-                return
-            jax.debug.callback(lambda k, *a: show(k + done[0], *a), kw["num_steps"][1], kw["loss_last_accepted_step"][1],
-                               kw["step_size"][1], kw["accepted_steps"][1])
-
-        solver = ScaledLevenbergMarquardt(rtol=rtol, atol=atol, verbose=verbose)
+        # one solver (and one module-level progress hook): every stage and round with the
+        # same shapes reuses the compiled solve
+        solver = ScaledLevenbergMarquardt(rtol=rtol, atol=atol, verbose=_verbose)
         z = zinit
         loss = 0.5 * float(jnp.sum(res_fwd(z, args_fwd) ** 2))
         ok = False
         while done[0] < max_steps:
-            n = min(round_steps, max_steps - done[0])
+            n = round_steps  # fixed (not cut to what is left): a new max_steps would recompile
+            _PROGRESS["offset"] = done[0]
             sol = optx.least_squares(residual_vector, solver, z, args=args_fwd, max_steps=n, throw=False, options={"jac": "fwd"})
             steps = int(sol.stats["num_steps"])
             done[0] += max(steps, 1)
@@ -685,6 +767,16 @@ def fit_stage(logs, params, *, free=DEFAULT_FREE, method: str = "lm", options: F
         if best is None or loss < best[1]:
             best = (z, loss, ok, iters)
     z, loss, ok, iters = best
+    if not final:  # an intermediate stage: estimates only, no covariance or report
+        n_res = int(res_fwd(z, args_fwd).size)
+        s2 = 2.0 * loss / max(n_res - n_free, 1)
+        nan = np.full(n_free, np.nan)
+        return FitResult(
+            names=list(fs.names), values=fs.values(params, z), initial=np.array(fs.initial), stderr=nan, correlation=np.full((n_free, n_free), np.nan),
+            singular_values=np.array([]), unidentifiable=[], rmse=[], loss=loss, initial_loss=loss0, converged=ok, iterations=iters,
+            history=history, params=fs.to_params(params, z), method=method, elapsed_s=time.perf_counter() - t_start, n_residuals=n_res,
+            reduced_chi2=s2, warnings=[],
+        )
     # uncertainty: Gauss-Newton at the optimum
     J = np.asarray(eqx.filter_jit(jax.jacfwd(residual_vector))(z, args_fwd))
     r = np.asarray(res_fwd(z, args_fwd))
@@ -696,7 +788,9 @@ def fit_stage(logs, params, *, free=DEFAULT_FREE, method: str = "lm", options: F
     if not np.all(np.isfinite(J)):
         raise FitError("the Jacobian at the estimate is not finite: the simulation fails near the optimum; check the initial values and the logs")
     U, S, Vt = np.linalg.svd(J, full_matrices=False)
-    Sinv2 = np.where(S > S[0] * 1e-12, 1.0 / np.maximum(S, 1e-300) ** 2, 0.0)
+    Sinv2 = np.zeros_like(S)
+    keep = S > S[0] * 1e-12
+    Sinv2[keep] = 1.0 / S[keep] ** 2
     cov_z = (Vt.T * Sinv2) @ Vt * s2
     cov = cov_z * np.outer(D, D)
     stderr = np.sqrt(np.maximum(np.diag(cov), 0.0))

@@ -260,7 +260,7 @@ TRACE_COUNT = [0]  # incremented each time the closed loop is traced (tests chec
 
 
 @eqx.filter_jit
-def _run(params: Params, ref: Reference, cfg: _Config, smoothing, y_init, voltages):
+def _run(params: Params, ref: Reference, cfg: _Config, smoothing, y_init, voltages, feedback=None):
     TRACE_COUNT[0] += 1
     m = modes(params)
     wm, am = params.wheel_motor, params.antenna_motor
@@ -276,7 +276,7 @@ def _run(params: Params, ref: Reference, cfg: _Config, smoothing, y_init, voltag
 
     def tick(carry, r):
         y, buf_w, buf_a, mode, bad = carry
-        th_w_ref, th_a_ref, V_given = r
+        th_w_ref, th_a_ref, V_given, meas = r
         q, _ = split_state(params, y)
         enc_w = encoder_counts(q[0], wm.rad_per_count)
         enc_a = encoder_counts(q[1], am.rad_per_count)
@@ -287,6 +287,10 @@ def _run(params: Params, ref: Reference, cfg: _Config, smoothing, y_init, voltag
         V_w, buf_w = push_delay(buf_w, u_w)
         V_a, buf_a = push_delay(buf_a, u_a)
         V = jnp.stack([V_w, V_a]) if voltages is None else V_given
+        if feedback is not None:
+            # replay corrected towards the measured angles (an output-error observer)
+            v_sat = jnp.stack([wc.V_sat, ac.V_sat])
+            V = jnp.clip(V + feedback[1] * (meas - q[:2]), -v_sat, v_sat)
         if cfg.friction == EXACT:
             y, mode = _update_modes(params, m, y, V, mode)
 
@@ -303,7 +307,8 @@ def _run(params: Params, ref: Reference, cfg: _Config, smoothing, y_init, voltag
         return (y, buf_w, buf_a, mode, bad), outs
 
     V_seq = jnp.zeros((ref.t.shape[0], 2)) if voltages is None else voltages
-    _, outs = jax.lax.scan(tick, (y0, buf_w, buf_a, mode0, jnp.array(False)), (ref.theta_w, ref.theta_a, V_seq))
+    meas_seq = jnp.zeros((ref.t.shape[0], 2)) if feedback is None else feedback[0]
+    _, outs = jax.lax.scan(tick, (y0, buf_w, buf_a, mode0, jnp.array(False)), (ref.theta_w, ref.theta_a, V_seq, meas_seq))
     outs = jax.tree_util.tree_map(lambda a: a.reshape((-1,) + a.shape[2:]), outs)
     finite = jnp.all(jnp.isfinite(outs["theta_w"])[:, None] & jnp.isfinite(outs["phi"]), axis=1) & jnp.isfinite(outs["theta_a"])
     bad = (~finite) | outs["overflow"]
@@ -327,6 +332,7 @@ def simulate(
     quantization: bool = True,
     initial_state=None,
     voltages=None,
+    voltage_feedback=None,
     check: bool = True,
 ) -> SimulationResult:
     """Simulate the closed-loop MRHS for a reference.
@@ -353,6 +359,11 @@ def simulate(
       rod in static equilibrium (MODEL.md section 2). Motors start stuck (exact friction).
     - `voltages`: ``(V_w, V_a)`` arrays ``(K,)`` in cu: replay these applied voltages
       instead of running the controllers (open loop, e.g. from a log's recorded commands).
+    - `voltage_feedback`: with `voltages`, ``(theta_w_meas, theta_a_meas, (k_w, k_a))``:
+      measured angles (rad, ``(K,)`` each, one per tick) and gains (cu/rad); the replayed
+      voltage becomes V + k (theta_meas - theta), clipped to V_sat. It keeps an open-loop
+      replay from drifting away from the log when the parameters are far off (the fit's
+      stage 2a); with k = 0 it is the plain replay.
     - `check`: raise :class:`SimulationError` on failure (outside JAX transforms).
 
     **Returns:** a :class:`SimulationResult` at the control ticks (its ``fine`` attribute
@@ -383,7 +394,16 @@ def simulate(
         V_seq = jnp.stack([jnp.asarray(v, dtype=jnp.float64) for v in voltages], axis=1)
         if V_seq.shape != (reference.t.shape[0], 2):
             raise ValueError(f"voltages must be two arrays of {reference.t.shape[0]} samples (one per tick), got shape {V_seq.shape}")
-    outs, status, fail_index = _run(params, reference, cfg, jnp.asarray(smoothing, dtype=jnp.float64), y_init, V_seq)
+    fb = None
+    if voltage_feedback is not None:
+        if V_seq is None:
+            raise ValueError("voltage_feedback needs voltages (it corrects a replay)")
+        tw, ta, gains = voltage_feedback
+        meas = jnp.stack([jnp.asarray(tw, dtype=jnp.float64), jnp.asarray(ta, dtype=jnp.float64)], axis=1)
+        if meas.shape != V_seq.shape:
+            raise ValueError(f"voltage_feedback angles must be two arrays of {V_seq.shape[0]} samples, got shape {meas.shape}")
+        fb = (meas, jnp.asarray(gains, dtype=jnp.float64))
+    outs, status, fail_index = _run(params, reference, cfg, jnp.asarray(smoothing, dtype=jnp.float64), y_init, V_seq, fb)
     k = output_substeps
     t_fine = (reference.t[:, None] + params.Ts / k * jnp.arange(k)[None, :]).reshape(-1)
     traced = isinstance(status, jax.core.Tracer)

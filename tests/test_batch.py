@@ -110,8 +110,11 @@ def test_sensitivities_match_finite_differences(params1):
     params1 = params1.replace(**{"wheel_control.e_min": 0.0, "antenna_control.e_min": 0.0, "wheel_control.Vf_min": 0.0, "wheel_control.Vf_ff": 0.0})
     ref = mj.reference_preset(params1, "paper-like", duration=0.6)
     names = ["EI", "antenna_motor.A", "wheel_motor.B"]
-    out = sensitivities(params1, ref, names, channels=("theta_a", "gamma_c_balance", "p_b"))
-    for c in ("theta_a", "gamma_c_balance", "p_b"):
+    # p_t rather than p_b: the platform is at rest for the first second of the preset, so
+    # p_b is a creep of nanometres against the friction's slope at rest, whose RMS (the
+    # scale of the scaled sensitivity) is so small that finite differences drown in rounding
+    out = sensitivities(params1, ref, names, channels=("theta_a", "gamma_c_balance", "p_t"))
+    for c in ("theta_a", "gamma_c_balance", "p_t"):
         y = out["outputs"][c]
         scale = np.sqrt(np.mean((y - y.mean()) ** 2))
         for j, n in enumerate(names):

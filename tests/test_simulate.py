@@ -234,3 +234,22 @@ def test_default_step_is_accurate_with_one_mode(params1):
     assert mj.default_substeps(1) >= 16
     assert float(np.max(np.abs(np.asarray(r.h_t) - np.asarray(fine.h_t)))) < 1e-5  # m; sensor noise is 2e-4
     assert float(np.max(np.abs(np.asarray(r.gamma_c_balance) - np.asarray(fine.gamma_c_balance)))) < 1e-5  # N m; noise 1e-4
+
+
+def test_replay_with_voltage_feedback(params1):
+    ref = mj.reference_preset(params1, "paper-like", duration=2.0)
+    log = mj.simulate(params1, ref, friction="smooth")
+    V = (log.V_w, log.V_a)
+    plain = mj.simulate(params1, ref, friction="smooth", voltages=V)
+    zero = mj.simulate(params1, ref, friction="smooth", voltages=V, voltage_feedback=(log.theta_w, log.theta_a, (0.0, 0.0)))
+    np.testing.assert_array_equal(np.asarray(zero.theta_w), np.asarray(plain.theta_w))
+    # with the antenna motor's gain 20% off, the corrected replay stays nearer the "measured" angle
+    off = params1.replace(**{"antenna_motor.A": float(params1.antenna_motor.A) * 1.2})
+    k = (float(params1.wheel_control.Kc * params1.motor_unit_per_rad(params1.wheel_motor)),
+         float(params1.antenna_control.Kc * params1.motor_unit_per_rad(params1.antenna_motor)))
+    drift = mj.simulate(off, ref, friction="smooth", voltages=V)
+    held = mj.simulate(off, ref, friction="smooth", voltages=V, voltage_feedback=(log.theta_w, log.theta_a, k))
+    err = lambda r: float(np.max(np.abs(np.asarray(r.theta_a) - np.asarray(log.theta_a))))  # noqa: E731
+    assert err(held) < 0.5 * err(drift)
+    with pytest.raises(ValueError, match="needs voltages"):
+        mj.simulate(params1, ref, voltage_feedback=(log.theta_w, log.theta_a, k))

@@ -6,7 +6,9 @@ CASE: A (shipped log, +25% start), B (shipped log, mixed +-25% start), C (a log 
 parameters moved 5-10% with random signs, seed 11, fitted from Tables II-III), D (20%, seed 12).
 STRATEGY: S0 (closed loop with quantised encoders, then replay; no spectral start),
 S1 (S0 with the spectral start of EI), S2 (spectral start, replay only),
-S4 (the default: spectral start, unquantised stage 1, replay).
+S4 (spectral start, unquantised stage 1, replay), S5 (the default: S4 with stage 2a, the
+replay corrected towards the logged encoder angles, before the plain replay), S6 (S5
+without stage 1), S7 (S5 with 8 steps of stage 2a).
 """
 
 import sys
@@ -36,7 +38,10 @@ opts = {
     "S0": F.FitOptions(spectral_init=False, stage1_quantization=True),
     "S1": F.FitOptions(stage1_quantization=True),
     "S2": F.FitOptions(stage1_steps=0),
-    "S4": F.FitOptions(),
+    "S4": F.FitOptions(feedback_steps=0),
+    "S5": F.FitOptions(),
+    "S6": F.FitOptions(stage1_steps=0),
+    "S7": F.FitOptions(feedback_steps=8),
 }[strat]
 t = time.perf_counter()
 res = F.fit([log], p0, options=opts, progress=sys.stderr)
