@@ -2,7 +2,7 @@
 
 Run:  python3 benchmarks/bench_fit.py [--scipy-max-nfev 300]
 
-1. ``identification.fit`` from data/init_25pct_off.toml (closed loop, then replay; JAX
+1. ``identification.fit`` from data/init_25pct_off.toml (the staged fit; JAX
    forward-mode Jacobians), compilation included, in this process.
 2. The replay stage's problem (same residuals, same start: the stage-1 estimate) solved
    by ``scipy.optimize.least_squares`` (trf) with finite-difference Jacobians
@@ -54,7 +54,7 @@ def main(argv=None):
         print(f"  {n:22s} {e:+.3%}")
 
     # --- same replay problem from the stage-1 estimate: mrhs-jax LM vs SciPy FD least squares
-    r1 = idn.fit([log], init, options=FitOptions(loop="closed"), max_steps=10)
+    r1 = idn.fit([log], init, options=FitOptions(loop="closed", spectral_init=False), max_steps=10)
     start = r1.params
     fs = FreeSet.build(start, idn.DEFAULT_FREE)
     d = (prepare(log, start, loop="replay"),)
@@ -62,7 +62,7 @@ def main(argv=None):
     f = jax.jit(lambda z: residual_vector(z, args_r))
     f(jnp.zeros(len(fs.names))).block_until_ready()
     t2 = time.perf_counter()
-    r2 = idn.fit([log], start, options=FitOptions(loop="replay"), round_steps=8, round_rtol=1e-6)
+    r2 = idn.fit([log], start, options=FitOptions(loop="replay", spectral_init=False), round_steps=8, round_rtol=1e-6)
     t_jax = time.perf_counter() - t2
     nfev = [0]
 

@@ -4,6 +4,9 @@
 - :func:`synthesize`: synthetic experiments through sensor models, labelled synthetic.
 - :func:`fit`: weighted least squares by Levenberg-Marquardt (optimistix) or Adam (optax),
   gradients through the diffrax simulator; standard errors, correlations, identifiability.
+  The stages (README "How the fit works"): :func:`spectral_stiffness` (EI from a
+  ring-down, via :func:`ring_frequency`), then :func:`fit_stage` on the closed loop, the
+  corrected replay and the replay.
 """
 
 from ._fit import DEFAULT_FREE as DEFAULT_FREE
@@ -13,7 +16,10 @@ from ._fit import FitResult as FitResult
 from ._fit import default_channels as default_channels
 from ._fit import default_sigma as default_sigma
 from ._fit import fit as fit
+from ._fit import fit_stage as fit_stage
+from ._fit import ring_frequency as ring_frequency
 from ._fit import simulate_log as simulate_log
+from ._fit import spectral_stiffness as spectral_stiffness
 from ._log import CHANNELS as CHANNELS
 from ._log import ExperimentLog as ExperimentLog
 from ._log import LogError as LogError

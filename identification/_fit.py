@@ -281,9 +281,10 @@ class FitOptions:
     stage1_steps: int = 10
     spectral_init: bool = True
     stage1_quantization: bool = False  # stage 1 simulates unquantised encoders: smooth residuals (measured: more robust)
-    feedback_steps: int = 15
+    feedback_steps: int = 8
     feedback_gain: float = 1.0
     retry: bool = True
+    retry_feedback_steps: int = 15  # the retry (no stage 1) gives stage 2a longer
 
 
 def _simulate_log(p, d: _LogData, opts: FitOptions, adjoint):
@@ -435,7 +436,8 @@ def fit(logs, params, *, free=DEFAULT_FREE, method: str = "lm", options: FitOpti
 
     When the result is flagged (reduced chi-square above :data:`RETRY_CHI2`) and
     ``options.retry``, the fit is run again without stage 1 (from the spectral start
-    straight to the corrected replay) and the lower loss is kept; the other outcome is
+    straight to the corrected replay, ``options.retry_feedback_steps`` steps of it) and
+    the lower loss is kept; the other outcome is
     listed in ``warnings``. Measured (docs/identification.md): from the shipped start the
     first path reaches the noise level and the second does not; on a log made with other
     parameter values it is the other way round.
@@ -445,7 +447,8 @@ def fit(logs, params, *, free=DEFAULT_FREE, method: str = "lm", options: FitOpti
         return r
     if progress is not None:
         print(f" reduced chi-square {r.reduced_chi2:.3g}: trying again without stage 1", file=progress, flush=True)
-    r2 = _fit_pipeline(logs, params, free=free, method=method, options=dataclasses.replace(options, stage1_steps=0), progress=progress, **kw)
+    retry = dataclasses.replace(options, stage1_steps=0, feedback_steps=options.retry_feedback_steps)
+    r2 = _fit_pipeline(logs, params, free=free, method=method, options=retry, progress=progress, **kw)
     best, other = (r2, r) if r2.loss < r.loss else (r, r2)
     best.elapsed_s = r.elapsed_s + r2.elapsed_s
     best.warnings = list(best.warnings) + [f"a second path ({other.method}) ended at reduced chi-square {other.reduced_chi2:.3g}; kept the lower"]

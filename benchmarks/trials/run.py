@@ -7,8 +7,9 @@ parameters moved 5-10% with random signs, seed 11, fitted from Tables II-III), D
 STRATEGY: S0 (closed loop with quantised encoders, then replay; no spectral start),
 S1 (S0 with the spectral start of EI), S2 (spectral start, replay only),
 S4 (spectral start, unquantised stage 1, replay), S5 (the default: S4 with stage 2a, the
-replay corrected towards the logged encoder angles, before the plain replay), S6 (S5
-without stage 1), S7 (S5 with 8 steps of stage 2a).
+replay corrected towards the logged encoder angles, 8 steps, before the plain replay; a
+flagged result retried as S6 with 15 steps of stage 2a), S6 (S5 without stage 1),
+S7 (S5 without the retry).
 """
 
 import sys
@@ -35,13 +36,13 @@ elif case == "D":
 else:
     raise SystemExit(f"unknown case {case!r}")
 opts = {
-    "S0": F.FitOptions(spectral_init=False, stage1_quantization=True),
-    "S1": F.FitOptions(stage1_quantization=True),
-    "S2": F.FitOptions(stage1_steps=0),
-    "S4": F.FitOptions(feedback_steps=0),
+    "S0": F.FitOptions(spectral_init=False, stage1_quantization=True, feedback_steps=0, retry=False),
+    "S1": F.FitOptions(stage1_quantization=True, feedback_steps=0, retry=False),
+    "S2": F.FitOptions(stage1_steps=0, feedback_steps=0, retry=False),
+    "S4": F.FitOptions(feedback_steps=0, retry=False),
     "S5": F.FitOptions(),
-    "S6": F.FitOptions(stage1_steps=0),
-    "S7": F.FitOptions(feedback_steps=8),
+    "S6": F.FitOptions(stage1_steps=0, feedback_steps=15, retry=False),
+    "S7": F.FitOptions(retry=False),
 }[strat]
 t = time.perf_counter()
 res = F.fit([log], p0, options=opts, progress=sys.stderr)
