@@ -442,13 +442,23 @@ def fit(logs, params, *, free=DEFAULT_FREE, method: str = "lm", options: FitOpti
     first path reaches the noise level and the second does not; on a log made with other
     parameter values it is the other way round.
     """
-    r = _fit_pipeline(logs, params, free=free, method=method, options=options, progress=progress, **kw)
+    logs = list(logs)
+    user_initial = np.array([float(get_value(params, n)) for n in dict.fromkeys(resolve_name(n) for n in free)])
+    free_names = [resolve_name(n) for n in free]
+    spectral = False
+    if options.spectral_init and ("antenna.EI" in free_names or "antenna.E" in free_names):
+        if progress is not None:
+            print(" stage 0: EI from the rod's spectral line", file=progress, flush=True)
+        params, info = spectral_stiffness(logs, params, options, progress=progress)
+        spectral = info["used"]
+    # stage 0 is done once: the retry starts from the same spectral start
+    r = _fit_pipeline(logs, params, user_initial, spectral, free=free, method=method, options=options, progress=progress, **kw)
     if not (options.retry and r.reduced_chi2 > RETRY_CHI2 and options.stage1_steps > 0 and options.loop == "auto"):
         return r
     if progress is not None:
         print(f" reduced chi-square {r.reduced_chi2:.3g}: trying again without stage 1", file=progress, flush=True)
     retry = dataclasses.replace(options, stage1_steps=0, feedback_steps=options.retry_feedback_steps)
-    r2 = _fit_pipeline(logs, params, free=free, method=method, options=retry, progress=progress, **kw)
+    r2 = _fit_pipeline(logs, params, user_initial, spectral, free=free, method=method, options=retry, progress=progress, **kw)
     best, other = (r2, r) if r2.loss < r.loss else (r, r2)
     best.elapsed_s = r.elapsed_s + r2.elapsed_s
     best.warnings = list(best.warnings) + [f"a second path ({other.method}) ended at reduced chi-square {other.reduced_chi2:.3g}; kept the lower"]
@@ -459,12 +469,14 @@ def fit(logs, params, *, free=DEFAULT_FREE, method: str = "lm", options: FitOpti
 RETRY_CHI2 = 2.0
 
 
-def _fit_pipeline(logs, params, *, free=DEFAULT_FREE, method: str = "lm", options: FitOptions = FitOptions(), progress=None, **kw) -> FitResult:
-    """Fit the free parameters to one or several logs (shared parameters).
+def _fit_pipeline(logs, params, user_initial, spectral: bool, *, free=DEFAULT_FREE, method: str = "lm", options: FitOptions = FitOptions(), progress=None, **kw) -> FitResult:
+    """Fit the free parameters to one or several logs (shared parameters), from `params`
+    (after stage 0 of :func:`fit`, EI started from the rod's spectral line by
+    :func:`spectral_stiffness`, which `spectral` says was used); `user_initial` are the
+    initial values reported.
 
     With ``options.loop = "auto"`` (default) and the applied voltages in every log, the
-    fit runs in stages: (0) EI started from the rod's spectral line
-    (:func:`spectral_stiffness`, when EI is free and the logs hold Gamma_c), (1) a few
+    fit runs in stages: (1) a few
     Levenberg-Marquardt steps on the closed loop (``options.stage1_steps``, 0 to skip:
     the controllers keep the simulation near the data even far from the optimum; the
     simulated encoders are unquantised here so that the residuals are smooth), (2a) the
@@ -476,16 +488,7 @@ def _fit_pipeline(logs, params, *, free=DEFAULT_FREE, method: str = "lm", option
     ``"closed"``, ``"replay"`` and ``"feedback"`` force one stage. See :func:`fit_stage`
     for the arguments.
     """
-    logs = list(logs)
     has_v = all(all(n in lg.data for n in ("V_w", "V_a")) for lg in logs)
-    user_initial = np.array([float(get_value(params, n)) for n in dict.fromkeys(resolve_name(n) for n in free)])
-    free_names = [resolve_name(n) for n in free]
-    stages = []
-    if options.spectral_init and ("antenna.EI" in free_names or "antenna.E" in free_names):
-        if progress is not None:
-            print(" stage 0: EI from the rod's spectral line", file=progress, flush=True)
-        params, info = spectral_stiffness(logs, params, options, progress=progress)
-        stages.append(("spectral", info))
     if options.loop != "auto" or not has_v:
         opts = dataclasses.replace(options, loop="closed" if options.loop == "auto" else options.loop)
         r = fit_stage(logs, params, free=free, method=method, options=opts, progress=progress, **kw)
@@ -529,7 +532,7 @@ def _fit_pipeline(logs, params, *, free=DEFAULT_FREE, method: str = "lm", option
         r2.iterations = r1.iterations + r2.iterations
         r2.history = [{"stage": 1, **h} for h in r1.history] + [{"stage": 2, **h} for h in r2.history]
         r2.elapsed_s = r1.elapsed_s + r2.elapsed_s
-    parts = (["EI from the spectral line"] if stages else []) + ([f"closed loop ({r1.iterations} steps)"] if r1 is not None else [])
+    parts = (["EI from the spectral line"] if spectral else []) + ([f"closed loop ({r1.iterations} steps)"] if r1 is not None else [])
     parts += [f"replay corrected towards the encoders ({r_fb.iterations} steps)"] if r_fb is not None else []
     r2.method = f"{method}: " + ", then ".join(parts + ["replay of the logged voltages"])
     # the paper's comparison: the closed-loop simulation with the estimates against the logs
