@@ -35,7 +35,7 @@ import optimistix as optx
 
 from ._controller import AbstractCompensator, DeadbandCompensator, control_command, encoder_counts, push_delay
 from ._dynamics import accelerations, motor_velocities, split_state
-from ._friction import EXACT, SMOOTH, kinetic_friction, smooth_friction
+from ._friction import EXACT, SMOOTH, hump_height, kinetic_friction, smooth_friction
 from ._kinematics import platform_derivatives, platform_position, tip_position
 from ._modal import (
     coupling_torque_balance,
@@ -154,7 +154,9 @@ def _friction_terms(params: Params, cfg: _Config, smoothing, qd, mode):
     wm, am = params.wheel_motor, params.antenna_motor
     if cfg.friction == SMOOTH:
         v = motor_velocities(params, qd)
-        Vf = jnp.stack([smooth_friction(v[0], wm.VfS, wm.VfK, smoothing[0]), smooth_friction(v[1], am.VfS, am.VfK, smoothing[1])])
+        # smoothing = [[v_s, c] per motor]: the hump heights are computed once per run
+        Vf = jnp.stack([smooth_friction(v[0], wm.VfS, wm.VfK, smoothing[0, 0], c=smoothing[0, 1]),
+                        smooth_friction(v[1], am.VfS, am.VfK, smoothing[1, 0], c=smoothing[1, 1])])
         return Vf, jnp.zeros(2, dtype=bool)
     Vf = jnp.stack([kinetic_friction(mode[0], wm.VfK), kinetic_friction(mode[1], am.VfK)])
     return Vf, mode == 0
@@ -264,6 +266,8 @@ def _run(params: Params, ref: Reference, cfg: _Config, smoothing, y_init, voltag
     TRACE_COUNT[0] += 1
     m = modes(params)
     wm, am = params.wheel_motor, params.antenna_motor
+    smoothing = jnp.stack([jnp.stack([smoothing[0], hump_height(wm.VfS, wm.VfK, smoothing[0], wm.B / wm.A)]),
+                           jnp.stack([smoothing[1], hump_height(am.VfS, am.VfK, smoothing[1], am.B / am.A)])])
     wc, ac = params.wheel_control, params.antenna_control
     c_w, c_a = params.motor_unit_per_rad(wm), params.motor_unit_per_rad(am)
     comp_w, comp_a = cfg.compensators

@@ -40,14 +40,30 @@ class NumpyMRHS:
         self.Ts = p.Ts
         self.paper_load = p.wheel_load == "paper"
         self.vs = smoothing
+        self.c_hump = [self.hump(0), self.hump(1)]
         self.quant = quantization
         self.nfev = 0
         self.S00, self.S01, self.S11 = float(self.S0 @ self.S0), float(self.S0 @ self.S1), float(self.S1 @ self.S1)
 
+    def hump(self, j):
+        """The hump height c: max over s of VfK tanh s + c f(s) + (B/A) v_s s equals VfS, found
+        here independently (bounded scalar maximisation and bisection in c, not Newton)."""
+        from scipy.optimize import brentq, minimize_scalar
+
+        m = self.mot[j]
+        beta = m["B"] / m["A"] * self.vs[j]
+
+        def peak(c):
+            r = minimize_scalar(lambda s: -(m["VfK"] * math.tanh(s) + c * s * math.exp(0.5 * (1 - s * s)) + beta * s), bounds=(0.3, 2.5),
+                                method="bounded", options={"xatol": 1e-12})
+            return -r.fun - m["VfS"]
+
+        return brentq(peak, 0.0, 2.0 * m["VfS"], xtol=1e-13)
+
     def friction(self, v, j):
         m = self.mot[j]
         s = v / self.vs[j]
-        return m["VfK"] * math.tanh(s) + (m["VfS"] - m["VfK"] * math.tanh(1.0)) * s * math.exp(0.5 * (1 - s * s))
+        return m["VfK"] * math.tanh(s) + self.c_hump[j] * s * math.exp(0.5 * (1 - s * s))
 
     def rhs(self, t, y, V):
         self.nfev += 1

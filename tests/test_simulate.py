@@ -82,6 +82,36 @@ def test_smooth_friction_function():
     assert float(mj.smooth_friction(0.0, 340.0, 18.6, 1.0)) == 0.0
 
 
+@pytest.mark.parametrize("VfS,VfK,b,v_s", [(340.0, 18.6, 42.857 / 8.698, 5.0), (18.0, 0.0, 200.0 / 11956.0, 100.0), (340.0, 18.6, 0.0, 1.0)])
+def test_smooth_friction_hump_includes_the_viscous_term(VfS, VfK, b, v_s):
+    """The voltage a steady motion at v needs, V_f(v) + (B/A) v, peaks at V_f^S (near v_s)."""
+    v = jnp.linspace(0.0, 3.0 * v_s, 300001)
+    G = mj.smooth_friction(v, VfS, VfK, v_s, b) + b * v
+    i = int(jnp.argmax(G))
+    assert 0.8 * v_s < float(v[i]) < 1.3 * v_s
+    assert float(G[i]) == pytest.approx(VfS, rel=1e-8)
+
+
+def test_smooth_wheel_breaks_away_at_the_minimum_push(params1):
+    """The wheel controller's minimum push (350 cu) is 10 cu above V_f^S: the exact motor breaks
+    away at once. The smooth one must too (with the hump at V_f^S alone, the viscous term B/A v_s
+    = 24.6 cu would have held it creeping below v_s = 5 counts/s)."""
+    ref = _still(params1, 0.5)
+    comp = (Constant(350.0), Constant(0.0))
+    ex = mj.simulate(params1, ref, compensator=comp)
+    c = params1.motor_unit_per_rad(params1.wheel_motor)
+    v_ex = float(ex.theta_w_d[-1]) * c
+    assert v_ex > 60.0  # counts/s: A (350 - V_f^K) / B = 67 at steady state
+    delays = []
+    for v_s in (5.0, 1.0):
+        sm = mj.simulate(params1, ref, friction="smooth", smoothing=(v_s, 100.0), compensator=comp, substeps=64)
+        assert float(sm.theta_w_d[-1]) * c == pytest.approx(v_ex, rel=0.02)
+        # the smooth motor crosses the hump in a finite time: a delay of the whole motion
+        delays.append(float(ex.theta_w[-1] - sm.theta_w[-1]) / float(ex.theta_w_d[-1]))
+    # measured 34 ms and 7 ms; the crossing time scales as v_s / sqrt(margin): it falls with v_s
+    assert 0.0 < delays[1] < 0.012 and delays[1] < delays[0] < 0.05
+
+
 @pytest.mark.parametrize("V", [400.0, 300.0])
 def test_smooth_friction_converges_to_exact(params1, V):
     ref = _still(params1, 0.4)
