@@ -114,6 +114,13 @@ def _loads(params, V, g_w, g_a, forces):
     return Loads(gamma_w=g_w, gamma_a=g_a, v_required=v_req, forces=forces)
 
 
+def _dot(a, b):
+    """a . b over the (few) modes, unrolled into elementwise products: under vmap a
+    ``dot_general`` of length n per batch member is a library call that XLA cannot fuse
+    with its neighbours; the unrolled sum fuses (docs/performance.md)."""
+    return sum(a[i] * b[i] for i in range(a.shape[0]))
+
+
 def accelerations(params: Params, m: Modes, q, qd, V, Vf, stuck):
     """Solve the coupled system for q_dd.
 
@@ -142,7 +149,7 @@ def accelerations(params: Params, m: Modes, q, qd, V, Vf, stuck):
     rho, L, g = an.rho, an.L, pl.g
     Mt = pl.M_b + rho * L
     a1 = rho * L**2 / 2.0
-    iw, iwd = m.S0 @ phi, m.S0 @ phid
+    iw, iwd = _dot(m.S0, phi), _dot(m.S0, phid)
     A_sn = a1 * s + iw * c  # (rho L^2/2 sin + int w cos)
     A_cs = a1 * c - iw * s  # (rho L^2/2 cos - int w sin)
     # platform accelerations: p_dd = dp x_w + p0, h_dd = dh x_w + h0
@@ -151,8 +158,8 @@ def accelerations(params: Params, m: Modes, q, qd, V, Vf, stuck):
     n_w, n0 = -s * dp + c * dh, -s * p0 + c * h0
     F = -(m.omega**2) * phi - g * c * m.S0 - 2.0 * m.zeta * m.omega * phid
     # S0.phi_dd and S1.phi_dd as affine functions of (x_w, x_a)
-    S00, S01, S11 = m.S0 @ m.S0, m.S0 @ m.S1, m.S1 @ m.S1
-    s0F, s1F = m.S0 @ F, m.S1 @ F
+    S00, S01, S11 = _dot(m.S0, m.S0), _dot(m.S0, m.S1), _dot(m.S1, m.S1)
+    s0F, s1F = _dot(m.S0, F), _dot(m.S1, F)
     i0 = (s0F - S00 * n0, -S00 * n_w, -S01)  # S0.phi_dd = i0[0] + i0[1] x_w + i0[2] x_a
     i1 = (s1F - S01 * n0, -S01 * n_w, -S11)  # S1.phi_dd
     # (11), (12): F_a, F_r affine in (x_w, x_a)
