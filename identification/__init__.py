@@ -6,7 +6,8 @@
   gradients through the diffrax simulator; standard errors, correlations, identifiability.
   The stages (README "How the fit works"): :func:`spectral_stiffness` (EI from a
   ring-down, via :func:`ring_frequency`), then :func:`fit_stage` on the closed loop, the
-  corrected replay and the replay.
+  corrected replay and the replay (smooth friction), then :func:`exact_polish`: the
+  replay with exact stick-slip, the static friction levels by :func:`profile_scan`.
 """
 
 from ._fit import DEFAULT_FREE as DEFAULT_FREE
@@ -15,8 +16,10 @@ from ._fit import FitOptions as FitOptions
 from ._fit import FitResult as FitResult
 from ._fit import default_channels as default_channels
 from ._fit import default_sigma as default_sigma
+from ._fit import exact_polish as exact_polish
 from ._fit import fit as fit
 from ._fit import fit_stage as fit_stage
+from ._fit import profile_scan as profile_scan
 from ._fit import ring_frequency as ring_frequency
 from ._fit import simulate_log as simulate_log
 from ._fit import spectral_stiffness as spectral_stiffness

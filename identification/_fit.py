@@ -285,6 +285,11 @@ class FitOptions:
     feedback_gain: float = 1.0
     retry: bool = True
     retry_feedback_steps: int = 15  # the retry (no stage 1) gives stage 2a longer
+    exact_polish: bool = True  # stage 3: exact stick-slip replay, V_f^S by profile scans
+    polish_rounds: int = 2  # scans (and candidate fits) again only while they improve
+    polish_steps: int = 12
+    polish_propagate: bool = True  # add the V_f^S uncertainty to the other standard errors (two refits per V_f^S)
+    polish_start_steps: int = 0  # smooth replay steps before stage 3 (0: none, stage 3 starts from stage 2a)
 
 
 def _simulate_log(p, d: _LogData, opts: FitOptions, adjoint):
@@ -332,6 +337,8 @@ def residual_vector(z, args):
 
 FAILED_RESIDUAL = 1.0e6
 
+_JAC = eqx.filter_jit(jax.jacfwd(residual_vector))  # one compilation per problem shape, shared by the stages
+
 
 # --------------------------------------------------------------------------------------
 # The fit
@@ -359,6 +366,8 @@ class FitResult:
     n_residuals: int
     reduced_chi2: float
     warnings: list = dataclasses.field(default_factory=list)
+    friction: str = "smooth"  # the friction law of the simulation that gave the estimates
+    profiles: dict = dataclasses.field(default_factory=dict)  # parameter -> profile scan (exact stage)
 
     def to_json(self, reference_params=None) -> dict:
         pars = {}
@@ -380,6 +389,8 @@ class FitResult:
             "reduced_chi2": float(self.reduced_chi2),
             "n_residuals": int(self.n_residuals),
             "method": self.method,
+            "friction": self.friction,
+            "profiles": self.profiles,
             "elapsed_s": float(self.elapsed_s),
             "correlation": {"names": self.names, "matrix": np.asarray(self.correlation).tolist()},
             "identifiability": {"singular_values": np.asarray(self.singular_values).tolist(), "not_separable": self.unidentifiable},
@@ -469,6 +480,10 @@ def fit(logs, params, *, free=DEFAULT_FREE, method: str = "lm", options: FitOpti
 RETRY_CHI2 = 2.0
 
 
+def _since(t0) -> str:
+    return f" (at {time.perf_counter() - t0:.0f} s)"
+
+
 def _fit_pipeline(logs, params, user_initial, spectral: bool, *, free=DEFAULT_FREE, method: str = "lm", options: FitOptions = FitOptions(), progress=None, **kw) -> FitResult:
     """Fit the free parameters to one or several logs (shared parameters), from `params`
     (after stage 0 of :func:`fit`, EI started from the rod's spectral line by
@@ -488,6 +503,7 @@ def _fit_pipeline(logs, params, user_initial, spectral: bool, *, free=DEFAULT_FR
     ``"closed"``, ``"replay"`` and ``"feedback"`` force one stage. See :func:`fit_stage`
     for the arguments.
     """
+    t_pipe = time.perf_counter()
     has_v = all(all(n in lg.data for n in ("V_w", "V_a")) for lg in logs)
     if options.loop != "auto" or not has_v:
         opts = dataclasses.replace(options, loop="closed" if options.loop == "auto" else options.loop)
@@ -497,7 +513,7 @@ def _fit_pipeline(logs, params, user_initial, spectral: bool, *, free=DEFAULT_FR
     r1 = None
     if options.stage1_steps > 0:
         if progress is not None:
-            print(" stage 1: closed loop", file=progress, flush=True)
+            print(f" stage 1: closed loop{_since(t_pipe)}", file=progress, flush=True)
         kw1 = dict(kw)
         kw1["max_steps"] = min(options.stage1_steps, kw.get("max_steps", 60))
         kw1["starts"] = kw.get("starts", 1)
@@ -507,20 +523,32 @@ def _fit_pipeline(logs, params, user_initial, spectral: bool, *, free=DEFAULT_FR
     r_fb = None
     if options.feedback_steps > 0 and all(all(n in lg.data for n in ("theta_w", "theta_a")) for lg in logs):
         if progress is not None:
-            print(" stage 2a: replay corrected towards the logged encoder angles", file=progress, flush=True)
+            print(f" stage 2a: replay corrected towards the logged encoder angles{_since(t_pipe)}", file=progress, flush=True)
         kwf = dict(kw)
         kwf.setdefault("round_steps", 8)
         kwf["max_steps"] = min(options.feedback_steps, kw.get("max_steps", 60))
         kwf["starts"] = 1 if r1 is not None else kw.get("starts", 1)
         r_fb = fit_stage(logs, params, free=free, method=method, options=dataclasses.replace(options, loop="feedback"), progress=progress, final=False, **kwf)
         params = r_fb.params
-    if progress is not None:
-        print(" stage 2: replay of the logged voltages", file=progress, flush=True)
     kw2 = dict(kw)
     kw2["starts"] = 1 if (r1 is not None or r_fb is not None) else kw.get("starts", 1)
     kw2.setdefault("round_steps", 8)
     kw2.setdefault("round_rtol", 1e-6)
-    r2 = fit_stage(logs, params, free=free, method=method, options=dataclasses.replace(options, loop="replay"), progress=progress, **kw2)
+    polish = options.exact_polish and options.friction == "smooth"
+    skip2 = polish and r_fb is not None and options.polish_start_steps == 0
+    if progress is not None and not skip2:
+        print(f" stage 2: replay of the logged voltages{_since(t_pipe)}", file=progress, flush=True)
+    if skip2:
+        # stage 3 starts from stage 2a: the smooth replay's own optimum is biased on a robot's
+        # log (measured: it did not move from there), and is only computed if stage 3 fails
+        L2 = replay_loss(logs, params, free=free, options=options, sigma=kw.get("sigma"), channels=kw.get("channels"))
+        r2 = dataclasses.replace(r_fb, loss=L2, reduced_chi2=2.0 * L2 / max(r_fb.n_residuals - len(r_fb.names), 1), history=[], iterations=0,
+                                 elapsed_s=0.0, initial_loss=r_fb.initial_loss)
+    else:
+        if polish:  # a start for stage 3: no covariance (it is stage 3's), a bounded number of steps
+            kw2["max_steps"] = min(kw2.get("max_steps", 60), options.polish_start_steps)
+        r2 = fit_stage(logs, params, free=free, method=method, options=dataclasses.replace(options, loop="replay"), progress=progress,
+                       final=not polish, **kw2)
     r2.initial = user_initial
     if r_fb is not None:
         r2.initial_loss = r_fb.initial_loss
@@ -534,9 +562,35 @@ def _fit_pipeline(logs, params, user_initial, spectral: bool, *, free=DEFAULT_FR
         r2.elapsed_s = r1.elapsed_s + r2.elapsed_s
     parts = (["EI from the spectral line"] if spectral else []) + ([f"closed loop ({r1.iterations} steps)"] if r1 is not None else [])
     parts += [f"replay corrected towards the encoders ({r_fb.iterations} steps)"] if r_fb is not None else []
-    r2.method = f"{method}: " + ", then ".join(parts + ["replay of the logged voltages"])
+    r2.method = f"{method}: " + ", then ".join(parts + ([] if skip2 else ["replay of the logged voltages"]))
+    if polish:
+        if progress is not None:
+            print(f" stage 3: replay with exact stick-slip friction (V_f^S by profile scans){_since(t_pipe)}", file=progress, flush=True)
+        r3 = exact_polish(logs, r2.params, free=free, options=options, progress=progress, sigma=kw.get("sigma"), channels=kw.get("channels"))
+        r3.initial = user_initial
+        r3.initial_loss = r2.initial_loss
+        r3.elapsed_s += r2.elapsed_s
+        r3.history = r2.history + [{"stage": 3, **h} for h in r3.history]
+        if r3.loss < r2.loss:
+            r3.iterations += r2.iterations
+            r3.method = r2.method + ", then " + r3.method
+            r3.warnings = [f"stage 3 (exact stick-slip) lowered the loss from {r2.loss:.6g} (smooth friction, reduced chi-square "
+                           f"{r2.reduced_chi2:.3g}) to {r3.loss:.6g}: the estimates are the exact-friction ones"] + r3.warnings
+            r2 = r3
+        else:
+            # the smooth-friction estimates stand: their covariance and report (stage 2 again, from its own estimate)
+            t3 = r3.elapsed_s
+            r2b = fit_stage(logs, r2.params, free=free, method=method, options=dataclasses.replace(options, loop="replay"), progress=progress, **kw2)
+            r2b.initial, r2b.initial_loss = user_initial, r2.initial_loss
+            r2b.iterations += r2.iterations
+            r2b.history = r2.history + r2b.history
+            r2b.method = r2.method
+            r2b.elapsed_s += t3
+            r2b.warnings = list(r2b.warnings) + [f"stage 3 (exact stick-slip replay) ended at a higher loss ({r3.loss:.6g} against "
+                                                  f"{r2.loss:.6g}, reduced chi-square {r3.reduced_chi2:.3g}); kept the smooth-friction estimates"]
+            r2 = r2b
     # the paper's comparison: the closed-loop simulation with the estimates against the logs
-    closed = dataclasses.replace(options, loop="closed")
+    closed = dataclasses.replace(options, loop="closed", friction=r2.friction)
     # every measured channel is reported, fitted or not
     data_c = [prepare(lg, r2.params, channels=list(MEASURED), sigma=kw.get("sigma"), loop="closed") for lg in logs]
     r2.rmse = channel_rmse(r2.params, data_c, logs, closed)
@@ -781,10 +835,10 @@ def fit_stage(logs, params, *, free=DEFAULT_FREE, method: str = "lm", options: F
             names=list(fs.names), values=fs.values(params, z), initial=np.array(fs.initial), stderr=nan, correlation=np.full((n_free, n_free), np.nan),
             singular_values=np.array([]), unidentifiable=[], rmse=[], loss=loss, initial_loss=loss0, converged=ok, iterations=iters,
             history=history, params=fs.to_params(params, z), method=method, elapsed_s=time.perf_counter() - t_start, n_residuals=n_res,
-            reduced_chi2=s2, warnings=[],
+            reduced_chi2=s2, warnings=[], friction=options.friction,
         )
     # uncertainty: Gauss-Newton at the optimum
-    J = np.asarray(eqx.filter_jit(jax.jacfwd(residual_vector))(z, args_fwd))
+    J = np.asarray(_JAC(z, args_fwd))
     r = np.asarray(res_fwd(z, args_fwd))
     N = r.size
     dof = max(N - n_free, 1)
@@ -823,6 +877,288 @@ def fit_stage(logs, params, *, free=DEFAULT_FREE, method: str = "lm", options: F
         names=list(fs.names), values=values, initial=np.array(fs.initial), stderr=stderr, correlation=corr, singular_values=S,
         unidentifiable=unident, rmse=rmse, loss=loss, initial_loss=loss0, converged=ok, iterations=iters, history=history,
         params=p_fit, method=method, elapsed_s=time.perf_counter() - t_start, n_residuals=N, reduced_chi2=s2, warnings=_chi2_warning(s2),
+        friction=options.friction,
+    )
+
+
+def replay_loss(logs, params, *, free=DEFAULT_FREE, options: FitOptions = FitOptions(), sigma=None, channels=None) -> float:
+    """The loss of the plain replay (smooth friction unless `options` say otherwise) at `params`."""
+    fs = FreeSet.build(params, free)
+    data = tuple(prepare(lg, params, channels=channels, sigma=sigma, loop="replay") for lg in logs)
+    r = eqx.filter_jit(residual_vector)(jnp.zeros(len(fs.names)), (fs, params, data, dataclasses.replace(options, loop="replay"), diffrax.ForwardMode()))
+    return 0.5 * float(jnp.sum(r**2))
+
+
+# --------------------------------------------------------------------------------------
+# Stage 3: exact stick-slip
+# --------------------------------------------------------------------------------------
+
+# Profile-scan grids (factors of the current value, points). The antenna's push rises by
+# K_c = 0.45 cu per count of error, so its breakaway plateaus in V_f^S are ~2.5% wide and a
+# deep one can be narrower: with 6% spacing the scan missed the right one (loss 3864
+# against 2829; docs/identification.md), hence 1.4%.
+SCAN_COARSE = (0.75, 1.3, 41)
+SCAN_FINE = 0.03  # then +- this factor around the coarse minimum, 11 points
+SCAN_FINAL = (0.94, 1.06, 25)  # the interval at the end
+POLISH_ROUND = 6  # LM steps per trust-region restart in stage 3 (one compilation for all its calls)
+
+
+def profile_scan(logs, params, name, options: FitOptions, *, sigma=None, channels=None, s2: float = 1.0, basis=None,
+                 coarse=SCAN_COARSE, fine=SCAN_FINE):
+    """The profile of the exact stick-slip replay's loss in `name` (a V_f^S).
+
+    With exact friction and held voltages, a motor breaks away on the tick at which
+    |V - Gamma^u / k_t| first exceeds V_f^S: the loss is piecewise constant in V_f^S (its
+    gradient is zero almost everywhere) and is searched on a grid instead: log-spaced
+    factors `coarse` = (low, high, points) of the current value, then as many points
+    within +-`fine` of the best. `basis`: an orthonormal basis Q of the columns of the
+    Jacobian of the residuals in the other free parameters; each grid point's loss is
+    then minimised over those to first order, 1/2 (|r|^2 - |Q^T r|^2) (variable
+    projection): a profile, in which the other parameters follow V_f^S. The estimate is
+    the middle of the run of grid points that share the minimum (the current value if it
+    is one of them); the interval is the range of grid points whose loss is within
+    0.5 s2 of it (the profile-likelihood 1-sigma rule, Delta chi^2 = 1, the noise scaled
+    by the reduced chi-square `s2`), ``interval_2sigma`` within 2 s2 (Delta chi^2 = 4).
+
+    **Returns:** dict with ``value``, ``interval`` and ``interval_2sigma`` (lo, hi; None
+    at a side where the scan's edge is within it: the data do not bound it there),
+    ``grid``, ``loss``.
+    """
+    v0 = float(get_value(params, name))
+    fs = FreeSet.build(params, [name])
+    loop_opts = dataclasses.replace(options, friction="exact", loop="replay")
+    data = tuple(prepare(lg, params, channels=channels, sigma=sigma, loop="replay") for lg in logs)
+    res = eqx.filter_jit(residual_vector)
+
+    def loss_at(f):
+        r = np.asarray(res(jnp.asarray([math.log(f)]), (fs, params, data, loop_opts, None)))
+        rr = float(r @ r)
+        if basis is not None:
+            rr -= float(np.sum((basis.T @ r) ** 2))
+        return 0.5 * rr
+
+    lo, hi, n = coarse
+    grid = sorted(set(np.geomspace(lo, hi, n).tolist()) | {1.0})
+    losses = [loss_at(f) for f in grid]
+    fb = grid[int(np.argmin(losses))]
+    for f in np.geomspace(fb / (1 + fine), fb * (1 + fine), 11):
+        if not any(abs(f / g - 1) < 1e-9 for g in grid):
+            grid.append(float(f))
+            losses.append(loss_at(f))
+    order = np.argsort(grid)
+    grid, losses = np.asarray(grid)[order], np.asarray(losses)[order]
+    i = int(np.argmin(losses))
+    tol = 0.01 * s2  # "the same loss": far below the 1-sigma step of 0.5 s2
+    j0 = j1 = i
+    while j0 > 0 and losses[j0 - 1] <= losses[i] + tol:
+        j0 -= 1
+    while j1 < grid.size - 1 and losses[j1 + 1] <= losses[i] + tol:
+        j1 += 1
+    i1 = int(np.argmin(np.abs(grid - 1.0)))
+    value = v0 if losses[i1] <= losses[i] + tol else v0 * math.sqrt(grid[j0] * grid[j1])
+    def interval_at(dl):
+        within = np.nonzero(losses <= losses[i] + dl)[0]
+        a, b = int(within.min()), int(within.max())
+        return (v0 * grid[a - 1] if a > 0 else None, v0 * grid[b + 1] if b < grid.size - 1 else None)
+
+    return {"name": name, "value": value, "interval": interval_at(0.5 * s2), "interval_2sigma": interval_at(2.0 * s2),
+            "grid": (v0 * grid).tolist(), "loss": losses.tolist(), "at": v0,
+            "profiled_over": [] if basis is None else "the other free parameters (first order)"}
+
+
+def _basis(logs, params, names, options, sigma, channels):
+    """Orthonormal basis of the columns of d r / d z for `names` at `params` (exact replay)."""
+    fs = FreeSet.build(params, names)
+    data = tuple(prepare(lg, params, channels=channels, sigma=sigma, loop="replay") for lg in logs)
+    J = np.asarray(_JAC(jnp.zeros(len(fs.names)), (fs, params, data, options, diffrax.ForwardMode())))
+    if not np.all(np.isfinite(J)):
+        return None
+    U, S, _ = np.linalg.svd(J, full_matrices=False)
+    return U[:, S > S[0] * 1e-10]
+
+
+def _iv(iv) -> str:
+    lo, hi = iv
+    return f"{'unbounded' if lo is None else f'{lo:.4g}'} .. {'unbounded' if hi is None else f'{hi:.4g}'}"
+
+
+def _candidates(prof, width: float, current: float, most: int = 5):
+    """Up to `most` values of a profile scan to try for real: one per plateau within `width`
+    of its minimum (the middle of each run of equal losses), spread over the range, the
+    plateau of the current value left out."""
+    g, L = np.asarray(prof["grid"]), np.asarray(prof["loss"])
+    tol = 1e-3 * width
+    runs, a = [], 0
+    for b in range(1, g.size + 1):
+        if b == g.size or abs(L[b] - L[a]) > tol:
+            runs.append((a, b - 1))
+            a = b
+    ok = [(math.sqrt(g[a] * g[b]), L[a]) for a, b in runs if L[a] <= L.min() + width and not (g[a] * (1 - 1e-9) <= current <= g[b] * (1 + 1e-9))]
+    if len(ok) > most:
+        best = min(ok, key=lambda x: x[1])
+        idx = np.linspace(0, len(ok) - 1, most - 1).round().astype(int)
+        ok = [best] + [ok[i] for i in idx if ok[i] is not best]
+    return [v for v, _ in ok][:most]
+
+
+def exact_polish(logs, params, *, free=DEFAULT_FREE, options: FitOptions = FitOptions(), progress=None, sigma=None, channels=None) -> FitResult:
+    """Stage 3 of :func:`fit`: the replay with exact stick-slip friction.
+
+    A smooth friction law is what makes gradients possible, but a robot sticks and slips
+    exactly: fitted with the smooth law, a log with real stick-slip gave estimates biased
+    by up to 13% (docs/identification.md). This stage refits the parameters with the
+    exact law (``friction="exact"``: events at each breakaway and stop, gradients
+    through them):
+
+    1. Levenberg-Marquardt on every free parameter except the static friction levels
+       V_f^S, whose gradient is zero (a breakaway happens on the tick at which the held
+       voltage first exceeds it), ``options.polish_steps`` steps.
+    2. A profile scan of each V_f^S (:func:`profile_scan`, the others following to first
+       order). A flat profile (unbounded on a side) is left alone: the data do not hold
+       it. Otherwise the scan is a linearisation and cannot rank plateaus that are
+       within 2 sigma of its minimum, so up to five of them (:func:`_candidates`) are
+       tried for real, each by a few LM steps; the lowest loss is kept if it is lower by
+       more than 1 sigma. Repeated (``options.polish_rounds``) while it improves.
+    3. The profiles again at the final point (the reported intervals), then the final
+       LM run and its Gauss-Newton covariance.
+
+    The V_f^S standard errors are a quarter of the width of the 2-sigma profile interval
+    (the 1-sigma one is often a single plateau of the staircase: measured, it put the
+    truth 5.7 of its half-widths away where the 2-sigma rule gives 1.1); infinite where
+    the data do not bound it on one side (e.g. a controller whose minimum push always
+    exceeds V_f^S). The others are Gauss-Newton (conditional on V_f^S) plus, with
+    ``options.polish_propagate``, the shift of their estimates when each bounded V_f^S
+    moves by one standard error (two short refits each), added in quadrature; the
+    correlation matrix stays the conditional one.
+    """
+    t0 = time.perf_counter()
+    names = [resolve_name(n) for n in free]
+    scan = [n for n in names if n.endswith("_motor.VfS")]
+    cont = [n for n in names if n not in scan]
+    ex = dataclasses.replace(options, friction="exact", loop="replay", exact_polish=False)
+    p = params
+    history, profiles = [], {}
+    r = None
+    s2 = 1.0
+    def say(prof, what="scan"):
+        if progress is not None:
+            lo, hi = prof["interval"]
+            print(f"  {what} {prof['name']}: {prof['value']:.4g} {unit_of(prof['name'])} (1-sigma interval {'unbounded' if lo is None else f'{lo:.4g}'} .. "
+                  f"{'unbounded' if hi is None else f'{hi:.4g}'}; 2-sigma {_iv(prof['interval_2sigma'])}; profile minimum {min(prof['loss']):.6g})",
+                  file=progress, flush=True)
+
+    if cont:
+        r = fit_stage(logs, p, free=cont, options=ex, progress=progress, max_steps=options.polish_steps, round_steps=POLISH_ROUND,
+                      sigma=sigma, channels=channels, final=not scan)
+        p, s2 = r.params, max(r.reduced_chi2, 1.0)
+        history += r.history
+    flat = set()
+    for k in range(max(options.polish_rounds, 1) if scan else 0):
+        Q = _basis(logs, p, cont, ex, sigma, channels) if cont else None
+        improved = False
+        for n in scan:
+            if n in flat:
+                continue
+            prof = profile_scan(logs, p, n, ex, sigma=sigma, channels=channels, s2=s2, basis=Q)
+            profiles[n] = prof
+            say(prof)
+            if None in prof["interval"]:
+                flat.add(n)  # not bounded by the data: nothing to choose
+                continue
+            if not cont:
+                p = set_value(p, n, prof["value"])
+                continue
+            # the profile is linearised: try the candidates it cannot tell apart (within 2 sigma) for real
+            cur = float(get_value(p, n))
+            for c in _candidates(prof, 2.0 * s2, cur):
+                rc = fit_stage(logs, set_value(p, n, c), free=cont, options=ex, progress=None, max_steps=POLISH_ROUND, round_steps=POLISH_ROUND,
+                               sigma=sigma, channels=channels, final=False)
+                if progress is not None:
+                    print(f"  try {n} = {c:.4g} {unit_of(n)}: loss {rc.loss:.6g} (now {r.loss:.6g})", file=progress, flush=True)
+                if rc.loss < r.loss - 0.5 * s2:
+                    r, p, improved = rc, rc.params, True
+                    history += [{"candidate": n, "value": c, "loss": rc.loss}]
+            s2 = max(r.reduced_chi2, 1.0)
+        if not improved:
+            break
+    if cont and scan:
+        # the intervals at the final point (the estimates stay where the candidates put them)
+        Q = _basis(logs, p, cont, ex, sigma, channels)
+        for n in scan:
+            if n in flat:
+                continue
+            prof = profile_scan(logs, p, n, ex, sigma=sigma, channels=channels, s2=s2, basis=Q, coarse=SCAN_FINAL, fine=0.005)
+            if None in prof["interval"]:  # wider than the fine grid: the full one
+                prof = profile_scan(logs, p, n, ex, sigma=sigma, channels=channels, s2=s2, basis=Q)
+            prof["value"] = float(get_value(p, n))
+            profiles[n] = prof
+            say(prof, "final scan")
+        r = fit_stage(logs, p, free=cont, options=ex, progress=progress, max_steps=options.polish_steps, round_steps=POLISH_ROUND,
+                      sigma=sigma, channels=channels, final=True)
+        p = r.params
+    if r is None:  # only V_f^S free
+        data = tuple(prepare(lg, p, channels=channels, sigma=sigma, loop="replay") for lg in logs)
+        fs0 = FreeSet.build(p, [])
+        rr = np.asarray(residual_vector(jnp.zeros(0), (fs0, p, data, ex, None)))
+        r = FitResult(names=[], values=np.zeros(0), initial=np.zeros(0), stderr=np.zeros(0), correlation=np.zeros((0, 0)), singular_values=np.zeros(0),
+                      unidentifiable=[], rmse=[], loss=0.5 * float(rr @ rr), initial_loss=0.5 * float(rr @ rr), converged=True, iterations=0, history=[],
+                      params=p, method="lm", elapsed_s=0.0, n_residuals=rr.size, reduced_chi2=float(rr @ rr) / max(rr.size - len(scan), 1), friction="exact")
+    # merge: the scanned V_f^S into the Gauss-Newton result, in the order of `free`
+    vals, errs, unident = [], [], list(r.unidentifiable)
+    for n in names:
+        if n in scan:
+            prof = profiles[n]
+            lo, hi = prof["interval"]
+            vals.append(prof["value"])
+            # the profile is a staircase (a breakaway moves by whole ticks): its 1-sigma interval
+            # is often one plateau, narrower than the scatter of the estimate; the standard
+            # error is a quarter of the 2-sigma interval, which spans several plateaus
+            lo2, hi2 = prof["interval_2sigma"]
+            errs.append(math.inf if lo is None or hi is None else 0.25 * (hi2 - lo2) if lo2 is not None and hi2 is not None else 0.5 * (hi - lo))
+            if lo is None or hi is None:
+                g = prof["grid"]
+                span = f"{g[0] if lo is None else lo:.4g} .. {g[-1] if hi is None else hi:.4g} {unit_of(n)}"
+                side = "on either side" if lo is None and hi is None else "below" if lo is None else "above"
+                unident.append(f"{n} is not bounded {side} by the data (the exact-friction loss is within 1 sigma of its minimum over {span}, "
+                               "the scan's edge included): the logged pushes never rise slowly through it; a breakaway test would")
+        else:
+            i = r.names.index(n)
+            vals.append(float(r.values[i]))
+            errs.append(float(r.stderr[i]))
+    # the Gauss-Newton errors hold V_f^S fixed; add what its uncertainty carries into the
+    # others: refit them with each bounded V_f^S moved by -+ one standard error and add
+    # ((theta+ - theta-) / 2)^2 to their variances (linear propagation along the profile)
+    if cont and options.polish_propagate:
+        extra = np.zeros(len(cont))
+        for n in scan:
+            k = names.index(n)
+            if not np.isfinite(errs[k]) or errs[k] <= 0:
+                continue
+            ends = []
+            for sgn in (-1.0, 1.0):
+                rc = fit_stage(logs, set_value(p, n, vals[k] + sgn * errs[k]), free=cont, options=ex, progress=None, max_steps=POLISH_ROUND,
+                               round_steps=POLISH_ROUND, sigma=sigma, channels=channels, final=False)
+                ends.append(np.asarray(rc.values, dtype=float))
+            shift = 0.5 * (ends[1] - ends[0])
+            extra += shift**2
+            profiles[n]["shift_of_others_per_stderr"] = dict(zip(cont, map(float, shift)))
+        for j, n in enumerate(cont):
+            k = names.index(n)
+            errs[k] = math.sqrt(errs[k] ** 2 + extra[j])
+    nn = len(names)
+    corr = np.full((nn, nn), np.nan)
+    ci = [names.index(n) for n in r.names]
+    if ci:
+        corr[np.ix_(ci, ci)] = r.correlation
+    for n in scan:
+        corr[names.index(n), names.index(n)] = 1.0
+    n_res = r.n_residuals
+    s2f = 2.0 * r.loss / max(n_res - nn, 1)
+    return FitResult(
+        names=names, values=np.asarray(vals), initial=np.array([float(get_value(params, n)) for n in names]), stderr=np.asarray(errs),
+        correlation=corr, singular_values=r.singular_values, unidentifiable=unident, rmse=r.rmse, loss=r.loss, initial_loss=r.initial_loss,
+        converged=r.converged, iterations=r.iterations, history=history, params=p, method="exact stick-slip replay" + (" (V_f^S by profile scans and candidate fits)" if profiles else ""),
+        elapsed_s=time.perf_counter() - t0, n_residuals=n_res, reduced_chi2=s2f, warnings=_chi2_warning(s2f), friction="exact", profiles=profiles,
     )
 
 

@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 
 import mrhs_jax as mj
-from mrhs_jax._params import MODEL_OPTIONS, SPEC
+from mrhs_jax._params import MODEL_OPTIONS, SPEC, unit_of
 
 from ._fit import REPORT_UNITS, FitOptions, simulate_log
 from ._log import ExperimentLog
@@ -59,6 +59,13 @@ def markdown(result, reference, ref_label: str, logs, validation=None) -> str:
             if c == "log":
                 continue
             lines.append(f"| {row['log']} | {c} | {v['rmse']:.4g} {v['unit']} | {v['noise']:.3g} {v['unit']} | {v['samples']} |")
+    if result.profiles:
+        lines += ["", "## Profile scans (exact stick-slip; the loss is piecewise constant in V_f^S)", "",
+                  "| parameter | estimate | 1-sigma interval | scanned |", "|---|---|---|---|"]
+        for n, prof in result.profiles.items():
+            lo, hi = prof["interval"]
+            lines.append(f"| {n} | {prof['value']:.5g} | {'unbounded' if lo is None else f'{lo:.5g}'} .. {'unbounded' if hi is None else f'{hi:.5g}'} | "
+                         f"{min(prof['grid']):.4g} .. {max(prof['grid']):.4g} |")
     if result.unidentifiable:
         lines += ["", "## Identifiability", ""] + [f"- {u}" for u in result.unidentifiable]
     if result.warnings:
@@ -113,6 +120,19 @@ def plot_fit(result, logs, options: FitOptions, outdir: Path):
     fig.colorbar(im, ax=a, label="correlation")
     a.set_title("parameter correlations (Gauss-Newton)")
     files.append(save_figure(fig, outdir / "correlation.png"))
+    if result.profiles:
+        fig, ax = plt.subplots(1, len(result.profiles), figsize=(5.5 * len(result.profiles), 3.8), squeeze=False)
+        for a, (n, prof) in zip(ax[0], result.profiles.items()):
+            g, L = np.asarray(prof["grid"]), np.asarray(prof["loss"])
+            a.semilogy(g, L - L.min() + 1e-2, ".-", lw=0.8)
+            a.axhline(0.5 * max(result.reduced_chi2, 1.0), color="k", lw=0.6, ls="--", label="1 sigma")
+            a.axvline(prof["value"], color="C3", lw=0.8, label="estimate")
+            a.set_xlabel(f"{n} [{unit_of(n)}]")
+            a.set_ylabel("loss - min (+0.01)")
+            a.grid(alpha=0.3)
+            a.legend(fontsize=7)
+        fig.suptitle("profile scans of the static friction levels (exact stick-slip replay)")
+        files.append(save_figure(fig, outdir / "profiles.png"))
     return files
 
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import sys
 from pathlib import Path
@@ -35,7 +36,7 @@ def cmd_fit(args) -> int:
     logs = [read_log(f, base) for f in args.logs]
     init = mj.load_params(*(args.params or []), args.init) if args.init else base
     free = [s for s in ",".join(args.free).split(",") if s] if args.free else list(DEFAULT_FREE)
-    opts = FitOptions(loop=args.loop, spectral_init=not args.no_spectral_init, stage1_steps=args.stage1_steps)
+    opts = FitOptions(loop=args.loop, spectral_init=not args.no_spectral_init, stage1_steps=args.stage1_steps, exact_polish=not args.no_exact_stage)
     print(f"fitting {len(free)} parameters ({', '.join(free)}) to {len(logs)} log(s) by {args.method}", file=sys.stderr)
     res = fit(logs, init, free=free, method=args.method, options=opts, max_steps=args.max_steps, starts=args.starts,
               channels=args.channels.split(",") if args.channels else None, progress=None if args.quiet else sys.stderr)
@@ -49,7 +50,7 @@ def cmd_fit(args) -> int:
         vlogs = [read_log(f, base) for f in args.validate]
         vloop = "replay" if args.loop == "replay" else "closed"
         vdata = [prepare(v, res.params, channels=list(MEASURED), loop=vloop) for v in vlogs]
-        validation = channel_rmse(res.params, vdata, vlogs, FitOptions(loop=vloop))
+        validation = channel_rmse(res.params, vdata, vlogs, FitOptions(loop=vloop, friction=res.friction))
         out["validation_rmse"] = validation
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)
     Path(args.out).write_text(json.dumps(out, indent=2))
@@ -63,7 +64,7 @@ def cmd_fit(args) -> int:
     for u in res.unidentifiable + res.warnings:
         print(f"  warning: {u}")
     if args.report:
-        files = write_report(res, logs, opts, args.report, reference, ref_label, validation, plots=not args.no_plots)
+        files = write_report(res, logs, dataclasses.replace(opts, friction=res.friction), args.report, reference, ref_label, validation, plots=not args.no_plots)
         (Path(args.report) / "fit.json").write_text(json.dumps(out, indent=2))
         print(f"report -> {args.report} ({', '.join(Path(f).name for f in files)})")
     return 0
@@ -77,7 +78,8 @@ def add_commands(sub, add_params) -> None:
     g.add_argument("--reference", metavar="FILE")
     sp.add_argument("--duration", type=float, default=None)
     sp.add_argument("--seed", type=int, required=True)
-    sp.add_argument("--friction", choices=["smooth", "exact"], default="smooth", help="friction of the simulated robot (default smooth, as fitted)")
+    sp.add_argument("--friction", choices=["smooth", "exact"], default="exact",
+                    help="friction of the simulated robot (default exact stick-slip, as a robot behaves)")
     sp.add_argument("--sensors", metavar="JSON", help='sensor model overrides, e.g. \'{"ft_noise": 2e-4}\'')
     sp.add_argument("--out", required=True)
     sp.set_defaults(func=cmd_synth)
@@ -94,6 +96,8 @@ def add_commands(sub, add_params) -> None:
     sp.add_argument("--max-steps", type=int, default=60)
     sp.add_argument("--stage1-steps", type=int, default=10, help="Levenberg-Marquardt steps on the closed loop before the replay (0: none)")
     sp.add_argument("--no-spectral-init", action="store_true", help="do not start EI from the rod's spectral line in a ring-down")
+    sp.add_argument("--no-exact-stage", action="store_true",
+                    help="skip stage 3 (the replay with exact stick-slip friction, V_f^S by profile scans): smooth-friction estimates only")
     sp.add_argument("--starts", type=int, default=1, help="multi-start: number of starting points")
     sp.add_argument("--validate", nargs="+", metavar="LOG", help="logs to reproduce with the fitted parameters (RMSE reported)")
     sp.add_argument("--out", required=True, help="fit.json")
