@@ -46,12 +46,14 @@ def params_record(p) -> dict:
     return rec
 
 
-def synthesize(params, reference, *, seed: int, sensors: SensorModel = SensorModel(), friction: str = "smooth",
+def synthesize(params, reference, *, seed: int, sensors: SensorModel = SensorModel(), friction: str = "exact",
                smoothing=(5.0, 100.0), label: str = "") -> ExperimentLog:
     """Simulate an experiment and measure it through the sensor models.
 
     **Arguments:** `params`, `reference` as for :func:`mrhs_jax.simulate`; `seed` for the
-    noise; `sensors`; `friction`/`smoothing` of the simulation that plays the robot.
+    noise; `sensors`; `friction`/`smoothing` of the simulation that plays the robot
+    (default exact stick-slip, as a robot behaves; ``"smooth"`` makes a log that the
+    smooth-friction model can fit exactly, for tests of the optimiser).
 
     **Returns:** an :class:`ExperimentLog` (SI units) labelled synthetic.
     """
@@ -97,8 +99,8 @@ def synthesize(params, reference, *, seed: int, sensors: SensorModel = SensorMod
         "label": label or "synthetic experiment",
         "seed": str(seed),
         "Ts_s": f"{Ts:g}",
-        "simulation": json.dumps({"friction": friction, "smoothing_u_per_s": list(map(float, smoothing)), "output_substeps": 4,
-                                  "substeps": mj.default_substeps(params.n_modes, Ts)}),
+        "simulation": json.dumps({"friction": friction, **({"smoothing_u_per_s": list(map(float, smoothing))} if friction == "smooth" else {}),
+                                  "output_substeps": 4, "substeps": mj.default_substeps(params.n_modes, Ts)}),
         "sensors": json.dumps(dataclasses.asdict(sensors)),
         "params": json.dumps(params_record(params)),
     }

@@ -15,7 +15,8 @@ QUIET = idn.SensorModel(ft_noise=0.0, ft_offset=3e-4, ft_drop=0.0, mocap_noise=0
 @pytest.fixture(scope="module")
 def clean_log(params1):
     ref = mj.reference_preset(params1, "paper-like", duration=1.5)
-    return idn.synthesize(params1, ref, seed=3, sensors=QUIET)
+    # smooth friction: the fitted model reproduces it exactly (recovery to 1e-6)
+    return idn.synthesize(params1, ref, seed=3, sensors=QUIET, friction="smooth")
 
 
 def _off(p, names, factor):
@@ -134,12 +135,12 @@ def test_spectral_stiffness_puts_EI_where_the_ring_is(params1):
     from identification._fit import spectral_stiffness
 
     ref = mj.reference_preset(params1, "paper-like")  # rings down after 6 s
-    log = idn.synthesize(params1, ref, seed=4)
+    log = idn.synthesize(params1, ref, seed=4, friction="smooth")
     p, info = spectral_stiffness([log], _off(params1, ["EI"], 1.3))
     assert info["used"] and len(info["history"]) >= 2
     # from 30% off to within the noise of reading one line (0.25% in frequency)
     assert float(mj.get_value(p, "EI")) == pytest.approx(0.08671, rel=0.015)
     # without a ring-down (4 s: still moving) it says so and changes nothing
-    short = idn.synthesize(params1, mj.reference_preset(params1, "paper-like", duration=4.0), seed=4)
+    short = idn.synthesize(params1, mj.reference_preset(params1, "paper-like", duration=4.0), seed=4, friction="smooth")
     p2, info2 = spectral_stiffness([short], params1)
     assert not info2["used"] and "ring-down" in info2["why"] and p2 is params1

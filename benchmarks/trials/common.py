@@ -24,9 +24,9 @@ def report(res, truth, tag):
         print(f"   {n:24s} {e:+8.3f}%  {z:+6.1f} se", flush=True)
     return errs
 
-def log_mixed(seed=11, scale=0.10):
+def log_mixed(seed=11, scale=0.10, friction="exact"):
     rng = np.random.default_rng(seed)
     f = 1 + scale * rng.choice([-1, 1], len(FREE)) * rng.uniform(0.5, 1.0, len(FREE))
     p = start_from(TRUE, f)
     ref = mj.reference_preset(p, "paper-like")
-    return p, synthesize(p, ref, seed=seed)
+    return p, synthesize(p, ref, seed=seed, friction=friction)

@@ -9,7 +9,9 @@ S1 (S0 with the spectral start of EI), S2 (spectral start, replay only),
 S4 (spectral start, unquantised stage 1, replay), S5 (the default: S4 with stage 2a, the
 replay corrected towards the logged encoder angles, 8 steps, before the plain replay; a
 flagged result retried as S6 with 15 steps of stage 2a), S6 (S5 without stage 1),
-S7 (S5 without the retry).
+S7 (S5 without the retry), S8 (S5 without stage 3: smooth friction only).
+Every strategy but S8 ends with stage 3 (the exact stick-slip replay, V_f^S by profile scans).
+Logs: the shipped ones (exact stick-slip); C and D are synthesised here with exact stick-slip.
 """
 
 import sys
@@ -43,6 +45,7 @@ opts = {
     "S5": F.FitOptions(),
     "S6": F.FitOptions(stage1_steps=0, feedback_steps=15, retry=False),
     "S7": F.FitOptions(retry=False),
+    "S8": F.FitOptions(exact_polish=False),
 }[strat]
 t = time.perf_counter()
 res = F.fit([log], p0, options=opts, progress=sys.stderr)
