@@ -1,9 +1,10 @@
 """Benchmark: the whole fit of the shipped paper-like log, and SciPy least_squares on the same problem.
 
-Run:  python3 benchmarks/bench_fit.py [--scipy-max-nfev 300]
+Run:  python3 benchmarks/bench_fit.py [--scipy-max-nfev 300] [--no-exact-stage]
 
 1. ``identification.fit`` from data/init_25pct_off.toml (the staged fit; JAX
-   forward-mode Jacobians), compilation included, in this process.
+   forward-mode Jacobians; with stage 3, the exact stick-slip replay, unless
+   ``--no-exact-stage``), compilation included, in this process.
 2. The replay stage's problem (same residuals, same start: the stage-1 estimate) solved
    by ``scipy.optimize.least_squares`` (trf) with finite-difference Jacobians
    (``jac="2-point"``), the residuals evaluated by the same jitted JAX simulator, against
@@ -28,6 +29,8 @@ def main(argv=None):
     ap = argparse.ArgumentParser()
     ap.add_argument("--scipy-max-nfev", type=int, default=300)
     ap.add_argument("--json", default=None)
+    ap.add_argument("--no-exact-stage", action="store_true", help="the fit without stage 3 (smooth friction only)")
+    ap.add_argument("--no-scipy", action="store_true", help="skip the SciPy comparison of the replay stage")
     args = ap.parse_args(argv)
     t0 = time.perf_counter()
     import jax
@@ -43,16 +46,23 @@ def main(argv=None):
     log = idn.read_log(ROOT / "data/logs/paper_like_synthetic.csv", base)
     t_import = time.perf_counter() - t0
     t1 = time.perf_counter()
-    res = idn.fit([log], init)
+    res = idn.fit([log], init, options=FitOptions(exact_polish=not args.no_exact_stage))
     t_fit = time.perf_counter() - t1
     truth = base
     errs = {n: float(v / float(mj.get_value(truth, n)) - 1) for n, v in zip(res.names, res.values)}
     out = {"fit_s_including_compilation": t_fit, "imports_s": t_import, "converged": res.converged, "iterations": res.iterations,
-           "loss": res.loss, "relative_errors": errs}
-    print(f"mrhs-jax fit, compilation included: {t_fit:.1f} s ({res.iterations} iterations, converged {res.converged}, loss {res.loss:.6g})")
-    for n, e in errs.items():
-        print(f"  {n:22s} {e:+.3%}")
+           "loss": res.loss, "reduced_chi2": res.reduced_chi2, "friction_of_estimates": res.friction, "exact_stage": not args.no_exact_stage,
+           "relative_errors": errs, "stderr": dict(zip(res.names, map(float, res.stderr)))}
+    print(f"mrhs-jax fit ({'without' if args.no_exact_stage else 'with'} stage 3), compilation included: {t_fit:.1f} s ({res.iterations} iterations, "
+          f"converged {res.converged}, loss {res.loss:.6g}, reduced chi2 {res.reduced_chi2:.3f}, estimates from {res.friction} friction)")
+    for n, e, se in zip(errs, errs.values(), res.stderr):
+        print(f"  {n:22s} {e:+.3%}  ({(e * float(mj.get_value(truth, n))) / se if se > 0 else float('nan'):+.1f} se)")
 
+    if args.no_scipy:
+        out["peak_rss_MiB"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+        if args.json:
+            Path(args.json).write_text(json.dumps(out, indent=2))
+        return out
     # --- same replay problem from the stage-1 estimate: mrhs-jax LM vs SciPy FD least squares
     r1 = idn.fit([log], init, options=FitOptions(loop="closed", spectral_init=False), max_steps=10)
     start = r1.params
