@@ -14,6 +14,7 @@ from ._antenna import antenna_response as antenna_response
 from ._batch import batch_params as batch_params
 from ._batch import batch_simulate as batch_simulate
 from ._batch import covariance_from_fit as covariance_from_fit
+from ._batch import unidentifiable_in_fit as unidentifiable_in_fit
 from ._batch import monte_carlo as monte_carlo
 from ._batch import sensitivities as sensitivities
 from ._controller import AbstractCompensator as AbstractCompensator

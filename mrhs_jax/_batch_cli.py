@@ -186,13 +186,17 @@ def cmd_sensitivity(args) -> int:
 
 
 def cmd_montecarlo(args) -> int:
-    from ._batch import covariance_from_fit, monte_carlo
-    from ._params import load_params, unit_of
+    from ._batch import covariance_from_fit, monte_carlo, unidentifiable_in_fit
+    from ._params import load_params, set_value, unit_of
     from ._reference import preset
 
     p = load_params(*(args.params or []))
     fj = json.loads(Path(args.fit).read_text())
-    names, mean, cov = covariance_from_fit(fj)
+    names, mean, cov = covariance_from_fit(fj, hold_unidentifiable=args.hold_unidentifiable)
+    if args.hold_unidentifiable:
+        for n, v in unidentifiable_in_fit(fj).items():
+            p = set_value(p, n, v)
+            print(f"  {n:22s} {v:.6g} {unit_of(n)} held at its estimate (no finite standard error)")
     # the fitted values are the centre; the fit's other settings stay as in --params
     ref = preset(p, args.preset, args.duration)
     t0 = time.perf_counter()
@@ -245,6 +249,8 @@ def add_commands(sub, add_params) -> None:
     sp.add_argument("--duration", type=float, default=None)
     sp.add_argument("--friction", choices=["exact", "smooth"], default="exact")
     sp.add_argument("--chunk-size", type=int, default=128)
+    sp.add_argument("--hold-unidentifiable", action="store_true",
+                    help="hold parameters without a finite standard error at their estimates (else refused)")
     _add_cpu_devices(sp)
     sp.add_argument("--out", required=True)
     sp.set_defaults(func=cmd_montecarlo)
