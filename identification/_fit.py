@@ -881,12 +881,18 @@ def fit_stage(logs, params, *, free=DEFAULT_FREE, method: str = "lm", options: F
     )
 
 
-def replay_loss(logs, params, *, free=DEFAULT_FREE, options: FitOptions = FitOptions(), sigma=None, channels=None) -> float:
-    """The loss of the plain replay (smooth friction unless `options` say otherwise) at `params`."""
+def _replay_residuals(logs, params, free, options: FitOptions, sigma=None, channels=None) -> np.ndarray:
+    """The residual vector of the plain replay at `params` (z = 0 for the free set `free`)."""
     fs = FreeSet.build(params, free)
     data = tuple(prepare(lg, params, channels=channels, sigma=sigma, loop="replay") for lg in logs)
-    r = eqx.filter_jit(residual_vector)(jnp.zeros(len(fs.names)), (fs, params, data, dataclasses.replace(options, loop="replay"), diffrax.ForwardMode()))
-    return 0.5 * float(jnp.sum(r**2))
+    return np.asarray(eqx.filter_jit(residual_vector)(jnp.zeros(len(fs.names)),
+                                                      (fs, params, data, dataclasses.replace(options, loop="replay"), diffrax.ForwardMode())))
+
+
+def replay_loss(logs, params, *, free=DEFAULT_FREE, options: FitOptions = FitOptions(), sigma=None, channels=None) -> float:
+    """The loss of the plain replay (smooth friction unless `options` say otherwise) at `params`."""
+    r = _replay_residuals(logs, params, free, options, sigma, channels)
+    return 0.5 * float(r @ r)
 
 
 # --------------------------------------------------------------------------------------
@@ -910,8 +916,8 @@ def profile_scan(logs, params, name, options: FitOptions, *, sigma=None, channel
     With exact friction and held voltages, a motor breaks away on the tick at which
     |V - Gamma^u / k_t| first exceeds V_f^S: the loss is piecewise constant in V_f^S (its
     gradient is zero almost everywhere) and is searched on a grid instead: log-spaced
-    factors `coarse` = (low, high, points) of the current value, then as many points
-    within +-`fine` of the best. `basis`: an orthonormal basis Q of the columns of the
+    factors `coarse` = (low, high, points) of the current value, then 11 points within
+    +-`fine` of the best. `basis`: an orthonormal basis Q of the columns of the
     Jacobian of the residuals in the other free parameters; each grid point's loss is
     then minimised over those to first order, 1/2 (|r|^2 - |Q^T r|^2) (variable
     projection): a profile, in which the other parameters follow V_f^S. The estimate is
@@ -1042,10 +1048,8 @@ def exact_polish(logs, params, *, free=DEFAULT_FREE, options: FitOptions = FitOp
     s2 = 1.0
     def say(prof, what="scan"):
         if progress is not None:
-            lo, hi = prof["interval"]
-            print(f"  {what} {prof['name']}: {prof['value']:.4g} {unit_of(prof['name'])} (1-sigma interval {'unbounded' if lo is None else f'{lo:.4g}'} .. "
-                  f"{'unbounded' if hi is None else f'{hi:.4g}'}; 2-sigma {_iv(prof['interval_2sigma'])}; profile minimum {min(prof['loss']):.6g})",
-                  file=progress, flush=True)
+            print(f"  {what} {prof['name']}: {prof['value']:.4g} {unit_of(prof['name'])} (1-sigma interval {_iv(prof['interval'])}; "
+                  f"2-sigma {_iv(prof['interval_2sigma'])}; profile minimum {min(prof['loss']):.6g})", file=progress, flush=True)
 
     if cont:
         r = fit_stage(logs, p, free=cont, options=ex, progress=progress, max_steps=options.polish_steps, round_steps=POLISH_ROUND,
@@ -1097,9 +1101,7 @@ def exact_polish(logs, params, *, free=DEFAULT_FREE, options: FitOptions = FitOp
                       sigma=sigma, channels=channels, final=True)
         p = r.params
     if r is None:  # only V_f^S free
-        data = tuple(prepare(lg, p, channels=channels, sigma=sigma, loop="replay") for lg in logs)
-        fs0 = FreeSet.build(p, [])
-        rr = np.asarray(residual_vector(jnp.zeros(0), (fs0, p, data, ex, None)))
+        rr = _replay_residuals(logs, p, [], ex, sigma, channels)
         r = FitResult(names=[], values=np.zeros(0), initial=np.zeros(0), stderr=np.zeros(0), correlation=np.zeros((0, 0)), singular_values=np.zeros(0),
                       unidentifiable=[], rmse=[], loss=0.5 * float(rr @ rr), initial_loss=0.5 * float(rr @ rr), converged=True, iterations=0, history=[],
                       params=p, method="lm", elapsed_s=0.0, n_residuals=rr.size, reduced_chi2=float(rr @ rr) / max(rr.size - len(scan), 1), friction="exact")

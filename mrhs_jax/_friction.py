@@ -26,18 +26,16 @@ SMOOTH = "smooth"
 
 
 def hump_height(VfS, VfK, v_s, b=0.0):
-    """The hump height c of :func:`smooth_friction` (cu) for smoothing scale `v_s` and viscous term `b`."""
-    return _hump(VfS, VfK, b * v_s)
+    """The hump height c (cu) of :func:`smooth_friction`: G(s) = V_f^K tanh s + c f(s) + beta s,
+    beta = b v_s, f(s) = s exp((1 - s^2) / 2), peaks at V_f^S.
 
-
-def _hump(VfS, VfK, beta):
-    """Height c of the stiction hump such that G(s) = V_f^K tanh s + c f(s) + beta s peaks at V_f^S.
-
-    f(s) = s exp((1 - s^2) / 2). Two Newton steps for the peak s* (from s = 1, where f
-    peaks) with c re-solved from G(s*) = V_f^S after each: the peak is then V_f^S to
-    ~1e-9 relative (tests/test_simulate.py). Needs a hump, i.e. V_f^K sech^2(1) + beta
-    well below V_f^S - V_f^K; c is clipped at 0 (no stiction beyond kinetic friction).
+    Two Newton steps for the peak s* (from s = 1, where f peaks) with c re-solved from
+    G(s*) = V_f^S after each: the peak is then V_f^S to ~1e-9 relative
+    (tests/test_simulate.py). Needs a hump, i.e. V_f^K sech^2(1) + beta well below
+    V_f^S - V_f^K; c is clipped at 0 (no stiction beyond kinetic friction).
     """
+    beta = b * v_s
+
     def c_at(s):
         return (VfS - VfK * jnp.tanh(s) - beta * s) / (s * jnp.exp(0.5 * (1.0 - s * s)))
 
