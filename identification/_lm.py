@@ -1,0 +1,124 @@
+"""Levenberg-Marquardt driven from the host around two compiled programs.
+
+The fit's cost on a CPU is dominated by compiling the simulation, not by running it
+(docs/performance.md, "Fit"). optimistix's Levenberg-Marquardt traces the residual
+function through ``jax.linearize`` and transposes the linearisation for the gradient
+J^T r: its compiled solve holds the forward, tangent and transposed (reverse-mode) passes
+of the simulation, and took 45 s to compile for the exact stick-slip replay against 15 s
+for the materialised Jacobian alone (measured, docs/performance.md). Here the loop is in
+Python (a few microseconds per step against ~0.2-0.5 s per simulation) around
+
+- ``residuals(z)``: the residual vector (trial points), and
+- ``residuals_and_jacobian(z)``: the residuals and the Jacobian by forward mode
+  (one ``jax.jvp`` per parameter, vmapped: one compiled program that also gives the
+  Gauss-Newton covariance and the profile scans' projection basis),
+
+so that every stage of a fit compiles two programs that the rest of the fit shares.
+
+The algorithm is Marquardt's with Nielsen's damping update (K. Madsen, H. B. Nielsen,
+O. Tingleff, *Methods for non-linear least squares problems*, 2nd ed., DTU 2004,
+algorithm 3.16) and Moré's scaling (the damping acts on diag(J^T J), the largest
+value seen per parameter): solve (J^T J + mu D) h = -J^T r, accept when the gain ratio
+rho = (L(z) - L(z + h)) / (L(0) - L_lin(h)) is positive, then mu <- mu max(1/3,
+1 - (2 rho - 1)^3); else mu <- nu mu, nu <- 2 nu.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from typing import Callable
+
+import numpy as np
+
+
+@dataclasses.dataclass
+class LMResult:
+    z: np.ndarray
+    loss: float
+    converged: bool
+    steps: int  # iterations (accepted and rejected)
+    accepted: int
+    residuals: np.ndarray
+    jacobian: np.ndarray  # at `z`, all columns (held ones included)
+    reason: str
+    history: list
+
+
+def levenberg_marquardt(residuals: Callable, residuals_and_jacobian: Callable, z0, *, active=None, max_steps: int = 60,
+                        ftol: float = 1e-6, xtol: float = 1e-6, gtol: float = 1e-10, mu0: float = 1e-3, max_rejects: int = 6,
+                        show: Callable | None = None) -> LMResult:
+    """Minimise 1/2 |r(z)|^2 over the entries of `z` marked `active` (default all).
+
+    **Arguments:** `residuals(z)` -> r (NumPy or JAX array); `residuals_and_jacobian(z)`
+    -> (r, J) with J = dr/dz of shape (len(r), len(z)); `z0`; `active`: boolean mask
+    of the entries that move (the others are held at `z0`); `max_steps`: iterations;
+    `ftol`: converged when an accepted step lowers the loss by less than this fraction;
+    `xtol`: or moves no active entry by more than this (z is a log scale: a relative
+    change); `gtol`: or the scaled gradient is below this; `max_rejects`: stop after this
+    many rejected steps in a row (the damping has grown by 2^21: a non-smooth minimum,
+    reported converged when the predicted decrease there is below `ftol`); `show(k,
+    loss, mu, accepted)` is called after every iteration.
+
+    A non-finite residual vector at a trial point is a rejected step.
+    """
+    z = np.array(z0, dtype=float)
+    act = np.ones(z.size, bool) if active is None else np.asarray(active, bool)
+    idx = np.nonzero(act)[0]
+    r, J = (np.asarray(a, dtype=float) for a in residuals_and_jacobian(z))
+    if not np.all(np.isfinite(r)) or not np.all(np.isfinite(J)):
+        return LMResult(z, math.inf, False, 0, 0, r, J, "the residuals or the Jacobian at the start are not finite", [])
+    loss = 0.5 * float(r @ r)
+    history = [{"iteration": 0, "loss": loss}]
+    if idx.size == 0:
+        return LMResult(z, loss, True, 0, 0, r, J, "nothing to fit", history)
+    Ja = J[:, idx]
+    A, g = Ja.T @ Ja, Ja.T @ r
+    D = np.maximum(np.diag(A), 1e-300)
+    mu = mu0  # dimensionless: the damping term is mu diag(D)
+    nu = 2.0
+    accepted = rejects = 0
+    converged, reason = False, f"{max_steps} iterations"
+    k = 0
+    for k in range(1, max_steps + 1):
+        if float(np.max(np.abs(g) / np.sqrt(D))) <= gtol * max(math.sqrt(2 * loss), 1e-300):
+            converged, reason = True, "gradient below tolerance"
+            break
+        try:
+            h = np.linalg.solve(A + mu * np.diag(D), -g)
+        except np.linalg.LinAlgError:
+            mu, nu = max(mu, 1e-12) * nu, 2 * nu
+            continue
+        pred = -(g @ h + 0.5 * h @ A @ h)
+        zt = z.copy()
+        zt[idx] += h
+        rt = np.asarray(residuals(zt), dtype=float)
+        lt = 0.5 * float(rt @ rt) if np.all(np.isfinite(rt)) else math.inf
+        rho = (loss - lt) / pred if pred > 0 else -1.0
+        ok = math.isfinite(lt) and rho > 0
+        if ok:
+            decrease = loss - lt
+            z = zt
+            r, J = (np.asarray(a, dtype=float) for a in residuals_and_jacobian(z))
+            loss = 0.5 * float(r @ r)
+            Ja = J[:, idx]
+            A, g = Ja.T @ Ja, Ja.T @ r
+            D = np.maximum(D, np.diag(A))
+            mu *= max(1.0 / 3.0, 1.0 - (2.0 * rho - 1.0) ** 3)
+            nu = 2.0
+            accepted += 1
+            rejects = 0
+        else:
+            mu, nu = max(mu, 1e-12) * nu, 2 * nu
+            rejects += 1
+        history.append({"iteration": k, "loss": loss, "damping": mu, "accepted": bool(ok)})
+        if show is not None:
+            show(k, loss, mu, accepted)
+        if ok and ((decrease <= ftol * loss and pred <= ftol * loss) or float(np.max(np.abs(h))) <= xtol * (1.0 + float(np.max(np.abs(z[idx]))))):
+            converged, reason = True, "relative decrease below tolerance" if decrease <= ftol * loss else "step below tolerance"
+            break
+        if rejects >= max_rejects:
+            converged = pred <= ftol * loss
+            reason = f"{rejects} rejected steps in a row" + (" at a (non-smooth) minimum" if converged else "")
+            break
+    return LMResult(z, loss, converged, k, accepted, r, J, reason, history)

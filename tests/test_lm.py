@@ -1,0 +1,73 @@
+"""The host-driven Levenberg-Marquardt (identification._lm) on problems with known answers."""
+
+import numpy as np
+import pytest
+
+from identification._lm import levenberg_marquardt
+
+
+def _rosenbrock():
+    res = lambda z: np.array([10.0 * (z[1] - z[0] ** 2), 1.0 - z[0]])
+    jac = lambda z: np.array([[-20.0 * z[0], 10.0], [-1.0, 0.0]])
+    return res, lambda z: (res(z), jac(z))
+
+
+def test_rosenbrock_from_the_classical_start():
+    res, rj = _rosenbrock()
+    out = levenberg_marquardt(res, rj, [-1.2, 1.0], max_steps=200, ftol=1e-12, xtol=1e-12)
+    assert out.converged
+    np.testing.assert_allclose(out.z, [1.0, 1.0], atol=1e-8)
+    assert out.loss < 1e-16
+    # the loss never rises over the accepted steps
+    losses = [h["loss"] for h in out.history]
+    assert all(b <= a for a, b in zip(losses, losses[1:]))
+
+
+def test_exponential_fit_with_a_held_parameter():
+    t = np.linspace(0.0, 3.0, 40)
+    y = 2.0 * np.exp(-1.3 * t) + 0.5
+
+    def res(z):
+        return z[0] * np.exp(-z[1] * t) + z[2] - y
+
+    def rj(z):
+        e = np.exp(-z[1] * t)
+        return res(z), np.stack([e, -z[0] * t * e, np.ones_like(t)], axis=1)
+
+    out = levenberg_marquardt(res, rj, [1.0, 0.5, 0.4], active=[True, True, False], max_steps=100, ftol=1e-14, xtol=1e-14)
+    assert out.z[2] == 0.4  # held exactly
+    # with the offset held wrong, the optimum of the other two is that of the linear-in-A
+    # problem at fixed rate: check stationarity of the active part instead of a value
+    g = rj(out.z)[1][:, :2].T @ res(out.z)
+    assert np.max(np.abs(g)) < 1e-8
+    out2 = levenberg_marquardt(res, rj, [1.0, 0.5, 0.4], max_steps=100, ftol=1e-14, xtol=1e-14)
+    np.testing.assert_allclose(out2.z, [2.0, 1.3, 0.5], rtol=1e-8)
+
+
+def test_a_failing_trial_point_is_a_rejected_step():
+    # residuals non-finite beyond z = 0.5, and a Jacobian that understates the slope by
+    # half: the first Gauss-Newton step overshoots to z = 1.4, where the simulation fails
+    def res(z):
+        return np.array([np.nan if z[0] > 0.5 else z[0] - 0.4])
+
+    rj = lambda z: (res(z), np.array([[0.5]]))
+    out = levenberg_marquardt(res, rj, [-0.6], max_steps=200, xtol=1e-12)
+    assert np.isfinite(out.loss)
+    assert abs(out.z[0] - 0.4) < 1e-6
+    assert any(not h["accepted"] for h in out.history[1:])
+
+
+def test_non_finite_start_is_reported():
+    res = lambda z: np.array([np.inf])
+    out = levenberg_marquardt(res, lambda z: (res(z), np.ones((1, 1))), [0.0])
+    assert not out.converged and "not finite" in out.reason
+
+
+@pytest.mark.parametrize("mu0", [1e-6, 1e-3, 1e3])
+def test_linear_least_squares_any_damping(mu0):
+    rng = np.random.default_rng(3)
+    A = rng.normal(size=(30, 4))
+    b = rng.normal(size=30)
+    res = lambda z: A @ z - b
+    out = levenberg_marquardt(res, lambda z: (res(z), A), np.zeros(4), mu0=mu0, max_steps=200, ftol=1e-15, xtol=1e-15)
+    np.testing.assert_allclose(out.z, np.linalg.lstsq(A, b, rcond=None)[0], rtol=1e-7, atol=1e-9)
