@@ -103,6 +103,8 @@ def synthesize(params, reference, *, seed: int, sensors: SensorModel = SensorMod
                                   "output_substeps": 4, "substeps": mj.default_substeps(params.n_modes, Ts)}),
         "sensors": json.dumps(dataclasses.asdict(sensors)),
         "params": json.dumps(params_record(params)),
+        # the controller constants of the experiment (read back by the fit: known, not fitted)
+        "control": json.dumps(mj.control_record(params)),
     }
     comments = [
         "SYNTHETIC DATA: made by the mrhs-jax model through the sensor models above, not measured on a robot.",

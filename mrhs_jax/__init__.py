@@ -55,12 +55,15 @@ from ._params import get_value as get_value
 from ._params import load_params as load_params
 from ._params import params_to_toml as params_to_toml
 from ._params import set_value as set_value
+from ._params import control_record as control_record
+from ._params import with_control as with_control
 from ._params import with_n_modes as with_n_modes
 from ._params import with_options as with_options
 from ._reference import Reference as Reference
 from ._reference import ReferenceError as ReferenceError
 from ._reference import from_arrays as reference_from_arrays
 from ._reference import preset as reference_preset
+from ._reference import preset_control as preset_control
 from ._reference import read_reference_csv as read_reference_csv
 from ._simulate import SimulationError as SimulationError
 from ._simulate import SimulationResult as SimulationResult

@@ -286,6 +286,42 @@ def set_value(p: Params, name: str, value) -> Params:
     return eqx.tree_at(lambda q: getattr(getattr(q, sec), field), p, _f(value))
 
 
+def control_names() -> list[str]:
+    """The controller constants (``wheel_control.*``, ``antenna_control.*``): known to the
+    experimenter, set per experiment, never fitted."""
+    return [k for k in SPEC if "_control." in k]
+
+
+def with_control(p: Params, overrides: dict, where: str = "control") -> Params:
+    """A copy of `p` with controller constants set, e.g. ``{"wheel_control.Vf_min": 0}``.
+
+    Values are numbers in the parameter's file unit (``cu``, ``cu/u``, ``deg``) or
+    ``{"value": ..., "unit": ...}``; each is unit-converted and range-checked.
+
+    **Raises:** :class:`ParameterError` naming `where` and the key for an unknown name,
+    a name that is not a controller constant, a wrong unit or a value outside physics.
+    """
+    if not isinstance(overrides, dict):
+        raise ParameterError(f"{where}: controller constants must be an object {{name: value}}, got {type(overrides).__name__}")
+    for key, raw in overrides.items():
+        try:
+            name = resolve_name(key)
+        except ParameterError as exc:
+            raise ParameterError(f"{where}: {exc}") from None
+        if "_control." not in name:
+            raise ParameterError(f"{where}: {key!r} is not a controller constant; known: {', '.join(control_names())}")
+        spec = SPEC[name]
+        v = _number(name, raw, spec.unit, where)
+        check_value(spec, v, where)
+        p = set_value(p, name, v * DEG if spec.internal == "rad" and spec.unit == "deg" else v)
+    return p
+
+
+def control_record(p: Params) -> dict:
+    """Every controller constant of `p` in its file unit (for a log's ``# control:`` line)."""
+    return {k: float(get_file_value(p, k)) for k in control_names()}
+
+
 def with_n_modes(params: Params, n: int) -> Params:
     """The same parameters with ``n`` beam modes (modal damping taken from the first mode)."""
     if not (1 <= n <= 12):

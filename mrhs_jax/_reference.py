@@ -64,9 +64,27 @@ PRESETS = {
         "sweep of +-12 deg at 0.7 Hz about +10 deg, ramped in 0.3-1.0 s, out 6.0-6.8 s",
         duration=8.0,
     ),
+    "breakaway": dict(
+        doc="breakaway test of the wheel motor: the platform creeps forward at 4 mm/s (0.5-4.5 s), stops, and back at "
+        "3 mm/s (5.5-9.5 s), velocity ramps of 0.3 s; antenna at rest. Run with the wheel's minimum push off "
+        "(wheel_control.Vf_min = 0, see PRESET_CONTROL): its push then rises through V_f^S by K_c per count of error, "
+        "and each breakaway dates V_f^S (the paper's controller jumps from 0 to V_f^min > V_f^S and never shows it)",
+        duration=10.0,
+        fit="exact-only",  # its logs enter the fit's exact stick-slip stage only (the smooth law creeps where it sticks)
+    ),
     "ring": dict(doc="platform at rest; antenna steps 0 -> 10 deg at 0.5 s (smoothed over 50 ms), then rings", duration=3.0),
     "rest": dict(doc="everything at rest at the initial pose (static equilibrium)", duration=2.0),
 }
+
+
+# controller constants that a preset's experiment is run with (the experimenter's
+# choice, recorded in the log); the others keep their values in the parameters
+PRESET_CONTROL = {"breakaway": {"wheel_control.Vf_min": 0.0}}
+
+
+def preset_control(name: str) -> dict:
+    """The controller constants the preset `name` is meant to be run with (may be empty)."""
+    return dict(PRESET_CONTROL.get(name, {}))
 
 
 def _preset_signals(name: str, t: np.ndarray):
@@ -79,6 +97,11 @@ def _preset_signals(name: str, t: np.ndarray):
         p = 0.20 * _smoothstep5((t - 0.8) / 2.5) - 0.10 * _smoothstep5((t - 4.5) / 2.0)
         amp = 12.0 * deg * (_smoothstep5((t - 0.3) / 0.7) - _smoothstep5((t - 6.0) / 0.8))
         th = 10.0 * deg * _smoothstep5(t / 1.0) + amp * np.sin(2 * np.pi * 0.7 * (t - 0.3))
+    elif name == "breakaway":
+        S = lambda a, w=0.3: _smoothstep5((t - a) / w)
+        v = 4e-3 * (S(0.5) - S(4.5)) - 3e-3 * (S(5.5) - S(9.5))
+        p = np.concatenate([[0.0], np.cumsum(0.5 * (v[1:] + v[:-1]) * np.diff(t))])
+        th = np.zeros_like(t)
     elif name == "ring":
         p = np.zeros_like(t)
         th = 10.0 * deg * _smoothstep5((t - 0.5) / 0.05)

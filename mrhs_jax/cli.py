@@ -110,12 +110,34 @@ def _reference(args, p):
     return preset(p, args.preset, args.duration)
 
 
+def experiment_control(args, p):
+    """The parameters with the controller constants of the experiment: the preset's own
+    (e.g. ``breakaway`` turns the wheel's minimum push off), then ``--control`` JSON."""
+    import json
+
+    from ._params import ParameterError, with_control
+    from ._reference import preset_control
+
+    if not getattr(args, "reference", None):
+        pc = preset_control(args.preset)
+        if pc:
+            print(f"preset {args.preset}: controller constants {json.dumps(pc)} (the experiment's; --control overrides)", file=sys.stderr)
+            p = with_control(p, pc, where=f"preset {args.preset}")
+    if getattr(args, "control", None):
+        try:
+            ov = json.loads(args.control)
+        except json.JSONDecodeError as exc:
+            raise ParameterError(f"--control: not valid JSON ({exc}); write e.g. '{{\"wheel_control.Vf_min\": 0}}'") from None
+        p = with_control(p, ov, where="--control")
+    return p
+
+
 def cmd_simulate(args) -> int:
     import time
 
     from ._simulate import simulate
 
-    p = _params(args)
+    p = experiment_control(args, _params(args))
     ref = _reference(args, p)
     t0 = time.perf_counter()
     res = simulate(p, ref, friction=args.friction, output_substeps=args.output_substeps)
@@ -160,9 +182,10 @@ def build_parser() -> argparse.ArgumentParser:
     sp = sub.add_parser("simulate", help="closed-loop simulation to CSV (and figures)")
     _add_params(sp)
     g = sp.add_mutually_exclusive_group()
-    g.add_argument("--preset", default="paper-like", help="reference preset (paper-like, validation, ring, rest)")
+    g.add_argument("--preset", default="paper-like", help="reference preset (paper-like, validation, breakaway, ring, rest)")
     g.add_argument("--reference", metavar="FILE", help="reference CSV: t [s], p_b [m] or theta_w [rad], theta_a [deg|rad]")
     sp.add_argument("--duration", type=float, default=None, help="duration in s (presets)")
+    sp.add_argument("--control", metavar="JSON", help='controller constants of the experiment, e.g. \'{"wheel_control.Vf_min": 0}\' (file units)')
     sp.add_argument("--friction", choices=["exact", "smooth"], default="exact")
     sp.add_argument("--output-substeps", type=int, default=1, help="samples per 10 ms period in the CSV")
     sp.add_argument("--out", required=True, help="output CSV")

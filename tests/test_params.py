@@ -98,3 +98,18 @@ def test_cli_params_prints_and_takes_overrides(tmp_path, capsys):
     bad = _write(tmp_path, "[antenna]\nrho = -1\n")
     assert main(["params", "--params", str(bad)]) == 2
     assert "antenna.rho" in capsys.readouterr().err
+
+
+def test_controller_constants_per_experiment(params):
+    """with_control: the experimenter's constants by name, unit-checked and range-checked."""
+    q = mj.with_control(params, {"wheel_control.Vf_min": 0, "antenna_control.e_min": {"value": 0.2, "unit": "deg"}})
+    assert float(q.wheel_control.Vf_min) == 0.0
+    assert float(q.antenna_control.e_min) == pytest.approx(0.2 * np.pi / 180)
+    assert float(params.wheel_control.Vf_min) == 350.0  # a copy: the input is unchanged
+    rec = mj.control_record(q)
+    assert rec["wheel_control.Vf_min"] == 0.0 and rec["antenna_control.e_min"] == pytest.approx(0.2)
+    for ov, words in (({"wheel_motor.A": 1.0}, "not a controller constant"), ({"wheel_control.Vf_min": -1.0}, "outside physics"),
+                      ({"wheel_control.Kc": {"value": 40, "unit": "m"}}, "unit"), ({"wheel_control.nope": 1}, "unknown parameter")):
+        with pytest.raises(mj.ParameterError, match="lab-notes") as exc:
+            mj.with_control(params, ov, where="lab-notes")
+        assert words in str(exc.value)
