@@ -2,8 +2,11 @@
 
 - :func:`read_log`, :func:`write_log`: the documented CSV log format (README).
 - :func:`synthesize`: synthetic experiments through sensor models, labelled synthetic.
-- :func:`fit`: weighted least squares by Levenberg-Marquardt (optimistix) or Adam (optax),
-  gradients through the diffrax simulator; standard errors, correlations, identifiability.
+- :func:`fit`: weighted least squares by Levenberg-Marquardt (driven from the host around
+  the compiled residuals and forward-mode Jacobian, :mod:`identification._lm`; or
+  optimistix's) or Adam (optax), gradients through the diffrax simulator; standard errors,
+  correlations, identifiability; several logs at once (stacked into one compiled
+  simulation), breakaway tests (:func:`exact_only_log`) in the exact stage only.
   The stages (README "How the fit works"): :func:`spectral_stiffness` (EI from a
   ring-down, via :func:`ring_frequency`), then :func:`fit_stage` on the closed loop, the
   corrected replay and the replay (smooth friction), then :func:`exact_polish`: the
@@ -16,6 +19,7 @@ from ._fit import FitOptions as FitOptions
 from ._fit import FitResult as FitResult
 from ._fit import default_channels as default_channels
 from ._fit import default_sigma as default_sigma
+from ._fit import exact_only_log as exact_only_log
 from ._fit import exact_polish as exact_polish
 from ._fit import fit as fit
 from ._fit import fit_stage as fit_stage

@@ -40,6 +40,7 @@ import optimistix as optx
 import mrhs_jax as mj
 from mrhs_jax._params import SPEC, VIRTUAL, get_value, resolve_name, set_value, unit_of
 
+from ._lm import levenberg_marquardt
 from ._log import MEASURED, ExperimentLog, LogError
 
 DEFAULT_FREE = (
@@ -102,6 +103,7 @@ class _LogData(eqx.Module):
     voltages: jax.Array | None
     meas: jax.Array | None  # encoder angles on the ticks (rad), for the corrected replay
     fb_gain: jax.Array | None  # factor on the controllers' gains: 0 = plain replay (same compiled code)
+    control: tuple  # (wheel, antenna) Control of this experiment: the log's "# control:" line over the parameters'
     q0: jax.Array
     channels: dict
     n_samples: int = eqx.field(static=True)
@@ -111,8 +113,14 @@ K_FINE = 4  # simulation samples per control period for channels off the tick gr
 
 
 def prepare(log: ExperimentLog, params, *, channels=None, sigma=None, loop: str = "auto", feedback_gain: float = 1.0) -> _LogData:
-    """Turn a log into fixed-shape arrays for the residuals."""
+    """Turn a log into fixed-shape arrays for the residuals.
+
+    The controller constants are the experiment's: a ``# control: {json}`` metadata line
+    (names and values as :func:`mrhs_jax.with_control` takes them) sets them for this
+    log; the others are those of `params`.
+    """
     Ts = params.Ts
+    params = log_control(log, params)
     ticks = log.ticks(Ts)
     th_a_ref = log.channel("theta_a_ref")[1]
     if "theta_w_ref" in log.data:
@@ -170,7 +178,95 @@ def prepare(log: ExperimentLog, params, *, channels=None, sigma=None, loop: str 
         chans[c] = _Channel(i0=jnp.asarray(i0), w=jnp.asarray(w), y=jnp.asarray(y), mask=jnp.ones(t.size), sigma=float(sig[c]),
                             offset_free=(c == "gamma_c"))
         total += t.size
-    return _LogData(reference=ref, voltages=V, meas=meas, fb_gain=fb_gain, q0=q0, channels=chans, n_samples=total)
+    return _LogData(reference=ref, voltages=V, meas=meas, fb_gain=fb_gain, control=(params.wheel_control, params.antenna_control), q0=q0,
+                    channels=chans, n_samples=total)
+
+
+class _Stacked(eqx.Module):
+    """Several logs' data padded to one shape and stacked on a leading axis: the residuals
+    run one compiled simulation over them in turn (``jax.lax.map``), so that a fit of
+    several logs compiles the simulation once. Measured (two 10 s logs, exact friction,
+    residuals and Jacobian): 14.1 s to compile against 22.3 s for one simulation per log,
+    1.42 against 1.23 s to run; ``jax.vmap`` over the logs compiled no faster (29.9 s)
+    and ran slower (1.58 s): its batched event loops run every member's branches."""
+
+    d: _LogData
+    n_logs: int = eqx.field(static=True)
+    n_samples: int = eqx.field(static=True)
+
+
+def _pad(a, n, mode):
+    a = jnp.asarray(a)
+    k = n - a.shape[0]
+    if k == 0:
+        return a
+    tail = jnp.broadcast_to(a[-1:], (k,) + a.shape[1:]) if mode == "edge" else jnp.zeros((k,) + a.shape[1:], a.dtype)
+    return jnp.concatenate([a, tail])
+
+
+def stack_data(data):
+    """One :class:`_Stacked` for several prepared logs of one kind (same channels, loop
+    and voltages), else the tuple unchanged. Shorter logs are padded: references and
+    measured angles held at their last value, voltages zero, samples masked out (their
+    residuals are exactly zero and do not count in the degrees of freedom)."""
+    data = tuple(data)
+    if len(data) < 2:
+        return data
+    d0 = data[0]
+    same = all(set(d.channels) == set(d0.channels) and (d.voltages is None) == (d0.voltages is None) and (d.meas is None) == (d0.meas is None)
+               and (d.fb_gain is None) == (d0.fb_gain is None) and d.q0.shape == d0.q0.shape
+               and all(d.channels[c].sigma == d0.channels[c].sigma and d.channels[c].offset_free == d0.channels[c].offset_free for c in d0.channels)
+               for d in data)
+    if not same:
+        return data
+    K = max(int(d.reference.t.shape[0]) for d in data)
+    Ts = float(d0.reference.t[1] - d0.reference.t[0])
+
+    def pad_ref(r):
+        k = K - int(r.t.shape[0])
+        t = jnp.concatenate([r.t, r.t[-1] + Ts * jnp.arange(1, k + 1)]) if k else r.t
+        return mj.Reference(t=t, p_b=_pad(r.p_b, K, "edge"), theta_w=_pad(r.theta_w, K, "edge"), theta_a=_pad(r.theta_a, K, "edge"))
+
+    padded = []
+    for d in data:
+        chans = {}
+        for c, ch in d.channels.items():
+            n = max(int(e.channels[c].y.shape[0]) for e in data)
+            chans[c] = _Channel(i0=_pad(ch.i0, n, "zero"), w=_pad(ch.w, n, "zero"), y=_pad(ch.y, n, "zero"), mask=_pad(ch.mask, n, "zero"),
+                                sigma=ch.sigma, offset_free=ch.offset_free)
+        padded.append(_LogData(reference=pad_ref(d.reference), voltages=None if d.voltages is None else _pad(d.voltages, K, "zero"),
+                               meas=None if d.meas is None else _pad(d.meas, K, "edge"), fb_gain=d.fb_gain, control=d.control, q0=d.q0,
+                               channels=chans, n_samples=0))
+    stacked = jax.tree_util.tree_map(lambda *xs: jnp.stack(xs), *padded)
+    return _Stacked(d=stacked, n_logs=len(data), n_samples=sum(d.n_samples for d in data))
+
+
+def _n_samples(data) -> int:
+    """The number of residuals that count (padding excluded)."""
+    return data.n_samples if isinstance(data, _Stacked) else sum(d.n_samples for d in data)
+
+
+def prepare_all(logs, params, **kw):
+    """:func:`prepare` for every log, stacked (:func:`stack_data`) where they allow."""
+    return stack_data(prepare(lg, params, **kw) for lg in logs)
+
+
+def log_control(log: ExperimentLog, params):
+    """`params` with the controller constants of the log's ``# control:`` line, if any."""
+    raw = log.meta.get("control")
+    if not raw:
+        return params
+    import json
+
+    where = f"{log.path}: metadata '# control:'"
+    try:
+        ov = json.loads(raw)
+    except json.JSONDecodeError as exc:
+        raise LogError(f"{where}: not valid JSON ({exc}); write e.g. # control: {{\"wheel_control.Vf_min\": 0}}") from None
+    try:
+        return mj.with_control(params, ov, where=where)
+    except mj.ParameterError as exc:
+        raise LogError(str(exc)) from None
 
 
 def _on_ticks(log, name, ticks):
@@ -278,7 +374,8 @@ class FitOptions:
     substeps: int | None = None
     loop: str = "auto"
     quantization: bool = True
-    stage1_steps: int = 10
+    stage1_steps: int = 0  # closed-loop LM steps first (0: none; the retry then runs them, retry_stage1_steps)
+    retry_stage1_steps: int = 10
     spectral_init: bool = True
     stage1_quantization: bool = False  # stage 1 simulates unquantised encoders: smooth residuals (measured: more robust)
     feedback_steps: int = 8
@@ -293,6 +390,7 @@ class FitOptions:
 
 
 def _simulate_log(p, d: _LogData, opts: FitOptions, adjoint):
+    p = eqx.tree_at(lambda q: (q.wheel_control, q.antenna_control), p, d.control)  # the experiment's controllers
     V = None if d.voltages is None else (d.voltages[:, 0], d.voltages[:, 1])
     qd0 = jnp.zeros_like(d.q0)
     # rod in static equilibrium for the current parameters
@@ -325,11 +423,18 @@ def log_residuals(p, d: _LogData, opts: FitOptions, adjoint=None):
 def residual_vector(z, args):
     free, base, data, opts, adjoint = args
     p = free.to_params(base, z)
-    rs = []
-    for d in data:
-        r, _ = log_residuals(p, d, opts, adjoint)
-        rs.extend(r[c] for c in sorted(r))
-    r = jnp.concatenate(rs)
+    if isinstance(data, _Stacked):
+        def one(d):
+            r, _ = log_residuals(p, d, opts, adjoint)
+            return jnp.concatenate([r[c] for c in sorted(r)])
+
+        r = jax.lax.map(one, data.d).reshape(-1)  # one compiled simulation, run log after log
+    else:
+        rs = []
+        for d in data:
+            r, _ = log_residuals(p, d, opts, adjoint)
+            rs.extend(r[c] for c in sorted(r))
+        r = jnp.concatenate(rs)
     # a simulation that fails (a step far outside the basin can make the fixed-step
     # integration unstable) gives a huge, finite residual: the optimiser rejects the step
     return jnp.where(jnp.isfinite(r), r, FAILED_RESIDUAL)
@@ -337,7 +442,17 @@ def residual_vector(z, args):
 
 FAILED_RESIDUAL = 1.0e6
 
-_JAC = eqx.filter_jit(jax.jacfwd(residual_vector))  # one compilation per problem shape, shared by the stages
+def residuals_and_jacobian(z, args):
+    """The residual vector and its Jacobian d r / d z by forward mode (one ``jax.jvp``
+    per free parameter, vmapped; the primal is computed once)."""
+    f = lambda zz: residual_vector(zz, args)
+    return jax.vmap(lambda t: jax.jvp(f, (z,), (t,)), out_axes=(None, 1))(jnp.eye(z.size, dtype=z.dtype))
+
+
+# The two compiled programs of a stage (one compilation per problem: free set, loop,
+# friction and log shapes), shared by its LM steps, covariance, profile scans and candidates
+_RES = eqx.filter_jit(residual_vector)
+_RJ = eqx.filter_jit(residuals_and_jacobian)
 
 
 # --------------------------------------------------------------------------------------
@@ -432,28 +547,54 @@ def _verbose(**kw):
     jax.debug.callback(_emit, kw["num_steps"][1], kw["loss_last_accepted_step"][1], kw["step_size"][1], kw["accepted_steps"][1])
 
 
-def _progress_printer(stream):
+def _progress_printer(stream, what: str = "step"):
+    """One line per iteration: loss, `what` (the trust-region step size of optimistix, or
+    the damping of the host LM), accepted steps, elapsed time."""
     t0 = time.perf_counter()
 
-    def show(step, loss, step_size, accepted):
-        print(f"  iter {int(step):3d}  loss {float(loss):.6e}  step {float(step_size):.3e}  accepted {int(accepted):3d}  ({time.perf_counter() - t0:5.1f} s)",
+    def show(step, loss, size, accepted):
+        print(f"  iter {int(step):3d}  loss {float(loss):.6e}  {what} {float(size):.3e}  accepted {int(accepted):3d}  ({time.perf_counter() - t0:5.1f} s)",
               file=stream, flush=True)
 
     return show
 
 
-def fit(logs, params, *, free=DEFAULT_FREE, method: str = "lm", options: FitOptions = FitOptions(), progress=None, **kw) -> FitResult:
+def exact_only_log(log: ExperimentLog) -> bool:
+    """True for a log marked ``# fit: exact-only`` (e.g. a breakaway test: the smooth
+    friction law creeps where the robot sticks, so the log enters stage 3 only)."""
+    return log.meta.get("fit", "").strip().lower() == "exact-only"
+
+
+def fit(logs, params, *, free=DEFAULT_FREE, method: str = "lm", options: FitOptions = FitOptions(), progress=None, exact_only=(), **kw) -> FitResult:
     """Fit the free parameters to one or several logs; see :func:`_fit_pipeline`.
 
+    `exact_only`: logs fitted only by stage 3 (the exact stick-slip replay), besides the
+    logs marked ``# fit: exact-only``; e.g. a breakaway test, whose push rises slowly
+    through V_f^S: the smooth law creeps there, and its stages would be biased by it
+    (measured: a joint smooth fit with the shipped breakaway log ended 2000 times the
+    noise level away). The other logs run every stage; the estimates and the report
+    cover all.
+
     When the result is flagged (reduced chi-square above :data:`RETRY_CHI2`) and
-    ``options.retry``, the fit is run again without stage 1 (from the spectral start
-    straight to the corrected replay, ``options.retry_feedback_steps`` steps of it) and
-    the lower loss is kept; the other outcome is
-    listed in ``warnings``. Measured (docs/identification.md): from the shipped start the
-    first path reaches the noise level and the second does not; on a log made with other
-    parameter values it is the other way round.
+    ``options.retry``, the fit is run again by the other path: with stage 1 (the closed
+    loop, ``options.retry_stage1_steps``) when the first had none (the default), else
+    without it (``options.retry_feedback_steps`` steps of the corrected replay), and the
+    lower loss is kept; the other outcome is listed in ``warnings``. Measured
+    (docs/identification.md): on the shipped logs both paths reach the noise level, the
+    one without stage 1 in 15 s less; in session 2 (smooth-made logs) either path failed
+    where the other did not, depending on the log.
     """
+    t_fit = time.perf_counter()
     logs = list(logs)
+    ids = {id(lg) for lg in exact_only}
+    exact_logs = [lg for lg in logs if id(lg) in ids or exact_only_log(lg)] + [lg for lg in exact_only if id(lg) not in {id(x) for x in logs}]
+    logs = [lg for lg in logs if id(lg) not in {id(x) for x in exact_logs}]
+    if exact_logs and not (options.exact_polish and options.friction == "smooth" and options.loop == "auto"):
+        raise FitError(f"{', '.join(lg.path for lg in exact_logs)}: exact-only logs are fitted by stage 3, which these options turn off "
+                       "(exact_polish False, friction not 'smooth', or a forced loop)")
+    if not logs:
+        raise FitError("every log is exact-only: the smooth stages need at least one log (e.g. the paper-like experiment)")
+    kw["exact_logs"] = exact_logs
     user_initial = np.array([float(get_value(params, n)) for n in dict.fromkeys(resolve_name(n) for n in free)])
     free_names = [resolve_name(n) for n in free]
     spectral = False
@@ -464,14 +605,20 @@ def fit(logs, params, *, free=DEFAULT_FREE, method: str = "lm", options: FitOpti
         spectral = info["used"]
     # stage 0 is done once: the retry starts from the same spectral start
     r = _fit_pipeline(logs, params, user_initial, spectral, free=free, method=method, options=options, progress=progress, **kw)
-    if not (options.retry and r.reduced_chi2 > RETRY_CHI2 and options.stage1_steps > 0 and options.loop == "auto"):
+    if not (options.retry and r.reduced_chi2 > RETRY_CHI2 and options.loop == "auto"):
+        r.elapsed_s = time.perf_counter() - t_fit  # the whole fit: stage 0, compilation and the report's simulation included
         return r
+    if options.stage1_steps > 0:
+        retry = dataclasses.replace(options, stage1_steps=0, feedback_steps=options.retry_feedback_steps)
+        what = "without stage 1"
+    else:
+        retry = dataclasses.replace(options, stage1_steps=options.retry_stage1_steps)
+        what = f"with stage 1 ({options.retry_stage1_steps} closed-loop steps)"
     if progress is not None:
-        print(f" reduced chi-square {r.reduced_chi2:.3g}: trying again without stage 1", file=progress, flush=True)
-    retry = dataclasses.replace(options, stage1_steps=0, feedback_steps=options.retry_feedback_steps)
+        print(f" reduced chi-square {r.reduced_chi2:.3g}: trying again {what}", file=progress, flush=True)
     r2 = _fit_pipeline(logs, params, user_initial, spectral, free=free, method=method, options=retry, progress=progress, **kw)
     best, other = (r2, r) if r2.loss < r.loss else (r, r2)
-    best.elapsed_s = r.elapsed_s + r2.elapsed_s
+    best.elapsed_s = time.perf_counter() - t_fit
     best.warnings = list(best.warnings) + [f"a second path ({other.method}) ended at reduced chi-square {other.reduced_chi2:.3g}; kept the lower"]
     best.history = [{"attempt": 1 if best is r else 2}] + best.history
     return best
@@ -484,7 +631,8 @@ def _since(t0) -> str:
     return f" (at {time.perf_counter() - t0:.0f} s)"
 
 
-def _fit_pipeline(logs, params, user_initial, spectral: bool, *, free=DEFAULT_FREE, method: str = "lm", options: FitOptions = FitOptions(), progress=None, **kw) -> FitResult:
+def _fit_pipeline(logs, params, user_initial, spectral: bool, *, free=DEFAULT_FREE, method: str = "lm", options: FitOptions = FitOptions(), progress=None,
+                  exact_logs=(), **kw) -> FitResult:
     """Fit the free parameters to one or several logs (shared parameters), from `params`
     (after stage 0 of :func:`fit`, EI started from the rod's spectral line by
     :func:`spectral_stiffness`, which `spectral` says was used); `user_initial` are the
@@ -563,10 +711,18 @@ def _fit_pipeline(logs, params, user_initial, spectral: bool, *, free=DEFAULT_FR
     parts = (["EI from the spectral line"] if spectral else []) + ([f"closed loop ({r1.iterations} steps)"] if r1 is not None else [])
     parts += [f"replay corrected towards the encoders ({r_fb.iterations} steps)"] if r_fb is not None else []
     r2.method = f"{method}: " + ", then ".join(parts + ([] if skip2 else ["replay of the logged voltages"]))
+    if polish and exact_logs:
+        # the smooth estimates' loss on every log, for the comparison with stage 3's
+        L2 = replay_loss(logs + list(exact_logs), r2.params, free=free, options=options, sigma=kw.get("sigma"), channels=kw.get("channels"))
+        n_all = _n_samples(prepare_all(logs + list(exact_logs), r2.params, channels=kw.get("channels"), sigma=kw.get("sigma"), loop="replay"))
+        r2 = dataclasses.replace(r2, loss=L2, reduced_chi2=2.0 * L2 / max(n_all - len(r2.names), 1))
+    all_logs = logs + list(exact_logs)
     if polish:
         if progress is not None:
-            print(f" stage 3: replay with exact stick-slip friction (V_f^S by profile scans){_since(t_pipe)}", file=progress, flush=True)
-        r3 = exact_polish(logs, r2.params, free=free, options=options, progress=progress, sigma=kw.get("sigma"), channels=kw.get("channels"))
+            extra = f", with the exact-only log(s) {', '.join(lg.path for lg in exact_logs)}" if exact_logs else ""
+            print(f" stage 3: replay with exact stick-slip friction (V_f^S by profile scans){extra}{_since(t_pipe)}", file=progress, flush=True)
+        r3 = exact_polish(all_logs, r2.params, free=free, options=options, progress=progress, sigma=kw.get("sigma"), channels=kw.get("channels"),
+                          report=False)
         r3.initial = user_initial
         r3.initial_loss = r2.initial_loss
         r3.elapsed_s += r2.elapsed_s
@@ -588,12 +744,16 @@ def _fit_pipeline(logs, params, user_initial, spectral: bool, *, free=DEFAULT_FR
             r2b.elapsed_s += t3
             r2b.warnings = list(r2b.warnings) + [f"stage 3 (exact stick-slip replay) ended at a higher loss ({r3.loss:.6g} against "
                                                   f"{r2.loss:.6g}, reduced chi-square {r3.reduced_chi2:.3g}); kept the smooth-friction estimates"]
+            if exact_logs:
+                r2b.warnings.append(f"the exact-only log(s) {', '.join(lg.path for lg in exact_logs)} did not enter these estimates")
             r2 = r2b
     # the paper's comparison: the closed-loop simulation with the estimates against the logs
+    if progress is not None:
+        print(f" closed-loop simulation with the estimates against the logs{_since(t_pipe)}", file=progress, flush=True)
     closed = dataclasses.replace(options, loop="closed", friction=r2.friction)
     # every measured channel is reported, fitted or not
-    data_c = [prepare(lg, r2.params, channels=list(MEASURED), sigma=kw.get("sigma"), loop="closed") for lg in logs]
-    r2.rmse = channel_rmse(r2.params, data_c, logs, closed)
+    data_c = [prepare(lg, r2.params, channels=list(MEASURED), sigma=kw.get("sigma"), loop="closed") for lg in all_logs]
+    r2.rmse = channel_rmse(r2.params, data_c, all_logs, closed)
     return r2
 
 
@@ -719,21 +879,30 @@ def _chi2_warning(s2: float) -> list[str]:
             "noise levels set too low, or a model mismatch); try other initial values (--init) or --starts"]
 
 
-def fit_stage(logs, params, *, free=DEFAULT_FREE, method: str = "lm", options: FitOptions = FitOptions(), channels=None, sigma=None,
+def fit_stage(logs, params, *, free=DEFAULT_FREE, fixed=(), method: str = "lm", options: FitOptions = FitOptions(), channels=None, sigma=None,
         max_steps: int = 60, rtol: float = 1e-6, atol: float = 1e-6, starts: int = 1, round_steps: int = 10, round_rtol: float = 1e-6, seed: int = 0, learning_rate: float = 0.02,
-        progress=None, final: bool = True) -> FitResult:
+        progress=None, final: bool = True, report: bool = True) -> FitResult:
     """One fit of the free parameters to one or several logs (shared parameters).
 
     **Arguments:**
 
     - `logs`: :class:`ExperimentLog` s; `params`: initial and fixed values.
     - `free`: parameter names (dotted or aliases, ``"EI"`` included).
-    - `method`: ``"lm"`` (optimistix Levenberg-Marquardt, forward-mode Jacobians) or
-      ``"adam"`` (optax, reverse-mode gradients of the scalar loss).
+    - `fixed`: names among `free` held at their values in `params` (the compiled
+      programs are those of `free`: stages that free and hold different subsets of one
+      set share them); the result names only the others.
+    - `method`: ``"lm"`` (Levenberg-Marquardt driven from the host around the compiled
+      residuals and forward-mode Jacobian, :mod:`identification._lm`), ``"optimistix"``
+      (optimistix's Levenberg-Marquardt, in restarted rounds of `round_steps`: the same
+      algorithm family, more compilation) or ``"adam"`` (optax, reverse-mode gradients of
+      the scalar loss, `learning_rate`).
+    - `max_steps`: iterations; `rtol`: relative decrease of the loss (or step in z, a
+      log scale) at which LM stops; `atol`: optimistix's absolute tolerance.
     - `options`: simulation options; `channels`, `sigma`: channels used and their noise.
     - `starts`: multi-start: also start from this many random points (+-30% log-normal).
     - `progress`: a stream (e.g. ``sys.stderr``) for one line per iteration, or None.
     - `final`: False for an intermediate stage: estimates only (no covariance, no report RMSE).
+    - `report`: False: no per-channel RMSE (a caller that reports another simulation).
 
     **Returns:** a :class:`FitResult` with estimates, standard errors from the
     Gauss-Newton approximation, correlations, singular values of the scaled sensitivity
@@ -744,30 +913,50 @@ def fit_stage(logs, params, *, free=DEFAULT_FREE, method: str = "lm", options: F
     if not logs:
         raise FitError("no logs to fit")
     fs = FreeSet.build(params, free)
+    held = {resolve_name(n) for n in fixed}
+    unknown = held - set(fs.names)
+    if unknown:
+        raise FitError(f"fixed names {sorted(unknown)} are not among the free ones {list(fs.names)}")
+    act = np.array([n not in held for n in fs.names])
+    aidx = np.nonzero(act)[0]
     loop = "closed" if options.loop == "auto" else options.loop
-    data = tuple(prepare(lg, params, channels=channels, sigma=sigma, loop=loop, feedback_gain=options.feedback_gain) for lg in logs)
+    data = prepare_all(logs, params, channels=channels, sigma=sigma, loop=loop, feedback_gain=options.feedback_gain)
     if loop == "feedback":
         options = dataclasses.replace(options, loop="replay")  # the gain is in the data: shares the replay's compilation
     n_free = len(fs.names)
     fwd = diffrax.ForwardMode()
     args_fwd = (fs, params, data, options, fwd)
     args_rev = (fs, params, data, options, None)
-    res_fwd = eqx.filter_jit(residual_vector)
+    res = lambda z: np.asarray(_RES(jnp.asarray(z), args_fwd))
+    rj = lambda z: tuple(map(np.asarray, _RJ(jnp.asarray(z), args_fwd)))
     history: list[dict] = []
-    z0 = jnp.zeros(n_free)
-    loss0 = 0.5 * float(jnp.sum(res_fwd(z0, args_fwd) ** 2))
+    z0 = np.zeros(n_free)
+    last = {}  # the residuals and Jacobian at the LM estimate (the covariance reuses them)
+
+    def run_host_lm(zinit):
+        show = _progress_printer(progress, "damping") if progress is not None else None
+        out = levenberg_marquardt(res, rj, zinit, active=act, max_steps=max_steps, ftol=rtol, xtol=rtol, show=show)
+        if out.history:
+            last.setdefault("loss0", out.history[0]["loss"])
+        history.extend(out.history[1:])
+        last[tuple(out.z)] = (out.residuals, out.jacobian)
+        if progress is not None and out.steps:
+            print(f"  LM: {out.reason} after {out.steps} iterations ({out.accepted} accepted)", file=progress, flush=True)
+        return out.z, out.loss, out.converged, out.steps
 
     def run_lm(zinit):
         """optimistix LM in rounds: the quantised closed loop makes the residuals piecewise
         smooth (an encoder count flips), which shrinks the trust region to nothing near
         a flip; each round restarts the trust region from the best point so far."""
+        if not act.all():
+            raise FitError("method 'optimistix' does not hold parameters of the free set; use method 'lm'")
         _PROGRESS["show"] = _progress_printer(progress) if progress is not None else None
         done = [0]
         # one solver (and one module-level progress hook): every stage and round with the
         # same shapes reuses the compiled solve
         solver = ScaledLevenbergMarquardt(rtol=rtol, atol=atol, verbose=_verbose)
-        z = zinit
-        loss = 0.5 * float(jnp.sum(res_fwd(z, args_fwd) ** 2))
+        z = jnp.asarray(zinit)
+        loss = 0.5 * float(np.sum(res(z) ** 2))
         ok = False
         while done[0] < max_steps:
             n = round_steps  # fixed (not cut to what is left): a new max_steps would recompile
@@ -776,7 +965,7 @@ def fit_stage(logs, params, *, free=DEFAULT_FREE, method: str = "lm", options: F
             steps = int(sol.stats["num_steps"])
             done[0] += max(steps, 1)
             z_new = sol.value
-            loss_new = 0.5 * float(jnp.sum(res_fwd(z_new, args_fwd) ** 2)) if bool(jnp.all(jnp.isfinite(z_new))) else math.inf
+            loss_new = 0.5 * float(np.sum(res(z_new) ** 2)) if bool(jnp.all(jnp.isfinite(z_new))) else math.inf
             history.append({"iteration": done[0], "loss": loss_new})
             if not math.isfinite(loss_new):
                 break
@@ -786,12 +975,14 @@ def fit_stage(logs, params, *, free=DEFAULT_FREE, method: str = "lm", options: F
             if sol.result == optx.RESULTS.successful or improved <= round_rtol * loss:
                 ok = True
                 break
-        return z, loss, ok, done[0]
+        return np.asarray(z), loss, ok, done[0]
 
     def run_adam(zinit):
         opt = optax.adam(learning_rate)
+        mask = jnp.asarray(act, dtype=float)
         vg = eqx.filter_jit(jax.value_and_grad(lambda z: 0.5 * jnp.sum(residual_vector(z, args_rev) ** 2)))
-        z, state = zinit, opt.init(zinit)
+        z = jnp.asarray(zinit)
+        state = opt.init(z)
         best = (math.inf, z)
         prev = math.inf
         ok = False
@@ -801,8 +992,8 @@ def fit_stage(logs, params, *, free=DEFAULT_FREE, method: str = "lm", options: F
             loss = float(loss)
             if loss < best[0]:
                 best = (loss, z)
-            upd, state = opt.update(g, state, z)
-            z = optax.apply_updates(z, upd)
+            upd, state = opt.update(g * mask, state, z)
+            z = optax.apply_updates(z, upd * mask)
             step = float(jnp.linalg.norm(upd))
             history.append({"iteration": it, "loss": loss, "step": step})
             if progress is not None:
@@ -811,13 +1002,13 @@ def fit_stage(logs, params, *, free=DEFAULT_FREE, method: str = "lm", options: F
                 ok = True
                 break
             prev = loss
-        return best[1], best[0], ok, it
+        return np.asarray(best[1]), best[0], ok, it
 
-    runner = run_lm if method == "lm" else run_adam if method == "adam" else None
+    runner = {"lm": run_host_lm, "optimistix": run_lm, "adam": run_adam}.get(method)
     if runner is None:
-        raise FitError(f"method must be 'lm' or 'adam', got {method!r}")
+        raise FitError(f"method must be 'lm', 'optimistix' or 'adam', got {method!r}")
     rng = np.random.default_rng(seed)
-    starts_z = [z0] + [jnp.asarray(rng.normal(0.0, 0.3, n_free)) for _ in range(max(starts, 1) - 1)]
+    starts_z = [z0] + [np.where(act, rng.normal(0.0, 0.3, n_free), 0.0) for _ in range(max(starts, 1) - 1)]
     best = None
     for k, zs in enumerate(starts_z):
         if progress is not None and len(starts_z) > 1:
@@ -827,24 +1018,27 @@ def fit_stage(logs, params, *, free=DEFAULT_FREE, method: str = "lm", options: F
         if best is None or loss < best[1]:
             best = (z, loss, ok, iters)
     z, loss, ok, iters = best
+    loss0 = last["loss0"] if "loss0" in last else 0.5 * float(np.sum(res(z0) ** 2))
+    names = [fs.names[i] for i in aidx]
+    na = len(names)
     if not final:  # an intermediate stage: estimates only, no covariance or report
-        n_res = int(res_fwd(z, args_fwd).size)
-        s2 = 2.0 * loss / max(n_res - n_free, 1)
-        nan = np.full(n_free, np.nan)
+        n_res = _n_samples(data)
+        s2 = 2.0 * loss / max(n_res - na, 1)
+        nan = np.full(na, np.nan)
         return FitResult(
-            names=list(fs.names), values=fs.values(params, z), initial=np.array(fs.initial), stderr=nan, correlation=np.full((n_free, n_free), np.nan),
+            names=names, values=fs.values(params, z)[aidx], initial=np.array(fs.initial)[aidx], stderr=nan, correlation=np.full((na, na), np.nan),
             singular_values=np.array([]), unidentifiable=[], rmse=[], loss=loss, initial_loss=loss0, converged=ok, iterations=iters,
-            history=history, params=fs.to_params(params, z), method=method, elapsed_s=time.perf_counter() - t_start, n_residuals=n_res,
+            history=history, params=fs.to_params(params, jnp.asarray(z)), method=method, elapsed_s=time.perf_counter() - t_start, n_residuals=n_res,
             reduced_chi2=s2, warnings=[], friction=options.friction,
         )
     # uncertainty: Gauss-Newton at the optimum
-    J = np.asarray(_JAC(z, args_fwd))
-    r = np.asarray(res_fwd(z, args_fwd))
-    N = r.size
-    dof = max(N - n_free, 1)
+    r, J = last[tuple(z)] if tuple(z) in last else rj(z)
+    J = J[:, aidx]
+    N = _n_samples(data)
+    dof = max(N - na, 1)
     s2 = float(r @ r) / dof
-    D = fs.dvalue_dz(params, z).diagonal()
-    values = fs.values(params, z)
+    D = fs.dvalue_dz(params, z).diagonal()[aidx]
+    values = fs.values(params, z)[aidx]
     if not np.all(np.isfinite(J)):
         raise FitError("the Jacobian at the estimate is not finite: the simulation fails near the optimum; check the initial values and the logs")
     U, S, Vt = np.linalg.svd(J, full_matrices=False)
@@ -862,19 +1056,22 @@ def fit_stage(logs, params, *, free=DEFAULT_FREE, method: str = "lm", options: F
     for i, sv in enumerate(S):
         if sv < 1e-6 * S[0]:
             v = Vt[i]
-            comps = [f"{'+' if v[j] > 0 else '-'}{abs(v[j]):.2f} log {fs.names[j]}" for j in np.argsort(-np.abs(v)) if abs(v[j]) > 0.1]
+            comps = [f"{'+' if v[j] > 0 else '-'}{abs(v[j]):.2f} log {names[j]}" for j in np.argsort(-np.abs(v)) if abs(v[j]) > 0.1]
             unident.append(f"singular value {sv:.2e} (relative {sv / S[0]:.1e}): the data cannot separate " + " ".join(comps)
-                           + ("; only the product EI is identifiable" if {"antenna.E", "antenna.I"} <= set(fs.names) else ""))
-            stderr_bad = [fs.names[j] for j in range(n_free) if abs(v[j]) > 0.1]
-            for nm in stderr_bad:
-                stderr[fs.names.index(nm)] = math.inf
+                           + ("; only the product EI is identifiable" if {"antenna.E", "antenna.I"} <= set(names) else ""))
+            for j in range(na):
+                if abs(v[j]) > 0.1:
+                    stderr[j] = math.inf
     for nm in fs.at_bound(z):
-        unident.append(f"{nm} ended at the edge of its search range (initial value x/÷ {SEARCH_FACTOR:g}): start nearer, or the data do not hold it")
-    p_fit = fs.to_params(params, z)
-    report = [prepare(lg, p_fit, channels=list(MEASURED), sigma=sigma, loop=loop) for lg in logs]
-    rmse = channel_rmse(p_fit, report, logs, dataclasses.replace(options, loop=loop))
+        if nm in names:
+            unident.append(f"{nm} ended at the edge of its search range (initial value x/÷ {SEARCH_FACTOR:g}): start nearer, or the data do not hold it")
+    p_fit = fs.to_params(params, jnp.asarray(z))
+    rmse = []
+    if report:
+        data_r = [prepare(lg, p_fit, channels=list(MEASURED), sigma=sigma, loop=loop) for lg in logs]
+        rmse = channel_rmse(p_fit, data_r, logs, dataclasses.replace(options, loop=loop))
     return FitResult(
-        names=list(fs.names), values=values, initial=np.array(fs.initial), stderr=stderr, correlation=corr, singular_values=S,
+        names=names, values=values, initial=np.array(fs.initial)[aidx], stderr=stderr, correlation=corr, singular_values=S,
         unidentifiable=unident, rmse=rmse, loss=loss, initial_loss=loss0, converged=ok, iterations=iters, history=history,
         params=p_fit, method=method, elapsed_s=time.perf_counter() - t_start, n_residuals=N, reduced_chi2=s2, warnings=_chi2_warning(s2),
         friction=options.friction,
@@ -884,9 +1081,8 @@ def fit_stage(logs, params, *, free=DEFAULT_FREE, method: str = "lm", options: F
 def _replay_residuals(logs, params, free, options: FitOptions, sigma=None, channels=None) -> np.ndarray:
     """The residual vector of the plain replay at `params` (z = 0 for the free set `free`)."""
     fs = FreeSet.build(params, free)
-    data = tuple(prepare(lg, params, channels=channels, sigma=sigma, loop="replay") for lg in logs)
-    return np.asarray(eqx.filter_jit(residual_vector)(jnp.zeros(len(fs.names)),
-                                                      (fs, params, data, dataclasses.replace(options, loop="replay"), diffrax.ForwardMode())))
+    data = prepare_all(logs, params, channels=channels, sigma=sigma, loop="replay")
+    return np.asarray(_RES(jnp.zeros(len(fs.names)), (fs, params, data, dataclasses.replace(options, loop="replay"), diffrax.ForwardMode())))
 
 
 def replay_loss(logs, params, *, free=DEFAULT_FREE, options: FitOptions = FitOptions(), sigma=None, channels=None) -> float:
@@ -906,18 +1102,20 @@ def replay_loss(logs, params, *, free=DEFAULT_FREE, options: FitOptions = FitOpt
 SCAN_COARSE = (0.75, 1.3, 41)
 SCAN_FINE = 0.03  # then +- this factor around the coarse minimum, 11 points
 SCAN_FINAL = (0.94, 1.06, 25)  # the interval at the end
-POLISH_ROUND = 6  # LM steps per trust-region restart in stage 3 (one compilation for all its calls)
+SCAN_ROUND = (0.9, 1.1, 15)  # the scans after the start scan (the full window again where this one reaches its edge)
+POLISH_ROUND = 4  # LM steps of a candidate fit in stage 3 (from near its optimum: converges in 2-3)
 
 
 def profile_scan(logs, params, name, options: FitOptions, *, sigma=None, channels=None, s2: float = 1.0, basis=None,
-                 coarse=SCAN_COARSE, fine=SCAN_FINE):
+                 coarse=SCAN_COARSE, fine=SCAN_FINE, free=None, extend: bool = False):
     """The profile of the exact stick-slip replay's loss in `name` (a V_f^S).
 
     With exact friction and held voltages, a motor breaks away on the tick at which
     |V - Gamma^u / k_t| first exceeds V_f^S: the loss is piecewise constant in V_f^S (its
     gradient is zero almost everywhere) and is searched on a grid instead: log-spaced
     factors `coarse` = (low, high, points) of the current value, then 11 points within
-    +-`fine` of the best. `basis`: an orthonormal basis Q of the columns of the
+    +-`fine` of the best and 11 within +-`fine`/5 of the best again (every fifth coarse point first: when those are all equal the
+    profile is flat and the scan stops there). `basis`: an orthonormal basis Q of the columns of the
     Jacobian of the residuals in the other free parameters; each grid point's loss is
     then minimised over those to first order, 1/2 (|r|^2 - |Q^T r|^2) (variable
     projection): a profile, in which the other parameters follow V_f^S. The estimate is
@@ -928,33 +1126,68 @@ def profile_scan(logs, params, name, options: FitOptions, *, sigma=None, channel
 
     **Returns:** dict with ``value``, ``interval`` and ``interval_2sigma`` (lo, hi; None
     at a side where the scan's edge is within it: the data do not bound it there),
-    ``grid``, ``loss``.
+    ``grid``, ``loss``. `free`: the free set whose compiled residuals evaluate the
+    grid (at z = 0, `name` set in the base parameters; default `name` alone): the
+    stage's own, so that a scan compiles nothing new. `extend`: when the sparse first
+    points fall towards an edge of the window, move the window that way (by its own
+    width, up to a factor 4 from the current value) before the full grid: a start far from
+    the plateau that the data prefer (measured: smooth stages on a log that does not hold
+    V_f^S left it at a third of the truth).
     """
     v0 = float(get_value(params, name))
-    fs = FreeSet.build(params, [name])
+    fs = FreeSet.build(params, free or [name])
     loop_opts = dataclasses.replace(options, friction="exact", loop="replay")
-    data = tuple(prepare(lg, params, channels=channels, sigma=sigma, loop="replay") for lg in logs)
-    res = eqx.filter_jit(residual_vector)
+    data = prepare_all(logs, params, channels=channels, sigma=sigma, loop="replay")
+    z0 = jnp.zeros(len(fs.names))
 
     def loss_at(f):
-        r = np.asarray(res(jnp.asarray([math.log(f)]), (fs, params, data, loop_opts, None)))
+        r = np.asarray(_RES(z0, (fs, set_value(params, name, v0 * f), data, loop_opts, diffrax.ForwardMode())))
         rr = float(r @ r)
         if basis is not None:
             rr -= float(np.sum((basis.T @ r) ** 2))
         return 0.5 * rr
 
     lo, hi, n = coarse
-    grid = sorted(set(np.geomspace(lo, hi, n).tolist()) | {1.0})
-    losses = [loss_at(f) for f in grid]
-    fb = grid[int(np.argmin(losses))]
-    for f in np.geomspace(fb / (1 + fine), fb * (1 + fine), 11):
-        if not any(abs(f / g - 1) < 1e-9 for g in grid):
-            grid.append(float(f))
-            losses.append(loss_at(f))
+    tol = 0.01 * s2  # "the same loss": far below the 1-sigma step of 0.5 s2
+    full = sorted(set(np.geomspace(lo, hi, n).tolist()) | {1.0})
+    # every 5th point first: a breakaway tick is monotone in V_f^S, so a replay that is the
+    # same at both ends and between is the same throughout (a flat profile: the data do
+    # not hold it) and the rest of the grid is not needed
+    pre = full[::5] + ([full[-1]] if (len(full) - 1) % 5 else [])
+    pre_loss = {f: loss_at(f) for f in pre}
+    flat = max(pre_loss.values()) - min(pre_loss.values()) <= tol
+    centre = 1.0
+    while extend and not flat:
+        vals = [pre_loss[f] for f in sorted(pre_loss)]
+        keys = sorted(pre_loss)
+        k = int(np.argmin(vals))
+        if 0 < k < len(keys) - 1:
+            break
+        step = lo if k == 0 else hi
+        if not (0.25 <= centre * step <= 4.0):
+            break
+        centre *= step
+        for f in pre:
+            if not any(abs(centre * f / g - 1) < 1e-9 for g in pre_loss):
+                pre_loss[centre * f] = loss_at(centre * f)
+    if centre != 1.0:
+        full = sorted(set(centre * f for f in full) | {1.0})
+    grid = sorted(pre_loss) if flat else full
+    known = dict(pre_loss)
+    losses = [next((v for g, v in known.items() if abs(f / g - 1) < 1e-9), None) for f in grid]
+    losses = [loss_at(f) if v is None else v for f, v in zip(grid, losses)]
+    # refine twice around the best point: +-fine, then +-fine/5 (11 points each); a
+    # breakaway test's staircase has plateaus ~0.3% wide (five breakaways, each moving
+    # by one tick per ~1% of V_f^S), which one refinement missed (measured: 384 above)
+    for width in [] if flat else (fine, fine / 5):
+        fb = grid[int(np.argmin(losses))]
+        for f in np.geomspace(fb / (1 + width), fb * (1 + width), 11):
+            if not any(abs(f / g - 1) < 1e-9 for g in grid):
+                grid.append(float(f))
+                losses.append(loss_at(f))
     order = np.argsort(grid)
     grid, losses = np.asarray(grid)[order], np.asarray(losses)[order]
     i = int(np.argmin(losses))
-    tol = 0.01 * s2  # "the same loss": far below the 1-sigma step of 0.5 s2
     j0 = j1 = i
     while j0 > 0 and losses[j0 - 1] <= losses[i] + tol:
         j0 -= 1
@@ -972,11 +1205,13 @@ def profile_scan(logs, params, name, options: FitOptions, *, sigma=None, channel
             "profiled_over": [] if basis is None else "the other free parameters (first order)"}
 
 
-def _basis(logs, params, names, options, sigma, channels):
-    """Orthonormal basis of the columns of d r / d z for `names` at `params` (exact replay)."""
-    fs = FreeSet.build(params, names)
-    data = tuple(prepare(lg, params, channels=channels, sigma=sigma, loop="replay") for lg in logs)
-    J = np.asarray(_JAC(jnp.zeros(len(fs.names)), (fs, params, data, options, diffrax.ForwardMode())))
+def _basis(logs, params, free, cols, options, sigma, channels):
+    """Orthonormal basis of the columns of d r / d z for the names `cols` at `params`
+    (exact replay), from the compiled Jacobian of the free set `free`."""
+    fs = FreeSet.build(params, free)
+    data = prepare_all(logs, params, channels=channels, sigma=sigma, loop="replay")
+    _, J = _RJ(jnp.zeros(len(fs.names)), (fs, params, data, options, diffrax.ForwardMode()))
+    J = np.asarray(J)[:, [fs.names.index(resolve_name(n)) for n in cols]]
     if not np.all(np.isfinite(J)):
         return None
     U, S, _ = np.linalg.svd(J, full_matrices=False)
@@ -1007,7 +1242,8 @@ def _candidates(prof, width: float, current: float, most: int = 5):
     return [v for v, _ in ok][:most]
 
 
-def exact_polish(logs, params, *, free=DEFAULT_FREE, options: FitOptions = FitOptions(), progress=None, sigma=None, channels=None) -> FitResult:
+def exact_polish(logs, params, *, free=DEFAULT_FREE, options: FitOptions = FitOptions(), progress=None, sigma=None, channels=None,
+                 report: bool = True) -> FitResult:
     """Stage 3 of :func:`fit`: the replay with exact stick-slip friction.
 
     A smooth friction law is what makes gradients possible, but a robot sticks and slips
@@ -1016,6 +1252,7 @@ def exact_polish(logs, params, *, free=DEFAULT_FREE, options: FitOptions = FitOp
     exact law (``friction="exact"``: events at each breakaway and stop, gradients
     through them):
 
+    0. Each V_f^S is first set to the minimum of its profile scan (below) at the start.
     1. Levenberg-Marquardt on every free parameter except the static friction levels
        V_f^S, whose gradient is zero (a breakaway happens on the tick at which the held
        voltage first exceeds it), ``options.polish_steps`` steps.
@@ -1024,9 +1261,11 @@ def exact_polish(logs, params, *, free=DEFAULT_FREE, options: FitOptions = FitOp
        it. Otherwise the scan is a linearisation and cannot rank plateaus that are
        within 2 sigma of its minimum, so up to five of them (:func:`_candidates`) are
        tried for real, each by a few LM steps; the lowest loss is kept if it is lower by
-       more than 1 sigma. Repeated (``options.polish_rounds``) while it improves.
-    3. The profiles again at the final point (the reported intervals), then the final
-       LM run and its Gauss-Newton covariance.
+       more than 1 sigma. Repeated (``options.polish_rounds``) while a candidate lowers
+       the loss by more than 2 sigma.
+    3. The reported intervals are those of the last round's scans when no candidate was
+       taken after them, else of a scan again at the final point (finer grid); then the
+       final LM run and its Gauss-Newton covariance.
 
     The V_f^S standard errors are a quarter of the width of the 2-sigma profile interval
     (the 1-sigma one is often a single plateau of the staircase: measured, it put the
@@ -1035,7 +1274,8 @@ def exact_polish(logs, params, *, free=DEFAULT_FREE, options: FitOptions = FitOp
     exceeds V_f^S). The others are Gauss-Newton (conditional on V_f^S) plus, with
     ``options.polish_propagate``, the shift of their estimates when each bounded V_f^S
     moves by one standard error (two short refits each), added in quadrature; the
-    correlation matrix stays the conditional one.
+    correlation matrix stays the conditional one. `report`: the per-channel RMSE of the
+    exact replay at the estimates (:func:`fit` reports the closed loop's instead).
     """
     t0 = time.perf_counter()
     names = [resolve_name(n) for n in free]
@@ -1051,20 +1291,34 @@ def exact_polish(logs, params, *, free=DEFAULT_FREE, options: FitOptions = FitOp
             print(f"  {what} {prof['name']}: {prof['value']:.4g} {unit_of(prof['name'])} (1-sigma interval {_iv(prof['interval'])}; "
                   f"2-sigma {_iv(prof['interval_2sigma'])}; profile minimum {min(prof['loss']):.6g})", file=progress, flush=True)
 
+    flat = set()
+    if scan and cont:
+        # start each V_f^S on the plateau its profile prefers: with the smooth stages' value, a
+        # breakaway off by a few ticks drags the others away (measured on a breakaway-test
+        # log: the LM ended at a loss 45 times the noise level before the scans could help)
+        Q = _basis(logs, p, names, cont, ex, sigma, channels)
+        for n in scan:
+            prof = profile_scan(logs, p, n, ex, free=names, sigma=sigma, channels=channels, s2=s2, basis=Q, extend=True)
+            profiles[n] = prof
+            say(prof, "start scan")
+            if None not in prof["interval"]:  # a flat one is left alone (and scanned again below)
+                p = set_value(p, n, prof["value"])
     if cont:
-        r = fit_stage(logs, p, free=cont, options=ex, progress=progress, max_steps=options.polish_steps, round_steps=POLISH_ROUND,
-                      sigma=sigma, channels=channels, final=not scan)
+        r = fit_stage(logs, p, free=names, fixed=scan, options=ex, progress=progress, max_steps=options.polish_steps, round_steps=POLISH_ROUND,
+                      sigma=sigma, channels=channels, final=not scan, report=False)
         p, s2 = r.params, max(r.reduced_chi2, 1.0)
         history += r.history
-    flat = set()
+    version, scanned_at = 0, {}  # p's version (bumped when a candidate is taken), per scan
     for k in range(max(options.polish_rounds, 1) if scan else 0):
-        Q = _basis(logs, p, cont, ex, sigma, channels) if cont else None
+        Q = _basis(logs, p, names, cont, ex, sigma, channels) if cont else None
         improved = False
         for n in scan:
             if n in flat:
                 continue
-            prof = profile_scan(logs, p, n, ex, sigma=sigma, channels=channels, s2=s2, basis=Q)
-            profiles[n] = prof
+            prof = profile_scan(logs, p, n, ex, free=names, sigma=sigma, channels=channels, s2=s2, basis=Q, coarse=SCAN_ROUND)
+            if None in prof["interval"]:
+                prof = profile_scan(logs, p, n, ex, free=names, sigma=sigma, channels=channels, s2=s2, basis=Q)
+            profiles[n], scanned_at[n] = prof, version
             say(prof)
             if None in prof["interval"]:
                 flat.add(n)  # not bounded by the data: nothing to choose
@@ -1075,36 +1329,53 @@ def exact_polish(logs, params, *, free=DEFAULT_FREE, options: FitOptions = FitOp
             # the profile is linearised: try the candidates it cannot tell apart (within 2 sigma) for real
             cur = float(get_value(p, n))
             for c in _candidates(prof, 2.0 * s2, cur):
-                rc = fit_stage(logs, set_value(p, n, c), free=cont, options=ex, progress=None, max_steps=POLISH_ROUND, round_steps=POLISH_ROUND,
+                rc = fit_stage(logs, set_value(p, n, c), free=names, fixed=scan, options=ex, progress=None, max_steps=POLISH_ROUND, round_steps=POLISH_ROUND,
                                sigma=sigma, channels=channels, final=False)
                 if progress is not None:
                     print(f"  try {n} = {c:.4g} {unit_of(n)}: loss {rc.loss:.6g} (now {r.loss:.6g})", file=progress, flush=True)
                 if rc.loss < r.loss - 0.5 * s2:
-                    r, p, improved = rc, rc.params, True
+                    # taken when better by more than 1 sigma; another round of scans only when
+                    # by more than 2 (the others have then moved enough to shift the profiles)
+                    improved = improved or rc.loss < r.loss - 2.0 * s2
+                    r, p = rc, rc.params
+                    version += 1
                     history += [{"candidate": n, "value": c, "loss": rc.loss}]
             s2 = max(r.reduced_chi2, 1.0)
         if not improved:
             break
     if cont and scan:
-        # the intervals at the final point (the estimates stay where the candidates put them)
-        Q = _basis(logs, p, cont, ex, sigma, channels)
+        # the intervals at the final point (the estimates stay where the candidates put
+        # them): a scan made before a candidate was taken is made again, on a finer grid
+        stale = [n for n in scan if n not in flat and scanned_at.get(n) != version]
+        Q = _basis(logs, p, names, cont, ex, sigma, channels) if stale else None
         for n in scan:
             if n in flat:
                 continue
-            prof = profile_scan(logs, p, n, ex, sigma=sigma, channels=channels, s2=s2, basis=Q, coarse=SCAN_FINAL, fine=0.005)
-            if None in prof["interval"]:  # wider than the fine grid: the full one
-                prof = profile_scan(logs, p, n, ex, sigma=sigma, channels=channels, s2=s2, basis=Q)
-            prof["value"] = float(get_value(p, n))
-            profiles[n] = prof
-            say(prof, "final scan")
-        r = fit_stage(logs, p, free=cont, options=ex, progress=progress, max_steps=options.polish_steps, round_steps=POLISH_ROUND,
-                      sigma=sigma, channels=channels, final=True)
+            if n in stale:
+                prof = profile_scan(logs, p, n, ex, free=names, sigma=sigma, channels=channels, s2=s2, basis=Q, coarse=SCAN_FINAL, fine=0.005)
+                if None in prof["interval"]:  # wider than the fine grid: the full one
+                    prof = profile_scan(logs, p, n, ex, free=names, sigma=sigma, channels=channels, s2=s2, basis=Q)
+                profiles[n] = prof
+                say(prof, "final scan")
+                # the finer grid can show a better plateau: try it for real
+                if min(prof["loss"]) < r.loss - 0.5 * s2 and abs(prof["value"] / float(get_value(p, n)) - 1) > 1e-9:
+                    rc = fit_stage(logs, set_value(p, n, prof["value"]), free=names, fixed=scan, options=ex, progress=None, max_steps=POLISH_ROUND,
+                                   round_steps=POLISH_ROUND, sigma=sigma, channels=channels, final=False)
+                    if progress is not None:
+                        print(f"  try {n} = {prof['value']:.4g} {unit_of(n)}: loss {rc.loss:.6g} (now {r.loss:.6g})", file=progress, flush=True)
+                    if rc.loss < r.loss - 0.5 * s2:
+                        r, p = rc, rc.params
+                        history += [{"candidate": n, "value": prof["value"], "loss": rc.loss}]
+            profiles[n]["value"] = float(get_value(p, n))
+        r = fit_stage(logs, p, free=names, fixed=scan, options=ex, progress=progress, max_steps=options.polish_steps, round_steps=POLISH_ROUND,
+                      sigma=sigma, channels=channels, final=True, report=False)
         p = r.params
     if r is None:  # only V_f^S free
         rr = _replay_residuals(logs, p, [], ex, sigma, channels)
+        n_rr = _n_samples(prepare_all(logs, p, channels=channels, sigma=sigma, loop="replay"))
         r = FitResult(names=[], values=np.zeros(0), initial=np.zeros(0), stderr=np.zeros(0), correlation=np.zeros((0, 0)), singular_values=np.zeros(0),
                       unidentifiable=[], rmse=[], loss=0.5 * float(rr @ rr), initial_loss=0.5 * float(rr @ rr), converged=True, iterations=0, history=[],
-                      params=p, method="lm", elapsed_s=0.0, n_residuals=rr.size, reduced_chi2=float(rr @ rr) / max(rr.size - len(scan), 1), friction="exact")
+                      params=p, method="lm", elapsed_s=0.0, n_residuals=n_rr, reduced_chi2=float(rr @ rr) / max(n_rr - len(scan), 1), friction="exact")
     # merge: the scanned V_f^S into the Gauss-Newton result, in the order of `free`
     vals, errs, unident = [], [], list(r.unidentifiable)
     for n in names:
@@ -1130,7 +1401,13 @@ def exact_polish(logs, params, *, free=DEFAULT_FREE, options: FitOptions = FitOp
     # the Gauss-Newton errors hold V_f^S fixed; add what its uncertainty carries into the
     # others: refit them with each bounded V_f^S moved by -+ one standard error and add
     # ((theta+ - theta-) / 2)^2 to their variances (linear propagation along the profile)
-    if cont and options.polish_propagate:
+    if cont and options.polish_propagate and any(np.isfinite(errs[names.index(n)]) and errs[names.index(n)] > 0 for n in scan):
+        # refit the others with each bounded V_f^S moved by -+ one standard error. (A
+        # linearised version, the least-squares response of the others to the change of
+        # the residuals, overstated it: a breakaway one tick earlier is a jump that no
+        # small change of the others undoes; measured, wheel V_f^K 2.05 cu against 0.24.)
+        if progress is not None:
+            print(f"  propagating the V_f^S uncertainty (two refits per bounded V_f^S){_since(t0)}", file=progress, flush=True)
         extra = np.zeros(len(cont))
         for n in scan:
             k = names.index(n)
@@ -1138,7 +1415,7 @@ def exact_polish(logs, params, *, free=DEFAULT_FREE, options: FitOptions = FitOp
                 continue
             ends = []
             for sgn in (-1.0, 1.0):
-                rc = fit_stage(logs, set_value(p, n, vals[k] + sgn * errs[k]), free=cont, options=ex, progress=None, max_steps=POLISH_ROUND,
+                rc = fit_stage(logs, set_value(p, n, vals[k] + sgn * errs[k]), free=names, fixed=scan, options=ex, progress=None, max_steps=POLISH_ROUND,
                                round_steps=POLISH_ROUND, sigma=sigma, channels=channels, final=False)
                 ends.append(np.asarray(rc.values, dtype=float))
             shift = 0.5 * (ends[1] - ends[0])
@@ -1156,9 +1433,13 @@ def exact_polish(logs, params, *, free=DEFAULT_FREE, options: FitOptions = FitOp
         corr[names.index(n), names.index(n)] = 1.0
     n_res = r.n_residuals
     s2f = 2.0 * r.loss / max(n_res - nn, 1)
+    rmse = r.rmse
+    if report:
+        data_r = [prepare(lg, p, channels=list(MEASURED), sigma=sigma, loop="replay") for lg in logs]
+        rmse = channel_rmse(p, data_r, logs, ex)
     return FitResult(
         names=names, values=np.asarray(vals), initial=np.array([float(get_value(params, n)) for n in names]), stderr=np.asarray(errs),
-        correlation=corr, singular_values=r.singular_values, unidentifiable=unident, rmse=r.rmse, loss=r.loss, initial_loss=r.initial_loss,
+        correlation=corr, singular_values=r.singular_values, unidentifiable=unident, rmse=rmse, loss=r.loss, initial_loss=r.initial_loss,
         converged=r.converged, iterations=r.iterations, history=history, params=p, method="exact stick-slip replay" + (" (V_f^S by profile scans and candidate fits)" if profiles else ""),
         elapsed_s=time.perf_counter() - t0, n_residuals=n_res, reduced_chi2=s2f, warnings=_chi2_warning(s2f), friction="exact", profiles=profiles,
     )

@@ -10,16 +10,24 @@ from pathlib import Path
 
 def cmd_synth(args) -> int:
     import mrhs_jax as mj
-    from mrhs_jax._reference import preset, read_reference_csv
+    from mrhs_jax._params import unit_of
+    from mrhs_jax._reference import PRESETS, preset, read_reference_csv
+    from mrhs_jax.cli import experiment_control
 
     from ._log import write_log
     from ._synth import SensorModel, synthesize
 
-    p = mj.load_params(*(args.params or []))
+    p = experiment_control(args, mj.load_params(*(args.params or [])))
     ref = read_reference_csv(p, args.reference) if args.reference else preset(p, args.preset, args.duration)
     sensors = SensorModel(**json.loads(args.sensors)) if args.sensors else SensorModel()
     label = f"{'reference ' + args.reference if args.reference else 'preset ' + args.preset}; params: {', '.join(args.params) if args.params else 'defaults (Tables II, III)'}"
+    changed = {k: v for k, v in mj.control_record(p).items() if v != mj.control_record(mj.load_params(*(args.params or [])))[k]}
+    if changed:
+        label += "; controller constants changed for this experiment: " + ", ".join(f"{k} = {v:g} {unit_of(k)}" for k, v in changed.items())
     log = synthesize(p, ref, seed=args.seed, sensors=sensors, friction=args.friction, label=label)
+    if not args.reference and PRESETS[args.preset].get("fit"):
+        log.meta["fit"] = PRESETS[args.preset]["fit"]
+        log.comments.insert(0, "This log is marked for the exact stick-slip stage of mrhs fit only (a breakaway test: the smooth friction law creeps where the robot sticks).")
     write_log(args.out, log, params=p)
     print(f"synthetic log ({float(ref.t[-1] - ref.t[0]):.2f} s, seed {args.seed}, {args.friction} friction) -> {args.out}")
     return 0
@@ -34,11 +42,13 @@ def cmd_fit(args) -> int:
 
     base = mj.load_params(*(args.params or []))
     logs = [read_log(f, base) for f in args.logs]
+    exact_only = [read_log(f, base) for f in (args.exact_only or [])]
+    logs += exact_only
     init = mj.load_params(*(args.params or []), args.init) if args.init else base
     free = [s for s in ",".join(args.free).split(",") if s] if args.free else list(DEFAULT_FREE)
     opts = FitOptions(loop=args.loop, spectral_init=not args.no_spectral_init, stage1_steps=args.stage1_steps, exact_polish=not args.no_exact_stage)
     print(f"fitting {len(free)} parameters ({', '.join(free)}) to {len(logs)} log(s) by {args.method}", file=sys.stderr)
-    res = fit(logs, init, free=free, method=args.method, options=opts, max_steps=args.max_steps, starts=args.starts,
+    res = fit(logs, init, free=free, method=args.method, options=opts, max_steps=args.max_steps, starts=args.starts, exact_only=exact_only,
               channels=args.channels.split(",") if args.channels else None, progress=None if args.quiet else sys.stderr)
     truth = params_from_meta(logs[0]) if logs[0].synthetic else None
     reference, ref_label = (truth, "the parameters that made the synthetic log") if truth is not None else (base, "the model parameters (Tables II and III unless overridden)")
@@ -74,9 +84,11 @@ def add_commands(sub, add_params) -> None:
     sp = sub.add_parser("synth", help="synthetic experiment log through sensor models (labelled synthetic)")
     add_params(sp)
     g = sp.add_mutually_exclusive_group()
-    g.add_argument("--preset", default="paper-like")
+    g.add_argument("--preset", default="paper-like", help="paper-like, validation, breakaway, ring, rest")
     g.add_argument("--reference", metavar="FILE")
     sp.add_argument("--duration", type=float, default=None)
+    sp.add_argument("--control", metavar="JSON", help='controller constants of the experiment (recorded in the log), e.g. \'{"wheel_control.Vf_min": 0}\'; '
+                    "a preset's own (breakaway: the wheel's minimum push off) apply first")
     sp.add_argument("--seed", type=int, required=True)
     sp.add_argument("--friction", choices=["smooth", "exact"], default="exact",
                     help="friction of the simulated robot (default exact stick-slip, as a robot behaves)")
@@ -89,12 +101,16 @@ def add_commands(sub, add_params) -> None:
     sp.add_argument("logs", nargs="+", metavar="LOG")
     sp.add_argument("--free", action="append", metavar="NAMES", help="comma-separated parameters to fit (default: EI, rho, both motors' A, B, VfS, wheel VfK)")
     sp.add_argument("--init", metavar="FILE", help="partial parameter file with the initial values")
-    sp.add_argument("--method", choices=["lm", "adam"], default="lm")
+    sp.add_argument("--exact-only", action="append", metavar="LOG",
+                    help="a log fitted only by the exact stick-slip stage (e.g. a breakaway test; logs marked '# fit: exact-only' are so by themselves)")
+    sp.add_argument("--method", choices=["lm", "optimistix", "adam"], default="lm",
+                    help="lm: Levenberg-Marquardt from the host around the compiled residuals and Jacobian (default); optimistix: optimistix LM; adam: optax Adam on the loss")
     sp.add_argument("--loop", choices=["auto", "replay", "closed"], default="auto",
                     help="auto: closed loop, then replay of the logged voltages when recorded; or one of them only")
     sp.add_argument("--channels", help="comma-separated channels to fit (default: all measured ones present)")
     sp.add_argument("--max-steps", type=int, default=60)
-    sp.add_argument("--stage1-steps", type=int, default=10, help="Levenberg-Marquardt steps on the closed loop before the replay (0: none)")
+    sp.add_argument("--stage1-steps", type=int, default=0,
+                    help="Levenberg-Marquardt steps on the closed loop before the corrected replay (default 0: none; a flagged fit is retried with 10)")
     sp.add_argument("--no-spectral-init", action="store_true", help="do not start EI from the rod's spectral line in a ring-down")
     sp.add_argument("--no-exact-stage", action="store_true",
                     help="skip stage 3 (the replay with exact stick-slip friction, V_f^S by profile scans): smooth-friction estimates only")

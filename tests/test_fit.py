@@ -144,3 +144,43 @@ def test_spectral_stiffness_puts_EI_where_the_ring_is(params1):
     short = idn.synthesize(params1, mj.reference_preset(params1, "paper-like", duration=4.0), seed=4, friction="smooth")
     p2, info2 = spectral_stiffness([short], params1)
     assert not info2["used"] and "ring-down" in info2["why"] and p2 is params1
+
+
+def test_several_logs_stack_into_one_simulation(params1):
+    """Logs of one kind are padded and stacked (one compiled simulation, run log after log):
+    the same residuals as one simulation per log, the padding not counted."""
+    import dataclasses
+
+    import diffrax
+    import jax.numpy as jnp
+
+    from identification import _fit as F
+
+    logs = [idn.synthesize(params1, mj.reference_preset(params1, "paper-like", duration=0.8), seed=1),
+            idn.synthesize(params1, mj.reference_preset(params1, "validation", duration=0.5), seed=2)]
+    fs = F.FreeSet.build(params1, ["EI", "wheel_motor.A", "antenna_motor.B"])
+    opts = dataclasses.replace(FitOptions(), loop="replay")
+    tup = tuple(F.prepare(lg, params1, loop="replay") for lg in logs)
+    st = F.stack_data(tup)
+    assert isinstance(st, F._Stacked) and st.n_logs == 2
+    z = jnp.asarray([0.01, -0.02, 0.03])
+    r1, J1 = (np.asarray(a) for a in F._RJ(z, (fs, params1, tup, opts, diffrax.ForwardMode())))
+    r2, J2 = (np.asarray(a) for a in F._RJ(z, (fs, params1, st, opts, diffrax.ForwardMode())))
+    assert r2.size > r1.size  # the shorter log is padded ...
+    assert F._n_samples(st) == F._n_samples(tup) == r1.size  # ... and the padding is not counted
+    keep = np.abs(r2) > 0
+    np.testing.assert_allclose(np.sort(r2[keep]), np.sort(r1[np.abs(r1) > 0]), rtol=1e-12)
+    np.testing.assert_allclose(J2.T @ r2, J1.T @ r1, rtol=1e-10)
+    np.testing.assert_allclose(J2.T @ J2, J1.T @ J1, rtol=1e-10)
+
+
+def test_fit_stage_holds_the_fixed_names(params1, clean_log):
+    """fit_stage(free=..., fixed=...): the held parameter stays, the others are fitted."""
+    start = mj.set_value(mj.set_value(params1, "antenna_motor.A", 11956.0 * 1.1), "antenna_motor.B", 200.0 * 1.05)
+    r = idn.fit_stage([clean_log], start, free=["antenna_motor.A", "antenna_motor.B"], fixed=["antenna_motor.B"],
+                      options=FitOptions(loop="replay"), max_steps=20, final=True, report=False)
+    assert r.names == ["antenna_motor.A"]
+    assert float(r.params.antenna_motor.B) == 200.0 * 1.05
+    assert float(r.params.antenna_motor.A) != 11956.0 * 1.1 and np.isfinite(r.stderr).all()
+    with pytest.raises(idn.FitError, match="not among the free"):
+        idn.fit_stage([clean_log], start, free=["antenna_motor.A"], fixed=["antenna_motor.B"], options=FitOptions(loop="replay"))
