@@ -62,6 +62,12 @@ def cmd_fit(args) -> int:
         vdata = [prepare(v, res.params, channels=list(MEASURED), loop=vloop) for v in vlogs]
         validation = channel_rmse(res.params, vdata, vlogs, FitOptions(loop=vloop, friction=res.friction))
         out["validation_rmse"] = validation
+        # the replay of the validation logs' voltages: free of the closed loop's sensitivity (a
+        # 0.03% change of the wheel's A moved the closed-loop p_b RMSE from 0.20 to 0.34 mm)
+        with_v = [v for v in vlogs if all(c in v.data for c in ("V_w", "V_a"))]
+        if with_v:
+            rdata = [prepare(v, res.params, channels=list(MEASURED), loop="replay") for v in with_v]
+            out["validation_replay_rmse"] = channel_rmse(res.params, rdata, with_v, FitOptions(loop="replay", friction=res.friction))
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)
     Path(args.out).write_text(json.dumps(out, indent=2))
     print(f"{'converged' if res.converged else 'NOT converged'} after {res.iterations} iterations, loss {res.initial_loss:.4g} -> {res.loss:.4g}, "
@@ -71,6 +77,8 @@ def cmd_fit(args) -> int:
         print(f"  {n:22s} {e['value']:12.6g} +- {e['stderr']:.3g} {e['unit']:9s}" + ("" if rel is None else f"  ({rel:+.2%} from reference)"))
     for row in out["rmse"] + (validation or []):
         print(f"  RMSE {Path(row['log']).name}: " + ", ".join(f"{c} {v['rmse']:.3g} {v['unit']}" for c, v in row.items() if c != "log"))
+    for row in out.get("validation_replay_rmse", []):
+        print(f"  RMSE {Path(row['log']).name} (replay of its voltages): " + ", ".join(f"{c} {v['rmse']:.3g} {v['unit']}" for c, v in row.items() if c != "log"))
     for u in res.unidentifiable + res.warnings:
         print(f"  warning: {u}")
     if args.report:

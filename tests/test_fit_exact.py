@@ -65,9 +65,15 @@ def test_fit_cli_ends_with_the_exact_stage(tmp_path, params1, exact_log):
     init.write_text("[antenna_motor]\nA = 12314.7\nVfS = 16.56\n")  # +3%, -8%
     out = tmp_path / "fit.json"
     rc = main(["fit", str(f), "--params", str(ov), "--init", str(init), "--free", "antenna_motor.A,antenna_motor.VfS", "--stage1-steps", "0",
-               "--no-spectral-init", "--out", str(out), "--report", str(tmp_path / "rep"), "--quiet"])
+               "--no-spectral-init", "--validate", str(f), "--out", str(out), "--report", str(tmp_path / "rep"), "--quiet"])
     assert rc == 0
     js = json.loads(out.read_text())
+    # validation: the closed loop (the paper's comparison) and the replay of the logged voltages
+    for key in ("validation_rmse", "validation_replay_rmse"):
+        row = js[key][0]
+        assert row["log"] == str(f) and {"p_t", "gamma_c", "theta_a"} <= set(row)
+        assert all(np.isfinite(v["rmse"]) for c, v in row.items() if c != "log")
+    assert js["validation_replay_rmse"][0]["p_t"]["rmse"] < 0.5  # mm: the replay at the estimate follows its own log
     assert js["friction"] == "exact" and "stage 3" in " ".join(js["warnings"])
     assert js["parameters"]["antenna_motor.A"]["value"] == pytest.approx(11956.0, rel=3e-3)
     assert js["parameters"]["antenna_motor.VfS"]["value"] == pytest.approx(18.0, rel=0.03)
