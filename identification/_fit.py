@@ -586,9 +586,11 @@ def fit(logs, params, *, free=DEFAULT_FREE, method: str = "lm", options: FitOpti
     """
     t_fit = time.perf_counter()
     logs = list(logs)
-    ids = {id(lg) for lg in exact_only}
-    exact_logs = [lg for lg in logs if id(lg) in ids or exact_only_log(lg)] + [lg for lg in exact_only if id(lg) not in {id(x) for x in logs}]
-    logs = [lg for lg in logs if id(lg) not in {id(x) for x in exact_logs}]
+    named = {id(lg) for lg in exact_only}
+    given = {id(lg) for lg in logs}
+    exact_logs = [lg for lg in logs if id(lg) in named or exact_only_log(lg)] + [lg for lg in exact_only if id(lg) not in given]
+    exact_ids = {id(lg) for lg in exact_logs}
+    logs = [lg for lg in logs if id(lg) not in exact_ids]
     if exact_logs and not (options.exact_polish and options.friction == "smooth" and options.loop == "auto"):
         raise FitError(f"{', '.join(lg.path for lg in exact_logs)}: exact-only logs are fitted by stage 3, which these options turn off "
                        "(exact_polish False, friction not 'smooth', or a forced loop)")
@@ -1147,6 +1149,14 @@ def profile_scan(logs, params, name, options: FitOptions, *, sigma=None, channel
             rr -= float(np.sum((basis.T @ r) ** 2))
         return 0.5 * rr
 
+    cache = {}  # one replay per distinct factor (log rounded to 1e-9)
+
+    def loss_of(f):
+        k = round(math.log(f), 9)
+        if k not in cache:
+            cache[k] = (float(f), loss_at(f))
+        return cache[k]
+
     lo, hi, n = coarse
     tol = 0.01 * s2  # "the same loss": far below the 1-sigma step of 0.5 s2
     full = sorted(set(np.geomspace(lo, hi, n).tolist()) | {1.0})
@@ -1154,37 +1164,32 @@ def profile_scan(logs, params, name, options: FitOptions, *, sigma=None, channel
     # same at both ends and between is the same throughout (a flat profile: the data do
     # not hold it) and the rest of the grid is not needed
     pre = full[::5] + ([full[-1]] if (len(full) - 1) % 5 else [])
-    pre_loss = {f: loss_at(f) for f in pre}
-    flat = max(pre_loss.values()) - min(pre_loss.values()) <= tol
+    pre_pts = [loss_of(f) for f in pre]
+    flat = max(L for _, L in pre_pts) - min(L for _, L in pre_pts) <= tol
     centre = 1.0
     while extend and not flat:
-        vals = [pre_loss[f] for f in sorted(pre_loss)]
-        keys = sorted(pre_loss)
-        k = int(np.argmin(vals))
-        if 0 < k < len(keys) - 1:
+        pts = sorted(cache.values())
+        k = int(np.argmin([L for _, L in pts]))
+        if 0 < k < len(pts) - 1:
             break
         step = lo if k == 0 else hi
         if not (0.25 <= centre * step <= 4.0):
             break
         centre *= step
         for f in pre:
-            if not any(abs(centre * f / g - 1) < 1e-9 for g in pre_loss):
-                pre_loss[centre * f] = loss_at(centre * f)
+            loss_of(centre * f)
     if centre != 1.0:
         full = sorted(set(centre * f for f in full) | {1.0})
-    grid = sorted(pre_loss) if flat else full
-    known = dict(pre_loss)
-    losses = [next((v for g, v in known.items() if abs(f / g - 1) < 1e-9), None) for f in grid]
-    losses = [loss_at(f) if v is None else v for f, v in zip(grid, losses)]
+    pts = dict(cache) if flat else {round(math.log(f), 9): loss_of(f) for f in full}
     # refine twice around the best point: +-fine, then +-fine/5 (11 points each); a
     # breakaway test's staircase has plateaus ~0.3% wide (five breakaways, each moving
     # by one tick per ~1% of V_f^S), which one refinement missed (measured: 384 above)
     for width in [] if flat else (fine, fine / 5):
-        fb = grid[int(np.argmin(losses))]
+        fb = min(pts.values(), key=lambda x: x[1])[0]
         for f in np.geomspace(fb / (1 + width), fb * (1 + width), 11):
-            if not any(abs(f / g - 1) < 1e-9 for g in grid):
-                grid.append(float(f))
-                losses.append(loss_at(f))
+            pts[round(math.log(f), 9)] = loss_of(f)
+    grid = [f for f, _ in pts.values()]
+    losses = [L for _, L in pts.values()]
     order = np.argsort(grid)
     grid, losses = np.asarray(grid)[order], np.asarray(losses)[order]
     i = int(np.argmin(losses))
@@ -1291,6 +1296,17 @@ def exact_polish(logs, params, *, free=DEFAULT_FREE, options: FitOptions = FitOp
             print(f"  {what} {prof['name']}: {prof['value']:.4g} {unit_of(prof['name'])} (1-sigma interval {_iv(prof['interval'])}; "
                   f"2-sigma {_iv(prof['interval_2sigma'])}; profile minimum {min(prof['loss']):.6g})", file=progress, flush=True)
 
+    def scan_at(base, n, Q, **kw):
+        return profile_scan(logs, base, n, ex, free=names, sigma=sigma, channels=channels, s2=s2, basis=Q, **kw)
+
+    def refit_at(base, n, v, show_against=None):
+        """A short LM fit of the others with `n` set to `v` (a candidate, or a propagation end)."""
+        rc = fit_stage(logs, set_value(base, n, v), free=names, fixed=scan, options=ex, progress=None, max_steps=POLISH_ROUND,
+                       round_steps=POLISH_ROUND, sigma=sigma, channels=channels, final=False)
+        if progress is not None and show_against is not None:
+            print(f"  try {n} = {v:.4g} {unit_of(n)}: loss {rc.loss:.6g} (now {show_against:.6g})", file=progress, flush=True)
+        return rc
+
     flat = set()
     if scan and cont:
         # start each V_f^S on the plateau its profile prefers: with the smooth stages' value, a
@@ -1298,7 +1314,7 @@ def exact_polish(logs, params, *, free=DEFAULT_FREE, options: FitOptions = FitOp
         # log: the LM ended at a loss 45 times the noise level before the scans could help)
         Q = _basis(logs, p, names, cont, ex, sigma, channels)
         for n in scan:
-            prof = profile_scan(logs, p, n, ex, free=names, sigma=sigma, channels=channels, s2=s2, basis=Q, extend=True)
+            prof = scan_at(p, n, Q, extend=True)
             profiles[n] = prof
             say(prof, "start scan")
             if None not in prof["interval"]:  # a flat one is left alone (and scanned again below)
@@ -1315,9 +1331,9 @@ def exact_polish(logs, params, *, free=DEFAULT_FREE, options: FitOptions = FitOp
         for n in scan:
             if n in flat:
                 continue
-            prof = profile_scan(logs, p, n, ex, free=names, sigma=sigma, channels=channels, s2=s2, basis=Q, coarse=SCAN_ROUND)
+            prof = scan_at(p, n, Q, coarse=SCAN_ROUND)
             if None in prof["interval"]:
-                prof = profile_scan(logs, p, n, ex, free=names, sigma=sigma, channels=channels, s2=s2, basis=Q)
+                prof = scan_at(p, n, Q)
             profiles[n], scanned_at[n] = prof, version
             say(prof)
             if None in prof["interval"]:
@@ -1329,10 +1345,7 @@ def exact_polish(logs, params, *, free=DEFAULT_FREE, options: FitOptions = FitOp
             # the profile is linearised: try the candidates it cannot tell apart (within 2 sigma) for real
             cur = float(get_value(p, n))
             for c in _candidates(prof, 2.0 * s2, cur):
-                rc = fit_stage(logs, set_value(p, n, c), free=names, fixed=scan, options=ex, progress=None, max_steps=POLISH_ROUND, round_steps=POLISH_ROUND,
-                               sigma=sigma, channels=channels, final=False)
-                if progress is not None:
-                    print(f"  try {n} = {c:.4g} {unit_of(n)}: loss {rc.loss:.6g} (now {r.loss:.6g})", file=progress, flush=True)
+                rc = refit_at(p, n, c, show_against=r.loss)
                 if rc.loss < r.loss - 0.5 * s2:
                     # taken when better by more than 1 sigma; another round of scans only when
                     # by more than 2 (the others have then moved enough to shift the profiles)
@@ -1352,17 +1365,14 @@ def exact_polish(logs, params, *, free=DEFAULT_FREE, options: FitOptions = FitOp
             if n in flat:
                 continue
             if n in stale:
-                prof = profile_scan(logs, p, n, ex, free=names, sigma=sigma, channels=channels, s2=s2, basis=Q, coarse=SCAN_FINAL, fine=0.005)
+                prof = scan_at(p, n, Q, coarse=SCAN_FINAL, fine=0.005)
                 if None in prof["interval"]:  # wider than the fine grid: the full one
-                    prof = profile_scan(logs, p, n, ex, free=names, sigma=sigma, channels=channels, s2=s2, basis=Q)
+                    prof = scan_at(p, n, Q)
                 profiles[n] = prof
                 say(prof, "final scan")
                 # the finer grid can show a better plateau: try it for real
                 if min(prof["loss"]) < r.loss - 0.5 * s2 and abs(prof["value"] / float(get_value(p, n)) - 1) > 1e-9:
-                    rc = fit_stage(logs, set_value(p, n, prof["value"]), free=names, fixed=scan, options=ex, progress=None, max_steps=POLISH_ROUND,
-                                   round_steps=POLISH_ROUND, sigma=sigma, channels=channels, final=False)
-                    if progress is not None:
-                        print(f"  try {n} = {prof['value']:.4g} {unit_of(n)}: loss {rc.loss:.6g} (now {r.loss:.6g})", file=progress, flush=True)
+                    rc = refit_at(p, n, prof["value"], show_against=r.loss)
                     if rc.loss < r.loss - 0.5 * s2:
                         r, p = rc, rc.params
                         history += [{"candidate": n, "value": prof["value"], "loss": rc.loss}]
@@ -1415,9 +1425,7 @@ def exact_polish(logs, params, *, free=DEFAULT_FREE, options: FitOptions = FitOp
                 continue
             ends = []
             for sgn in (-1.0, 1.0):
-                rc = fit_stage(logs, set_value(p, n, vals[k] + sgn * errs[k]), free=names, fixed=scan, options=ex, progress=None, max_steps=POLISH_ROUND,
-                               round_steps=POLISH_ROUND, sigma=sigma, channels=channels, final=False)
-                ends.append(np.asarray(rc.values, dtype=float))
+                ends.append(np.asarray(refit_at(p, n, vals[k] + sgn * errs[k]).values, dtype=float))
             shift = 0.5 * (ends[1] - ends[0])
             extra += shift**2
             profiles[n]["shift_of_others_per_stderr"] = dict(zip(cont, map(float, shift)))

@@ -17,11 +17,13 @@ def cmd_synth(args) -> int:
     from ._log import write_log
     from ._synth import SensorModel, synthesize
 
-    p = experiment_control(args, mj.load_params(*(args.params or [])))
+    p0 = mj.load_params(*(args.params or []))
+    p = experiment_control(args, p0)
     ref = read_reference_csv(p, args.reference) if args.reference else preset(p, args.preset, args.duration)
     sensors = SensorModel(**json.loads(args.sensors)) if args.sensors else SensorModel()
     label = f"{'reference ' + args.reference if args.reference else 'preset ' + args.preset}; params: {', '.join(args.params) if args.params else 'defaults (Tables II, III)'}"
-    changed = {k: v for k, v in mj.control_record(p).items() if v != mj.control_record(mj.load_params(*(args.params or [])))[k]}
+    before = mj.control_record(p0)
+    changed = {k: v for k, v in mj.control_record(p).items() if v != before[k]}
     if changed:
         label += "; controller constants changed for this experiment: " + ", ".join(f"{k} = {v:g} {unit_of(k)}" for k, v in changed.items())
     log = synthesize(p, ref, seed=args.seed, sensors=sensors, friction=args.friction, label=label)

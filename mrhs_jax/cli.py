@@ -113,8 +113,6 @@ def _reference(args, p):
 def experiment_control(args, p):
     """The parameters with the controller constants of the experiment: the preset's own
     (e.g. ``breakaway`` turns the wheel's minimum push off), then ``--control`` JSON."""
-    import json
-
     from ._params import ParameterError, with_control
     from ._reference import preset_control
 
