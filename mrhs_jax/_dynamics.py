@@ -35,6 +35,7 @@ from ._kinematics import platform_derivatives, platform_position
 from ._lagrangian import generalized_forces
 from ._modal import Modes
 from ._params import Params
+from ._trig import sincos
 
 
 class Loads(eqx.Module):
@@ -145,7 +146,7 @@ def accelerations(params: Params, m: Modes, q, qd, V, Vf, stuck):
     th_w, th_a, phi = q[0], q[1], q[2:]
     thd_w, thd_a, phid = qd[0], qd[1], qd[2:]
     dp, dh, ddp, ddh = platform_derivatives(params, th_w)
-    s, c = jnp.sin(th_a), jnp.cos(th_a)
+    s, c = sincos(th_a)
     rho, L, g = an.rho, an.L, pl.g
     Mt = pl.M_b + rho * L
     a1 = rho * L**2 / 2.0

@@ -10,6 +10,7 @@ import jax
 import jax.numpy as jnp
 
 from ._params import Params
+from ._trig import sincos
 
 
 def platform_position(params: Params, theta_w):
@@ -20,8 +21,9 @@ def platform_position(params: Params, theta_w):
     **Returns:** ``(p_b, h_b)`` in m, each of the shape of `theta_w`.
     """
     pl = params.platform
-    p_b = -theta_w * pl.R + pl.e * jnp.cos(theta_w + pl.varphi)
-    h_b = pl.R + pl.e * jnp.sin(theta_w + pl.varphi)
+    s, c = sincos(theta_w + pl.varphi)
+    p_b = -theta_w * pl.R + pl.e * c
+    h_b = pl.R + pl.e * s
     return p_b, h_b
 
 
@@ -32,8 +34,7 @@ def platform_derivatives(params: Params, theta_w):
     second derivatives in m/rad^2. Then p_b_dd = dp theta_w_dd + ddp theta_w_d^2.
     """
     pl = params.platform
-    s = jnp.sin(theta_w + pl.varphi)
-    c = jnp.cos(theta_w + pl.varphi)
+    s, c = sincos(theta_w + pl.varphi)
     return -pl.R - pl.e * s, pl.e * c, -pl.e * c, -pl.e * s
 
 
@@ -46,7 +47,7 @@ def axle_position(params: Params, p_b, h_b):
 def rod_point(params: Params, p_b, h_b, theta_a, x, w):
     """Eq. (5): the point of the rod at arc position x (m) with deflection w (m), in m."""
     p_a, h_a = axle_position(params, p_b, h_b)
-    c, s = jnp.cos(theta_a), jnp.sin(theta_a)
+    s, c = sincos(theta_a)
     return p_a + x * c - w * s, h_a + x * s + w * c
 
 

@@ -1,20 +1,75 @@
 """The default fixed-step integrator: classical fourth-order Runge-Kutta as a diffrax solver.
 
-Measured on this project's vector field (docs/performance.md): diffrax's ``Tsit5`` costs
-about five times more per period than this tableau at equal stability, because of its
-dense-output coefficients; with a constant step the embedded error estimate is unused.
-The last stage is f(y1) (first-same-as-last), so the third-order Hermite dense output,
-which the stick-slip event location uses, costs nothing extra. The embedded estimate
-(k4 replaced by f(y1)) is third order.
+Two implementations of one method, tested equal (tests/test_solver.py):
+
+- :class:`RK4` (the default): the four stages written out, with the last evaluation
+  f(y1) carried to the next step (first-same-as-last, so 4 evaluations per step).
+- :class:`RK4Tableau`: the same method as a diffrax ``AbstractERK`` Butcher tableau.
+
+Why two: diffrax's generic explicit Runge-Kutta loops over the stages and forms each
+stage's increment as a dot product of the tableau row with the stored stages; under
+``vmap`` that dot is a library call per stage that XLA does not fuse with the vector
+field. Written out, the step is plain elementwise arithmetic (measured,
+docs/performance.md). diffrax's ``Tsit5`` costs about five times more per period than
+either at equal stability, because of its dense-output coefficients; with a constant
+step an embedded error estimate would be unused, so none is returned.
+
+Dense output (used by the stick-slip event location) is the third-order Hermite
+polynomial through y0, y1, f(y0), f(y1): both slopes are stages already computed.
 """
 
 from __future__ import annotations
 
 from typing import ClassVar
 
+import jax
+import jax.numpy as jnp
 import numpy as np
-from diffrax import AbstractERK, ButcherTableau
+from diffrax import AbstractERK, AbstractSolver, ButcherTableau, ODETerm
+from diffrax import RESULTS
 from diffrax._local_interpolation import ThirdOrderHermitePolynomialInterpolation
+
+_tmap = jax.tree_util.tree_map
+
+
+class RK4(AbstractSolver):
+    """Classical RK4, stages written out (4 evaluations per step with FSAL); stable for |omega h| < 2.83.
+
+    No error estimate: use it with ``diffrax.ConstantStepSize`` (as the simulator does).
+    """
+
+    term_structure: ClassVar = ODETerm
+    interpolation_cls: ClassVar = ThirdOrderHermitePolynomialInterpolation.from_k
+
+    def order(self, terms):
+        del terms
+        return 4
+
+    def init(self, terms, t0, t1, y0, args):
+        del t1
+        return terms.vf(t0, y0, args)
+
+    def step(self, terms, t0, t1, y0, args, solver_state, made_jump):
+        def f(t, y):
+            return terms.vf(t, y, args)
+
+        if made_jump is False:  # resolved at trace time by diffrax for jump-free solves
+            k1 = solver_state
+        else:
+            k1 = jax.lax.cond(made_jump, lambda: f(t0, y0), lambda: solver_state)
+        h = t1 - t0
+        th = t0 + 0.5 * h
+        k2 = f(th, _tmap(lambda y, k: y + (0.5 * h) * k, y0, k1))
+        k3 = f(th, _tmap(lambda y, k: y + (0.5 * h) * k, y0, k2))
+        k4 = f(t1, _tmap(lambda y, k: y + h * k, y0, k3))
+        y1 = _tmap(lambda y, a, b, c, d: y + (h / 6.0) * (a + 2.0 * b + 2.0 * c + d), y0, k1, k2, k3, k4)
+        f1 = f(t1, y1)
+        dense = dict(y0=y0, y1=y1, k=_tmap(lambda a, b: jnp.stack([h * a, h * b]), k1, f1))
+        return y1, None, dense, f1, RESULTS.successful
+
+    def func(self, terms, t0, y0, args):
+        return terms.vf(t0, y0, args)
+
 
 _rk4_tableau = ButcherTableau(
     a_lower=(np.array([0.5]), np.array([0.0, 0.5]), np.array([0.0, 0.0, 1.0]), np.array([1 / 6, 1 / 3, 1 / 3, 1 / 6])),
@@ -24,8 +79,11 @@ _rk4_tableau = ButcherTableau(
 )
 
 
-class RK4(AbstractERK):
-    """Classical RK4 (4 function evaluations per step with FSAL), stable for |omega h| < 2.83."""
+class RK4Tableau(AbstractERK):
+    """The same RK4 as a diffrax Butcher tableau (5 stages, FSAL); the reference for :class:`RK4`.
+
+    The embedded estimate (k4 replaced by f(y1)) is third order.
+    """
 
     tableau: ClassVar[ButcherTableau] = _rk4_tableau
     interpolation_cls: ClassVar = ThirdOrderHermitePolynomialInterpolation.from_k

@@ -1,0 +1,78 @@
+"""The RK4 solver written out (mrhs_jax.RK4) against its Butcher tableau and known answers."""
+
+import diffrax
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optimistix as optx
+import pytest
+
+import mrhs_jax as mj
+from mrhs_jax._solver import RK4, RK4Tableau
+
+
+def _oscillator(w):
+    return diffrax.ODETerm(lambda t, y, args: jnp.stack([y[1], -(w**2) * y[0] + jnp.cos(3.0 * t)]))
+
+
+def _solve(solver, n, w=5.0, t1=2.0, **kw):
+    sol = diffrax.diffeqsolve(_oscillator(w), solver, 0.0, t1, t1 / n, jnp.array([1.0, 0.0]), saveat=diffrax.SaveAt(t1=True),
+                              stepsize_controller=diffrax.ConstantStepSize(), max_steps=n + 1, **kw)
+    return np.asarray(sol.ys[-1])
+
+
+def _exact(w=5.0, t=2.0):
+    # y'' + w^2 y = cos 3t, y(0) = 1, y'(0) = 0
+    a = 1.0 / (w**2 - 9.0)
+    y = (1.0 - a) * np.cos(w * t) + a * np.cos(3.0 * t)
+    yd = -(1.0 - a) * w * np.sin(w * t) - 3.0 * a * np.sin(3.0 * t)
+    return np.array([y, yd])
+
+
+def test_written_out_rk4_equals_the_tableau():
+    for n in (10, 37, 200):
+        np.testing.assert_allclose(_solve(RK4(), n), _solve(RK4Tableau(), n), rtol=1e-13, atol=1e-14)
+
+
+def test_rk4_converges_at_fourth_order():
+    errs = [np.abs(_solve(RK4(), n) - _exact()).max() for n in (50, 100, 200)]
+    orders = np.log2(np.array(errs[:-1]) / np.array(errs[1:]))
+    assert np.all((orders > 3.8) & (orders < 4.2)), orders
+
+
+def test_rk4_dense_output_locates_an_event_like_the_tableau():
+    # first zero of y(t): the event root finder works on the Hermite dense output
+    ev = diffrax.Event(lambda t, y, args, **kw: y[0], root_finder=optx.Newton(rtol=1e-12, atol=1e-12))
+    ts = []
+    for solver in (RK4(), RK4Tableau()):
+        sol = diffrax.diffeqsolve(_oscillator(5.0), solver, 0.0, 2.0, 0.01, jnp.array([1.0, 0.0]), saveat=diffrax.SaveAt(t1=True),
+                                  stepsize_controller=diffrax.ConstantStepSize(), max_steps=300, event=ev)
+        ts.append(float(sol.ts[-1]))
+    assert ts[0] == pytest.approx(ts[1], abs=1e-12)
+    # the true first zero of y, by bisection on the closed form
+    lo, hi = 0.0, 0.5
+    for _ in range(60):
+        mid = 0.5 * (lo + hi)
+        lo, hi = (mid, hi) if _exact(t=mid)[0] > 0 else (lo, mid)
+    assert ts[0] == pytest.approx(lo, abs=1e-6)
+
+
+@pytest.mark.parametrize("friction", ["smooth", "exact"])
+def test_simulator_with_either_rk4_agrees(params1, friction):
+    ref = mj.reference_preset(params1, "paper-like", duration=1.0)
+    a = mj.simulate(params1, ref, friction=friction, quantization=False)
+    b = mj.simulate(params1, ref, friction=friction, quantization=False, solver=RK4Tableau())
+    for ch in ("theta_w", "theta_a", "w_tip", "gamma_c_balance"):
+        x, y = np.asarray(getattr(a, ch)), np.asarray(getattr(b, ch))
+        np.testing.assert_allclose(x, y, rtol=0, atol=1e-9 * max(1.0, np.abs(y).max()))
+
+
+def test_rk4_gradients_equal_the_tableau():
+    def loss(w, solver):
+        sol = diffrax.diffeqsolve(_oscillator(w), solver, 0.0, 1.0, 0.025, jnp.array([1.0, 0.0]), saveat=diffrax.SaveAt(t1=True),
+                                  stepsize_controller=diffrax.ConstantStepSize(), max_steps=41)
+        return sol.ys[-1].sum()
+
+    g1 = jax.grad(loss)(5.0, RK4())
+    g2 = jax.grad(loss)(5.0, RK4Tableau())
+    assert float(g1) == pytest.approx(float(g2), rel=1e-12)
