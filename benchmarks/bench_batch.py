@@ -7,8 +7,8 @@ With ``--cpu-devices 0`` the batch is sharded over one XLA host device per core
 (:func:`mrhs_jax.use_cpu_cores`); the loop is the single jitted run on one device, as a
 user would run it.
 
-Simulations per second of ``batch_simulate`` (vmap, chunks of 256, sharded over the
-local devices), of a Python loop over the single jitted run, and of the NumPy/SciPy
+Simulations per second of ``batch_simulate`` (vmap, default chunks of 512 per device,
+each device running its shard), of a Python loop over the single jitted run, and of the NumPy/SciPy
 baseline (tests/numpy_model.py, DOP853 rtol 1e-6, one run measured), all in this run;
 peak resident memory after each batch size. The parameters vary across the batch
 (EI and rho by +-10%) so that no run is a copy of another.
@@ -73,10 +73,9 @@ def main(argv=None):
     rng = np.random.default_rng(0)
     for B in [int(s) for s in args.sizes.split(",")]:
         pb = batch_params(p, {"EI": 0.08671 * (1 + 0.1 * rng.uniform(-1, 1, B)), "rho": 5.3e-3 * (1 + 0.1 * rng.uniform(-1, 1, B))})
-        chunk = min(B, 256)
-        batch_simulate(pb, ref, chunk_size=chunk, friction=args.friction)  # compile
+        batch_simulate(pb, ref, friction=args.friction)  # compile
         t0 = time.perf_counter()
-        res = batch_simulate(pb, ref, chunk_size=chunk, friction=args.friction)
+        res = batch_simulate(pb, ref, friction=args.friction)
         jax.block_until_ready(res.theta_w)
         dt = time.perf_counter() - t0
         out["batch"][B] = {"s": dt, "runs_per_s": B / dt, "vs_loop": B / dt / loop_rate, "vs_scipy": B / dt / scipy_rate, "peak_rss_MiB": rss()}

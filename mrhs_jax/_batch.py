@@ -15,6 +15,7 @@
 
 from __future__ import annotations
 
+import concurrent.futures
 import functools
 import math
 
@@ -28,6 +29,9 @@ from jax.sharding import Mesh, NamedSharding, PartitionSpec
 from ._params import Params, get_value, resolve_name, set_value
 from ._reference import Reference
 from ._simulate import STATUS, SimulationError, SimulationResult, simulate
+
+
+CHUNK_PER_DEVICE = 512  # runs per device and compiled call by default (docs/performance.md)
 
 
 def batch_params(base: Params, values: dict) -> Params:
@@ -73,11 +77,58 @@ def _chunk_runner(kw_items, batched_reference):
     return run_chunk
 
 
+def _run_per_device(run_chunk, pb, rb, batched_reference, shard):
+    """Run a sharded chunk with every device simulating its own shard, asynchronously.
+
+    The chunk's inputs are laid out by `shard` (``NamedSharding`` along the batch); each
+    addressable device runs the compiled vmapped simulation on the shard it holds, and
+    the results are put back together as arrays of the same sharding. Why not one
+    program partitioned by XLA: the stick-slip segments and event searches are while
+    loops whose exit depends on the batch, and in a partitioned program every one of
+    their iterations waits for an all-device reduction (measured: 52 runs/s on two CPU
+    devices against 80 on one; docs/performance.md). Here a device waits for nobody.
+    """
+    leaves = [a for a in jax.tree_util.tree_leaves(pb) if isinstance(a, jax.Array)]
+    if len(shard.mesh.devices.flat) == 1 or not leaves:
+        return run_chunk(pb, rb)
+    devices = [s.device for s in leaves[0].addressable_shards]
+
+    def on(dev, tree):
+        return jax.tree_util.tree_map(
+            lambda a: next(s.data for s in a.addressable_shards if s.device == dev) if isinstance(a, jax.Array) else a, tree)
+
+    def run_on(dev):
+        r = on(dev, rb) if batched_reference else jax.device_put(rb, dev)
+        return jax.block_until_ready(run_chunk(on(dev, pb), r))
+
+    # one host thread per device: a CPU program with host callbacks (equinox's runtime
+    # errors) runs in the thread that dispatches it, so a plain loop would serialise them
+    with concurrent.futures.ThreadPoolExecutor(max_workers=len(devices)) as pool:
+        parts = list(pool.map(run_on, devices))
+    n = leaves[0].shape[0]
+
+    def join(*xs):
+        if not isinstance(xs[0], jax.Array):
+            return xs[0]
+        return jax.make_array_from_single_device_arrays((n,) + xs[0].shape[1:], shard, list(xs))
+
+    return jax.tree_util.tree_map(join, *parts)
+
+
+def _to_host(a):
+    """A (possibly multi-host) sharded array as one NumPy array on this host."""
+    if getattr(a, "is_fully_addressable", True):
+        return np.asarray(a)
+    from jax.experimental import multihost_utils
+
+    return np.asarray(multihost_utils.process_allgather(a, tiled=True))
+
+
 def batch_simulate(
     params_batch: Params,
     reference: Reference,
     *,
-    chunk_size: int = 256,
+    chunk_size: int | None = None,
     batched_reference: bool = False,
     devices=None,
     raise_on_failure: bool = True,
@@ -90,7 +141,8 @@ def batch_simulate(
     - `params_batch`: a :class:`Params` whose leaves have a leading batch axis
       (:func:`batch_params`).
     - `reference`: one :class:`Reference`, or a batch of them when `batched_reference`.
-    - `chunk_size`: runs per compiled call; memory grows with it, not with the batch.
+    - `chunk_size`: runs per compiled call (default :data:`CHUNK_PER_DEVICE` per device);
+      memory grows with it, not with the batch.
       The last chunk is padded (so no recompilation), the padding dropped.
     - `devices`: the devices to shard each chunk over (default: all of ``jax.devices()``);
       the chunk is rounded up to a multiple of their number.
@@ -105,7 +157,7 @@ def batch_simulate(
     devs = list(devices) if devices is not None else _devices()
     nd = len(devs)
     B = batch_size(params_batch)
-    chunk = max(1, min(chunk_size, B))
+    chunk = max(1, min(chunk_size or CHUNK_PER_DEVICE * nd, B))
     chunk = int(math.ceil(chunk / nd) * nd)
     mesh = Mesh(np.asarray(devs), ("batch",))
     shard = NamedSharding(mesh, PartitionSpec("batch"))
@@ -124,9 +176,9 @@ def batch_simulate(
         take = lambda x: jax.device_put(jnp.asarray(x)[idx], shard) if eqx.is_array(x) else x  # noqa: E731
         pb = jax.tree_util.tree_map(take, params_batch)
         rb = jax.tree_util.tree_map(take, reference) if batched_reference else reference
-        res = run_chunk(pb, rb)
+        res = _run_per_device(run_chunk, pb, rb, batched_reference, shard)
         n_real = min(chunk, B - start)
-        outs.append(jax.tree_util.tree_map(lambda a: np.asarray(a)[:n_real] if eqx.is_array(a) else a, res))
+        outs.append(jax.tree_util.tree_map(lambda a: _to_host(a)[:n_real] if eqx.is_array(a) else a, res))
     result = jax.tree_util.tree_map(lambda *xs: np.concatenate(xs) if isinstance(xs[0], np.ndarray) else xs[0], *outs)
     result = jax.tree_util.tree_map(lambda a: jnp.asarray(a) if isinstance(a, np.ndarray) else a, result)
     status = np.asarray(result.status)

@@ -5,7 +5,7 @@ A sweep spec is a small TOML file::
     preset = "paper-like"      # or reference = "ref.csv"
     duration = 4.0             # s (presets)
     friction = "exact"         # simulation options
-    chunk_size = 64
+    chunk_size = 512           # optional: runs per compiled call (default 512 per device)
 
     [grid]                     # full factorial grid (values in the parameter's file unit)
     "antenna.E" = [1.0e11, 1.15e11, 1.3e11]
@@ -106,7 +106,7 @@ def cmd_sweep(args) -> int:
             internal[name] = v
     pb = batch_params(p, internal)
     t0 = time.perf_counter()
-    res = batch_simulate(pb, ref, chunk_size=int(spec.get("chunk_size", 64)), friction=spec.get("friction", "exact"), raise_on_failure=False)
+    res = batch_simulate(pb, ref, chunk_size=int(spec["chunk_size"]) if "chunk_size" in spec else None, friction=spec.get("friction", "exact"), raise_on_failure=False)
     dt = time.perf_counter() - t0
     m = metrics(res)
     out = Path(args.out)
@@ -248,7 +248,7 @@ def add_commands(sub, add_params) -> None:
     sp.add_argument("--preset", default="paper-like")
     sp.add_argument("--duration", type=float, default=None)
     sp.add_argument("--friction", choices=["exact", "smooth"], default="exact")
-    sp.add_argument("--chunk-size", type=int, default=128)
+    sp.add_argument("--chunk-size", type=int, default=None, help="runs per compiled call (default 512 per device)")
     sp.add_argument("--hold-unidentifiable", action="store_true",
                     help="hold parameters without a finite standard error at their estimates (else refused)")
     _add_cpu_devices(sp)

@@ -51,9 +51,13 @@ def test_sharded_over_two_host_devices_equals_unsharded():
         p = mj.default_params(n_modes=1)
         ref = mj.reference_preset(p, "paper-like", duration=0.5)
         pb = batch_params(p, {"rho": jnp.linspace(4.5e-3, 6e-3, 5)})
-        a = batch_simulate(pb, ref, friction="smooth", chunk_size=4)
-        b = batch_simulate(pb, ref, friction="smooth", chunk_size=4, devices=jax.devices()[:1])
-        np.testing.assert_allclose(np.asarray(a.gamma_c_balance), np.asarray(b.gamma_c_balance), rtol=1e-12, atol=1e-15)
+        for friction in ("smooth", "exact"):
+            a = batch_simulate(pb, ref, friction=friction, chunk_size=4)
+            b = batch_simulate(pb, ref, friction=friction, chunk_size=4, devices=jax.devices()[:1])
+            np.testing.assert_allclose(np.asarray(a.gamma_c_balance), np.asarray(b.gamma_c_balance), rtol=1e-12, atol=1e-15)
+            np.testing.assert_array_equal(np.asarray(a.enc_w), np.asarray(b.enc_w))
+            # chunks of 4 over 2 devices: 2 members per device, the last chunk padded
+            assert a.theta_w.shape == (5, ref.t.shape[0]) and np.all(np.asarray(a.status) == 0)
         print("SHARDED-OK", np.asarray(a.gamma_c_balance).shape)
     """)
     env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=2", JAX_PLATFORMS="cpu")
