@@ -2,10 +2,13 @@
 
 - :func:`batch_simulate`: ``jax.vmap`` of :func:`mrhs_jax.simulate` over a batch of
   parameters (and optionally of references), in chunks of bounded size, each chunk
-  sharded over all local devices along the batch axis with ``jax.sharding``. The same
-  call runs on a laptop (one CPU device), on a multi-GPU host, and on several hosts once
-  ``jax.distributed.initialize()`` has been called (each host then runs its devices'
-  share of every chunk: pass the same inputs on every host).
+  laid out over all devices along the batch axis with ``jax.sharding`` (a
+  ``NamedSharding`` over a one-axis ``Mesh``), every device simulating its own shard
+  in its own host thread. The same call runs on a laptop (one CPU device, or one XLA
+  host device per core: :func:`mrhs_jax.use_cpu_cores`), on a multi-GPU host, and on
+  several hosts once ``jax.distributed.initialize()`` has been called (each host runs
+  the shards of its own devices and the results are gathered onto every host: pass the
+  same inputs on every host).
 - :func:`monte_carlo`: parameters drawn from a Gaussian (e.g. a fit's covariance),
   simulated in a batch, summarised by percentile bands.
 - :func:`sensitivities`: time-resolved scaled sensitivities
@@ -169,7 +172,7 @@ def batch_simulate(
     except TypeError:  # unhashable options (arrays): compile for this call only
         run_chunk = _chunk_runner.__wrapped__(items, batched_reference)
 
-    outs = []
+    out = None  # host arrays of the whole batch, filled chunk by chunk
     for start in range(0, B, chunk):
         idx = np.arange(start, start + chunk)
         idx = np.minimum(idx, B - 1)  # pad with the last member
@@ -178,9 +181,14 @@ def batch_simulate(
         rb = jax.tree_util.tree_map(take, reference) if batched_reference else reference
         res = _run_per_device(run_chunk, pb, rb, batched_reference, shard)
         n_real = min(chunk, B - start)
-        outs.append(jax.tree_util.tree_map(lambda a: _to_host(a)[:n_real] if eqx.is_array(a) else a, res))
-    result = jax.tree_util.tree_map(lambda *xs: np.concatenate(xs) if isinstance(xs[0], np.ndarray) else xs[0], *outs)
-    result = jax.tree_util.tree_map(lambda a: jnp.asarray(a) if isinstance(a, np.ndarray) else a, result)
+        host = jax.tree_util.tree_map(lambda a: _to_host(a)[:n_real] if eqx.is_array(a) else a, res)
+        if out is None:
+            out = jax.tree_util.tree_map(lambda a: np.empty((B,) + a.shape[1:], a.dtype) if isinstance(a, np.ndarray) else a, host)
+        for dst, src in zip(jax.tree_util.tree_leaves(out), jax.tree_util.tree_leaves(host)):
+            if isinstance(dst, np.ndarray):
+                dst[start:start + n_real] = src
+        del res, host
+    result = jax.tree_util.tree_map(lambda a: jnp.asarray(a) if isinstance(a, np.ndarray) else a, out)
     status = np.asarray(result.status)
     if raise_on_failure and np.any(status != 0):
         bad = np.nonzero(status)[0]
