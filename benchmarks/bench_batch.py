@@ -5,7 +5,8 @@ Run:  python3 benchmarks/bench_batch.py [--sizes 1,16,256,1024,4096] [--duration
 
 With ``--cpu-devices 0`` the batch is sharded over one XLA host device per core
 (:func:`mrhs_jax.use_cpu_cores`); the loop is the single jitted run on one device, as a
-user would run it.
+user would run it, measured both in this process and in a subprocess with XLA's default
+single device; the ratios are taken against the faster of the two.
 
 Simulations per second of ``batch_simulate`` (vmap, default chunks of 512 per device,
 each device running its shard), of a Python loop over the single jitted run, and of the NumPy/SciPy
@@ -18,7 +19,9 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import resource
+import subprocess
 import sys
 import time
 from pathlib import Path
@@ -41,10 +44,11 @@ def main(argv=None):
     ap.add_argument("--json", default=None)
     ap.add_argument("--cpu-devices", type=int, default=1,
                     help="CPU host devices for the batch (0: one per core); the loop always runs on the first")
+    ap.add_argument("--loop-only", action="store_true", help="measure the loop only and print its rate as JSON")
     args = ap.parse_args(argv)
     import mrhs_jax as mj
 
-    mj.use_cpu_cores(args.cpu_devices or None)
+    mj.use_cpu_cores(1 if args.loop_only else (args.cpu_devices or None))
     import jax
 
     from mrhs_jax._batch import batch_params, batch_simulate
@@ -60,8 +64,22 @@ def main(argv=None):
         r = mj.simulate(p.replace(EI=0.08671 * (1 + 0.01 * i)), ref, friction=args.friction)
         jax.block_until_ready(r.theta_w)
     loop_rate = args.loop_runs / (time.perf_counter() - t0)
-    out["loop_runs_per_s"] = loop_rate
+    if args.loop_only:
+        print(json.dumps({"loop_runs_per_s": loop_rate}))
+        return None
+    out["loop_runs_per_s_this_process"] = loop_rate
     print(f"loop over the jitted single run: {loop_rate:.2f} runs/s")
+    if len(jax.devices()) > 1:
+        # the loop as a user runs it: a process with XLA's default single CPU device
+        env = {k: v for k, v in os.environ.items() if k != "XLA_FLAGS"}
+        cmd = [sys.executable, __file__, "--loop-only", "--duration", str(args.duration), "--friction", args.friction,
+               "--loop-runs", str(args.loop_runs)]
+        one = json.loads(subprocess.run(cmd, env=env, capture_output=True, text=True, check=True).stdout.strip().splitlines()[-1])
+        print(f"loop in a one-device process: {one['loop_runs_per_s']:.2f} runs/s")
+        out["loop_runs_per_s_one_device_process"] = one["loop_runs_per_s"]
+        loop_rate = max(loop_rate, one["loop_runs_per_s"])
+        print(f"ratios below against the faster loop: {loop_rate:.2f} runs/s")
+    out["loop_runs_per_s"] = loop_rate
     from numpy_model import NumpyMRHS
 
     nm = NumpyMRHS(p)

@@ -39,3 +39,37 @@ def use_cpu_cores(n: int | None = None) -> int:
     flags = re.sub(_FLAG + r"=\d+", "", flags).strip()
     os.environ["XLA_FLAGS"] = f"{flags} {_FLAG}={n}".strip()
     return n
+
+
+_WARNED = [False]
+
+
+def check_memory_maps(fraction: float = 0.8) -> bool:
+    """Warn once when this process nears the kernel's limit on memory mappings (Linux).
+
+    Every compiled XLA program on CPU maps several hundred memory regions (measured: about
+    450 for a smooth closed-loop run, 1000 for an exact one). Linux allows a process
+    ``vm.max_map_count`` of them (65530 by default), so a process that compiles about a
+    hundred distinct simulations (other options, shapes or parameter structures) crashes
+    inside the compiler with a segmentation fault. Called each time the closed loop is
+    traced; returns True if it warned. ``jax.clear_caches()`` releases the programs (and
+    their mappings); ``sysctl vm.max_map_count=262144`` raises the limit.
+    """
+    if _WARNED[0]:
+        return False
+    try:
+        with open("/proc/sys/vm/max_map_count") as f:
+            limit = int(f.read())
+        with open("/proc/self/maps") as f:
+            used = sum(1 for _ in f)
+    except (OSError, ValueError):
+        return False
+    if used < fraction * limit:
+        return False
+    import warnings
+
+    _WARNED[0] = True
+    warnings.warn(f"this process uses {used} of the {limit} memory mappings Linux allows it (vm.max_map_count); every compiled "
+                  "simulation adds several hundred, and at the limit the XLA compiler crashes. Call jax.clear_caches() to "
+                  "release compiled programs, or raise the limit (sysctl vm.max_map_count=262144).", RuntimeWarning, stacklevel=3)
+    return True

@@ -34,6 +34,7 @@ import numpy as np
 import optimistix as optx
 
 from ._controller import AbstractCompensator, DeadbandCompensator, control_command, encoder_counts, push_delay
+from ._devices import check_memory_maps
 from ._dynamics import accelerations, motor_velocities, split_state
 from ._friction import EXACT, SMOOTH, hump_height, kinetic_friction, smooth_friction
 from ._kinematics import platform_derivatives, platform_position, tip_position
@@ -264,6 +265,7 @@ TRACE_COUNT = [0]  # incremented each time the closed loop is traced (tests chec
 @eqx.filter_jit
 def _run(params: Params, ref: Reference, cfg: _Config, smoothing, y_init, voltages, feedback=None):
     TRACE_COUNT[0] += 1
+    check_memory_maps()  # a new program is about to be compiled (Linux: warn near vm.max_map_count)
     m = modes(params)
     wm, am = params.wheel_motor, params.antenna_motor
     smoothing = jnp.stack([jnp.stack([smoothing[0], hump_height(wm.VfS, wm.VfK, smoothing[0], wm.B / wm.A)]),

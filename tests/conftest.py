@@ -17,3 +17,19 @@ def params():
 @pytest.fixture(scope="session")
 def params1():
     return mj.default_params(n_modes=1)
+
+
+@pytest.fixture(scope="module", autouse=True)
+def _release_compiled_programs():
+    """Free each test module's compiled programs when it ends.
+
+    Every compiled simulation maps several hundred memory regions and Linux allows a
+    process 65530 by default: the whole suite in one process crossed that limit and the
+    XLA compiler crashed (segmentation fault) in a later module. See
+    mrhs_jax._devices.check_memory_maps.
+    """
+    yield
+    import gc
+
+    jax.clear_caches()
+    gc.collect()

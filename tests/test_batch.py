@@ -135,3 +135,15 @@ def test_sensitivities_match_finite_differences(params1):
     # the antenna gain matters more to theta_a than the wheel's pole does
     rank = [n for n, _ in out["ranking"]["theta_a"]]
     assert rank.index("antenna_motor.A") < rank.index("wheel_motor.B")
+
+
+def test_memory_map_check_warns_once_near_the_limit(monkeypatch):
+    from mrhs_jax import _devices
+
+    if not os.path.exists("/proc/self/maps") or not os.path.exists("/proc/sys/vm/max_map_count"):
+        pytest.skip("Linux /proc only")
+    monkeypatch.setattr(_devices, "_WARNED", [False])
+    assert _devices.check_memory_maps(fraction=2.0) is False  # far from the limit: silent
+    with pytest.warns(RuntimeWarning, match="vm.max_map_count"):
+        assert _devices.check_memory_maps(fraction=0.0) is True
+    assert _devices.check_memory_maps(fraction=0.0) is False  # once per process
