@@ -81,7 +81,7 @@ def _chunk_runner(kw_items, batched_reference):
 
 
 def _run_per_device(run_chunk, pb, rb, batched_reference, shard):
-    """Run a sharded chunk with every device simulating its own shard, asynchronously.
+    """Run a sharded chunk with every device simulating its own shard, concurrently.
 
     The chunk's inputs are laid out by `shard` (``NamedSharding`` along the batch); each
     addressable device runs the compiled vmapped simulation on the shard it holds, and
@@ -104,8 +104,9 @@ def _run_per_device(run_chunk, pb, rb, batched_reference, shard):
         r = on(dev, rb) if batched_reference else jax.device_put(rb, dev)
         return jax.block_until_ready(run_chunk(on(dev, pb), r))
 
-    # one host thread per device: a CPU program with host callbacks (equinox's runtime
-    # errors) runs in the thread that dispatches it, so a plain loop would serialise them
+    # one host thread per device: dispatched from one thread, the per-device programs of
+    # the simulation were measured to run one after the other (1.05 of 2 CPU cores busy;
+    # 1.75-1.87 with a thread each); why, was not established
     with concurrent.futures.ThreadPoolExecutor(max_workers=len(devices)) as pool:
         parts = list(pool.map(run_on, devices))
     n = leaves[0].shape[0]
