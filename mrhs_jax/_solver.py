@@ -25,8 +25,7 @@ from typing import ClassVar
 import jax
 import jax.numpy as jnp
 import numpy as np
-from diffrax import AbstractERK, AbstractSolver, ButcherTableau, ODETerm
-from diffrax import RESULTS
+from diffrax import RESULTS, AbstractERK, AbstractSolver, ButcherTableau, ODETerm
 from diffrax._local_interpolation import ThirdOrderHermitePolynomialInterpolation
 
 _tmap = jax.tree_util.tree_map
