@@ -99,7 +99,7 @@ def test_smooth_wheel_breaks_away_at_the_minimum_push(params1):
     ref = _still(params1, 0.5)
     comp = (Constant(350.0), Constant(0.0))
     ex = mj.simulate(params1, ref, compensator=comp)
-    c = params1.motor_unit_per_rad(params1.wheel_motor)
+    c = float(params1.motor_unit_per_rad(params1.wheel_motor))
     v_ex = float(ex.theta_w_d[-1]) * c
     assert v_ex > 60.0  # counts/s: A (350 - V_f^K) / B = 67 at steady state
     delays = []
