@@ -44,7 +44,6 @@ def main(argv=None):
 
     import identification as idn
     import mrhs_jax as mj
-
     from identification._fit import _RES, FitOptions, FreeSet, prepare_all
 
     base = mj.load_params()

@@ -27,6 +27,9 @@ from ._fit import profile_scan as profile_scan
 from ._fit import ring_frequency as ring_frequency
 from ._fit import simulate_log as simulate_log
 from ._fit import spectral_stiffness as spectral_stiffness
+from ._fit_json import covariance_from_fit as covariance_from_fit
+from ._fit_json import read_fit_json as read_fit_json
+from ._fit_json import unidentifiable_in_fit as unidentifiable_in_fit
 from ._log import CHANNELS as CHANNELS
 from ._log import ExperimentLog as ExperimentLog
 from ._log import LogError as LogError

@@ -38,6 +38,7 @@ import optax
 import optimistix as optx
 
 import mrhs_jax as mj
+from mrhs_jax import MRHSError
 from mrhs_jax._params import SPEC, VIRTUAL, get_value, resolve_name, set_value, unit_of
 
 from ._lm import levenberg_marquardt
@@ -80,8 +81,8 @@ REPORT_UNITS = {"theta_w": ("deg", 180 / math.pi), "theta_a": ("deg", 180 / math
                 "p_b": ("mm", 1e3), "h_b": ("mm", 1e3), "p_t": ("mm", 1e3), "h_t": ("mm", 1e3)}
 
 
-class FitError(ValueError):
-    pass
+class FitError(MRHSError, ValueError):
+    """A fit cannot run as asked (unknown or inseparable parameters, logs lacking what a stage needs)."""
 
 
 # --------------------------------------------------------------------------------------

@@ -26,6 +26,7 @@ from pathlib import Path
 
 import numpy as np
 
+from mrhs_jax import MRHSError
 from mrhs_jax._units import UnitError, convert
 
 # name -> (dimension, what records it)
@@ -50,7 +51,7 @@ PLAUSIBLE = {"theta_a": (3.5, "deg"), "theta_a_ref": (3.5, "deg"), "gamma_c": (5
              "p_t": (50.0, "mm"), "h_t": (50.0, "mm"), "p_b_ref": (50.0, "mm")}
 
 
-class LogError(ValueError):
+class LogError(MRHSError, ValueError):
     """A log file is malformed; the message names the file, line and column."""
 
 

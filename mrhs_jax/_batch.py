@@ -33,7 +33,6 @@ from ._params import Params, get_value, resolve_name, set_value
 from ._reference import Reference
 from ._simulate import STATUS, SimulationError, SimulationResult, simulate
 
-
 CHUNK_PER_DEVICE = 512  # runs per device and compiled call by default (docs/performance.md)
 
 
@@ -223,36 +222,6 @@ def monte_carlo(base: Params, reference: Reference, names, mean, cov, n: int, *,
     res = batch_simulate(pb, reference, **kw)
     bands = {c: np.percentile(np.asarray(getattr(res, c)), percentiles, axis=0) for c in channels}
     return dict(samples=X, names=names, result=res, bands=bands, percentiles=tuple(percentiles), n_reflected=n_neg)
-
-
-def covariance_from_fit(fit_json: dict, *, hold_unidentifiable: bool = False):
-    """(names, values, covariance) from a ``fit.json`` written by ``mrhs fit``.
-
-    A parameter without a finite standard error (the data do not bound it, e.g. a
-    static friction level the logs never probe) has no covariance: an error, unless
-    `hold_unidentifiable`, which leaves it out (hold it at its estimate:
-    :func:`unidentifiable_in_fit` names them). A correlation the fit could not give
-    (NaN: a V_f^S found by a profile scan) is taken as 0.
-    """
-    pars = fit_json["parameters"]
-    names = list(pars)
-    se = np.array([pars[k]["stderr"] for k in names], dtype=float)
-    C = np.asarray(fit_json["correlation"]["matrix"], dtype=float)
-    bad = [k for k, s in zip(names, se) if not np.isfinite(s)]
-    if bad and not hold_unidentifiable:
-        raise ValueError(f"fit.json has parameters without a finite standard error ({', '.join(bad)}): not identifiable, no covariance "
-                         "(hold them at their estimates with --hold-unidentifiable)")
-    keep = [i for i, k in enumerate(names) if k not in bad]
-    C = np.where(np.isfinite(C), C, 0.0)[np.ix_(keep, keep)]
-    np.fill_diagonal(C, 1.0)
-    se = se[keep]
-    names = [names[i] for i in keep]
-    return names, np.array([pars[k]["value"] for k in names]), C * np.outer(se, se)
-
-
-def unidentifiable_in_fit(fit_json: dict) -> dict:
-    """{name: estimate} of the parameters of a ``fit.json`` without a finite standard error."""
-    return {k: float(v["value"]) for k, v in fit_json["parameters"].items() if not np.isfinite(float(v["stderr"]))}
 
 
 SENS_CHANNELS = ("theta_w", "theta_a", "p_b", "h_b", "p_t", "h_t", "w_tip", "gamma_c_balance")

@@ -4,7 +4,7 @@ A :class:`Params` is an equinox Module. Its array leaves are the numbers a fit m
 (float64 scalars, SI units inside); its static fields are the structure (number of
 modes, variant switches, control period, delays), so equal structures never retrace.
 
-Values are read from TOML (``data/params_default.toml`` is the shipped set). A file
+Values are read from TOML (``mrhs_jax/data/params_default.toml``, package data, is the shipped set). A file
 lists, per section, ``name = number`` (in the unit of :data:`SPEC`) or
 ``name = {value = number, unit = "..."}``; a partial file overrides the defaults.
 Unknown keys, wrong types, units of the wrong dimension and values outside physics are
@@ -14,7 +14,9 @@ rejected with a message naming the file, the key and the allowed range.
 from __future__ import annotations
 
 import dataclasses
+import importlib.resources
 import math
+import tomllib
 from pathlib import Path
 from typing import Any
 
@@ -22,15 +24,15 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
-import tomllib
 
+from ._errors import MRHSError
 from ._units import DEG, UnitError, convert
 
-DATA_DIR = Path(__file__).resolve().parent.parent / "data"
-DEFAULT_PARAMS_FILE = DATA_DIR / "params_default.toml"
+# the shipped parameter set is package data (a wheel or `pip install .` carries it)
+DEFAULT_PARAMS_FILE = importlib.resources.files("mrhs_jax") / "data" / "params_default.toml"
 
 
-class ParameterError(ValueError):
+class ParameterError(MRHSError, ValueError):
     """A parameter file or value is wrong; the message names the key and the range."""
 
 
@@ -351,12 +353,17 @@ def leaf_names() -> list[str]:
 # --------------------------------------------------------------------------------------
 
 
-def _read_toml(path: Path) -> dict:
+def _read_toml(path) -> dict:
     try:
-        with open(path, "rb") as fh:
-            return tomllib.load(fh)
+        return tomllib.loads(path.read_bytes().decode("utf-8-sig"))
     except FileNotFoundError:
         raise ParameterError(f"{path}: parameter file not found") from None
+    except IsADirectoryError:
+        raise ParameterError(f"{path}: is a directory, not a parameter file") from None
+    except OSError as exc:
+        raise ParameterError(f"{path}: cannot read the parameter file ({exc.strerror or exc})") from None
+    except UnicodeDecodeError as exc:
+        raise ParameterError(f"{path}: not a text file in UTF-8 (byte {exc.start}: {exc.reason})") from None
     except tomllib.TOMLDecodeError as exc:
         raise ParameterError(f"{path}: not valid TOML: {exc}") from None
 
@@ -510,7 +517,7 @@ def load_params(*overrides: str | Path | dict, base: str | Path | None = None) -
     - `overrides`: paths of TOML files, or dicts of the same shape
       (``{"antenna": {"E": 1.2e11}}``), applied left to right.
     - `base`: the complete parameter file to start from (default
-      ``data/params_default.toml``).
+      ``mrhs_jax/data/params_default.toml``, shipped with the package).
 
     **Returns:** a checked :class:`Params`.
 

@@ -6,6 +6,8 @@ from pathlib import Path
 
 import numpy as np
 
+from ._errors import MissingDependencyError
+
 
 def _plt():
     try:
@@ -14,7 +16,7 @@ def _plt():
         matplotlib.use("Agg")
         import matplotlib.pyplot as plt
     except ImportError as exc:  # pragma: no cover - depends on the installation
-        raise RuntimeError("plots need matplotlib: pip install 'mrhs-jax[plot]'") from exc
+        raise MissingDependencyError("plots need matplotlib: pip install 'mrhs-jax[plot]'") from exc
     return plt
 
 

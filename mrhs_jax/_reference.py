@@ -18,12 +18,13 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from ._errors import MRHSError
 from ._kinematics import platform_position, wheel_angle_from_position
 from ._params import Params
 from ._units import UnitError, convert
 
 
-class ReferenceError(ValueError):
+class ReferenceError(MRHSError, ValueError):
     """A reference is malformed or asks for more than the hardware can do."""
 
 

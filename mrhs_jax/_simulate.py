@@ -36,6 +36,7 @@ import optimistix as optx
 from ._controller import AbstractCompensator, DeadbandCompensator, control_command, encoder_counts, push_delay
 from ._devices import check_memory_maps
 from ._dynamics import accelerations, motor_velocities, split_state
+from ._errors import MRHSError
 from ._friction import EXACT, SMOOTH, hump_height, kinetic_friction, smooth_friction
 from ._kinematics import platform_derivatives, platform_position, tip_position
 from ._modal import (
@@ -55,7 +56,7 @@ STATUS = {0: "ok", 1: "non-finite state", 2: "too many stick-slip events in one 
 _NOMINAL_OMEGA_MAX = {1: 63.3, 2: 396.7, 3: 1110.7, 4: 2176.6}
 
 
-class SimulationError(RuntimeError):
+class SimulationError(MRHSError, RuntimeError):
     """A simulation failed: the message says what happened and when."""
 
 

@@ -18,6 +18,8 @@ from __future__ import annotations
 
 import math
 
+from ._errors import MRHSError
+
 DEG = math.pi / 180.0  # rad per degree
 
 # unit -> (dimension, factor to the dimension's base unit)
@@ -50,7 +52,7 @@ _UNITS: dict[str, tuple[str, float]] = {
 }
 
 
-class UnitError(ValueError):
+class UnitError(MRHSError, ValueError):
     """A value was given in a unit that cannot be turned into the expected one."""
 
 

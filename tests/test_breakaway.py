@@ -73,7 +73,7 @@ def test_bad_control_lines_name_the_file(params1, breakaway_log, tmp_path):
 
 
 def test_synth_cli_marks_the_breakaway_log(tmp_path, capsys):
-    from mrhs_jax.cli import main
+    from mrhs_cli import main
 
     out = tmp_path / "brk.csv"
     assert main(["synth", "--preset", "breakaway", "--duration", "1.0", "--seed", "4", "--out", str(out)]) == 0

@@ -5,8 +5,8 @@ import json
 import numpy as np
 import pytest
 
-import mrhs_jax as mj
-from mrhs_jax.cli import main
+import identification as idn
+from mrhs_cli import main
 
 
 def test_modes_json_for_shipped_parameters(capsys):
@@ -91,9 +91,9 @@ def test_montecarlo_from_a_fit_json(tmp_path, capsys):
     # held at its estimate on request; a NaN correlation (a profile-scanned V_f^S) taken as 0
     fj["correlation"]["matrix"] = [[1.0, float("nan")], [float("nan"), float("nan")]]
     f.write_text(json.dumps(fj))
-    names, mean, cov = mj.covariance_from_fit(json.loads(f.read_text()), hold_unidentifiable=True)
+    names, mean, cov = idn.covariance_from_fit(json.loads(f.read_text()), hold_unidentifiable=True)
     assert names == ["antenna.EI"] and cov.shape == (1, 1) and cov[0, 0] == pytest.approx(0.002**2)
-    assert mj.unidentifiable_in_fit(fj) == {"antenna.rho": 5.3e-3}
+    assert idn.unidentifiable_in_fit(fj) == {"antenna.rho": 5.3e-3}
     assert main(["montecarlo", "--fit", str(f), "--params", str(ov), "--n", "4", "--duration", "0.3", "--friction", "smooth",
                  "--hold-unidentifiable", "--out", str(out)]) == 0
     assert "held at its estimate" in capsys.readouterr().out

@@ -84,7 +84,7 @@ def test_bounds_keep_parameters_physical(params1):
 
 
 def test_fit_cli_writes_json_and_report(tmp_path, params1, clean_log, capsys):
-    from mrhs_jax.cli import main
+    from mrhs_cli import main
 
     f = idn.write_log(tmp_path / "log.csv", clean_log, params=params1)
     ov = tmp_path / "p.toml"

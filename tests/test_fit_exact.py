@@ -56,7 +56,7 @@ def test_fit_cli_ends_with_the_exact_stage(tmp_path, params1, exact_log):
     """The whole pipeline (stage 2a, then stage 3) through the CLI, report included."""
     import json
 
-    from mrhs_jax.cli import main
+    from mrhs_cli import main
 
     f = idn.write_log(tmp_path / "log.csv", exact_log, params=params1)
     ov = tmp_path / "p.toml"

@@ -4,8 +4,8 @@ import numpy as np
 import pytest
 
 import mrhs_jax as mj
+from mrhs_cli import main
 from mrhs_jax._params import ParameterError, load_params, params_to_toml
-from mrhs_jax.cli import main
 
 
 def test_defaults_are_tables_II_and_III(params):

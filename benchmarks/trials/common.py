@@ -5,7 +5,7 @@ import mrhs_jax as mj
 from identification import _fit as F
 from identification._synth import synthesize
 
-TRUE = mj.load_params("data/params_default.toml")
+TRUE = mj.default_params()
 FREE = list(F.DEFAULT_FREE)
 
 def start_from(p, factors):

@@ -1,4 +1,4 @@
-"""``mrhs sweep`` and ``mrhs sensitivity``.
+"""``mrhs sweep``, ``mrhs sensitivity`` and ``mrhs montecarlo``: batches of simulations.
 
 A sweep spec is a small TOML file::
 
@@ -25,10 +25,12 @@ from __future__ import annotations
 import itertools
 import json
 import time
+import tomllib
 from pathlib import Path
 
 import numpy as np
-import tomllib
+
+from ._common import UsageError, add_params
 
 METRICS = {
     "theta_a_rmse": ("deg", "RMS of theta_a - theta_a* (tracking)"),
@@ -53,10 +55,10 @@ def metrics(res) -> dict[str, np.ndarray]:
 
 
 def _samples(spec: dict, path) -> dict[str, np.ndarray]:
-    from ._params import resolve_name
+    from mrhs_jax._params import resolve_name
 
     if "grid" in spec and "random" in spec:
-        raise ValueError(f"{path}: give either [grid] or [random], not both")
+        raise UsageError(f"{path}: give either [grid] or [random], not both")
     if "grid" in spec:
         names = list(spec["grid"])
         vals = [np.asarray(spec["grid"][k], dtype=float) for k in names]
@@ -69,31 +71,31 @@ def _samples(spec: dict, path) -> dict[str, np.ndarray]:
         out = {}
         for k, v in r.items():
             if not (isinstance(v, dict) and "low" in v and "high" in v):
-                raise ValueError(f"{path}: [random] {k} must be {{ low = ..., high = ... }}")
+                raise UsageError(f"{path}: [random] {k} must be {{ low = ..., high = ... }}")
             out[k] = rng.uniform(float(v["low"]), float(v["high"]), n)
     else:
-        raise ValueError(f"{path}: a sweep needs a [grid] or a [random] table")
+        raise UsageError(f"{path}: a sweep needs a [grid] or a [random] table")
     for k in out:
         resolve_name(k)
     return out
 
 
 def cmd_sweep(args) -> int:
-    from ._batch import batch_params, batch_simulate
-    from ._params import SPEC, load_params, resolve_name
-    from ._reference import preset, read_reference_csv
-    from ._units import DEG
+    from mrhs_jax._batch import batch_params, batch_simulate
+    from mrhs_jax._params import SPEC, load_params, resolve_name
+    from mrhs_jax._reference import preset, read_reference_csv
+    from mrhs_jax._units import DEG
 
     path = Path(args.spec)
     try:
         spec = tomllib.loads(path.read_text())
-    except (FileNotFoundError, tomllib.TOMLDecodeError) as exc:
-        raise ValueError(f"{path}: {exc}") from None
+    except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError) as exc:
+        raise UsageError(f"{path}: {exc}") from None
     p = load_params(*(args.params or []))
     ref = read_reference_csv(p, spec["reference"]) if "reference" in spec else preset(p, spec.get("preset", "paper-like"), spec.get("duration"))
     samples = _samples(spec, path)
     # file units -> internal units (degrees for angles), checked against the physics ranges
-    from ._params import check_value
+    from mrhs_jax._params import check_value
 
     internal = {}
     for k, v in samples.items():
@@ -111,7 +113,7 @@ def cmd_sweep(args) -> int:
     m = metrics(res)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    from ._params import unit_of
+    from mrhs_jax._params import unit_of
 
     cols = [(k, samples[k], unit_of(k)) for k in samples] + [(k, v, METRICS[k][0]) for k, v in m.items()]
     cols.append(("status", np.asarray(res.status), "1"))
@@ -123,7 +125,7 @@ def cmd_sweep(args) -> int:
     n_bad = int(np.sum(np.asarray(res.status) != 0))
     print(f"{len(cols[0][1])} runs in {dt:.1f} s ({n_bad} failed) -> {out / 'sweep.csv'}")
     try:
-        from ._plotting import _plt, save_figure
+        from mrhs_jax._plotting import _plt, save_figure
 
         plt = _plt()
         names = list(samples)
@@ -141,9 +143,9 @@ def cmd_sweep(args) -> int:
 
 
 def cmd_sensitivity(args) -> int:
-    from ._batch import sensitivities
-    from ._params import load_params
-    from ._reference import preset
+    from mrhs_jax._batch import sensitivities
+    from mrhs_jax._params import load_params
+    from mrhs_jax._reference import preset
 
     p = load_params(*(args.params or []))
     ref = preset(p, args.preset, args.duration)
@@ -167,7 +169,7 @@ def cmd_sensitivity(args) -> int:
         top = out["ranking"][c][:3]
         print(f"  {c:16s} " + ", ".join(f"{n} {v:.3g}" for n, v in top))
     try:
-        from ._plotting import _plt, save_figure
+        from mrhs_jax._plotting import _plt, save_figure
 
         plt = _plt()
         fig, ax = plt.subplots(figsize=(1.2 * len(names) + 3, 0.5 * len(chans) + 2))
@@ -186,12 +188,13 @@ def cmd_sensitivity(args) -> int:
 
 
 def cmd_montecarlo(args) -> int:
-    from ._batch import covariance_from_fit, monte_carlo, unidentifiable_in_fit
-    from ._params import load_params, set_value, unit_of
-    from ._reference import preset
+    from identification import covariance_from_fit, read_fit_json, unidentifiable_in_fit
+    from mrhs_jax._batch import monte_carlo
+    from mrhs_jax._params import load_params, set_value, unit_of
+    from mrhs_jax._reference import preset
 
     p = load_params(*(args.params or []))
-    fj = json.loads(Path(args.fit).read_text())
+    fj = read_fit_json(args.fit)
     names, mean, cov = covariance_from_fit(fj, hold_unidentifiable=args.hold_unidentifiable)
     if args.hold_unidentifiable:
         for n, v in unidentifiable_in_fit(fj).items():
@@ -215,7 +218,7 @@ def cmd_montecarlo(args) -> int:
     for n, v, s in zip(names, mean, np.sqrt(np.diag(cov))):
         print(f"  {n:22s} {v:.6g} +- {s:.3g} {unit_of(n)}")
     try:
-        from ._plotting import _plt, save_figure
+        from mrhs_jax._plotting import _plt, save_figure
 
         plt = _plt()
         fig, ax = plt.subplots(len(mc["bands"]), 1, figsize=(10, 2.3 * len(mc["bands"])), sharex=True)
@@ -239,7 +242,7 @@ def _add_cpu_devices(sp) -> None:
                     help="CPU host devices to shard the batch over (default 0: one per core; 1: no sharding)")
 
 
-def add_commands(sub, add_params) -> None:
+def add_commands(sub) -> None:
     sp = sub.add_parser("montecarlo", help="Monte Carlo over a fit's covariance: percentile bands of tip position and Gamma_c")
     add_params(sp)
     sp.add_argument("--fit", required=True, help="fit.json from mrhs fit")
@@ -256,7 +259,7 @@ def add_commands(sub, add_params) -> None:
     sp.set_defaults(func=cmd_montecarlo)
     sp = sub.add_parser("sweep", help="batch simulations over a grid or random samples of parameters")
     add_params(sp)
-    sp.add_argument("spec", help="sweep spec (TOML, see mrhs_jax/_batch_cli.py)")
+    sp.add_argument("spec", help="sweep spec (TOML, see mrhs_cli/_batch.py)")
     sp.add_argument("--out", required=True, help="output folder")
     _add_cpu_devices(sp)
     sp.set_defaults(func=cmd_sweep)

@@ -1,38 +1,20 @@
-"""The ``mrhs`` command line.
-
-Subcommands: ``params``, ``modes``, ``simulate`` (this package); ``synth``, ``fit``
-(identification); ``sweep``, ``sensitivity`` (batch studies). Every command that uses the
-model takes ``--params FILE`` (repeatable; partial files override the defaults).
-Errors in inputs are reported as one line naming the file and key, exit status 2.
-"""
+"""``mrhs params``, ``mrhs modes`` and ``mrhs simulate``: the model on its own."""
 
 from __future__ import annotations
 
-import argparse
 import json
 import sys
-from pathlib import Path
+import time
 
 import numpy as np
 
-
-class CLIError(Exception):
-    pass
-
-
-def _params(args):
-    from ._params import load_params, with_n_modes
-
-    p = load_params(*(args.params or []))
-    if getattr(args, "n", None) is not None:
-        p = with_n_modes(p, args.n)
-    return p
+from ._common import add_params, check_writable, experiment_control, load_cli_params, write_csv
 
 
 def cmd_params(args) -> int:
-    from ._params import params_to_toml
+    from mrhs_jax._params import params_to_toml
 
-    p = _params(args)
+    p = load_cli_params(args)
     src = ", ".join(args.params) if args.params else "defaults"
     sys.stdout.write(params_to_toml(p, header=f"# mrhs-jax parameters ({src})\n# cu = controller voltage unit; u = motor-model angle unit ({p.angle_unit})"))
     return 0
@@ -40,7 +22,7 @@ def cmd_params(args) -> int:
 
 def modes_report(p) -> dict:
     """beta_i L, omega_i, f_i, mass fractions, static sag and base torque, as a dict."""
-    from ._modal import (
+    from mrhs_jax._modal import (
         coupling_torque_printed,
         effective_mass_fractions,
         modal_constants,
@@ -75,7 +57,7 @@ def modes_report(p) -> dict:
 
 
 def cmd_modes(args) -> int:
-    rep = modes_report(_params(args))
+    rep = modes_report(load_cli_params(args))
     if args.json:
         print(json.dumps(rep, indent=2))
         return 0
@@ -90,58 +72,29 @@ def cmd_modes(args) -> int:
     return 0
 
 
-def write_csv(path: Path, cols: dict, meta: list[str] | None = None) -> None:
-    """A CSV with a header 'name [unit]' and '#' metadata lines."""
-    names = list(cols)
-    data = np.column_stack([np.asarray(cols[n][0], dtype=float) for n in names])
-    path.parent.mkdir(parents=True, exist_ok=True)
-    with open(path, "w") as fh:
-        for line in meta or []:
-            fh.write(f"# {line}\n")
-        fh.write(",".join(f"{n} [{cols[n][1]}]" for n in names) + "\n")
-        np.savetxt(fh, data, delimiter=",", fmt="%.10g")
-
-
 def _reference(args, p):
-    from ._reference import preset, read_reference_csv
+    from mrhs_jax._reference import preset, read_reference_csv
 
     if args.reference:
         return read_reference_csv(p, args.reference)
     return preset(p, args.preset, args.duration)
 
 
-def experiment_control(args, p):
-    """The parameters with the controller constants of the experiment: the preset's own
-    (e.g. ``breakaway`` turns the wheel's minimum push off), then ``--control`` JSON."""
-    from ._params import ParameterError, with_control
-    from ._reference import preset_control
-
-    if not getattr(args, "reference", None):
-        pc = preset_control(args.preset)
-        if pc:
-            print(f"preset {args.preset}: controller constants {json.dumps(pc)} (the experiment's; --control overrides)", file=sys.stderr)
-            p = with_control(p, pc, where=f"preset {args.preset}")
-    if getattr(args, "control", None):
-        try:
-            ov = json.loads(args.control)
-        except json.JSONDecodeError as exc:
-            raise ParameterError(f"--control: not valid JSON ({exc}); write e.g. '{{\"wheel_control.Vf_min\": 0}}'") from None
-        p = with_control(p, ov, where="--control")
-    return p
-
-
 def cmd_simulate(args) -> int:
-    import time
+    from mrhs_jax import simulate
 
-    from ._simulate import simulate
+    p = experiment_control(args, load_cli_params(args))
+    out = check_writable(args.out)
+    if args.plot:
+        check_writable(args.plot, "--plot")
+        from mrhs_jax._plotting import _plt
 
-    p = experiment_control(args, _params(args))
+        _plt()  # matplotlib missing: refused before the run, not after the CSV
     ref = _reference(args, p)
     t0 = time.perf_counter()
     res = simulate(p, ref, friction=args.friction, output_substeps=args.output_substeps)
     np.asarray(res.theta_w)
     dt = time.perf_counter() - t0
-    out = Path(args.out)
     sel = res.fine if res.fine is not None else res
     meta = [
         "mrhs-jax simulation (model output, not a measurement)",
@@ -152,33 +105,26 @@ def cmd_simulate(args) -> int:
     write_csv(out, sel.columns(), meta)
     print(f"simulated {float(ref.t[-1] - ref.t[0]):.2f} s ({ref.n_ticks} ticks, {res.friction} friction) in {dt:.2f} s -> {out}")
     if args.plot:
-        from ._plotting import plot_simulation
+        from mrhs_jax._plotting import plot_simulation
 
         plot_simulation(res, args.plot)
         print(f"figures -> {args.plot}")
     return 0
 
 
-def _add_params(sp):
-    sp.add_argument("--params", action="append", metavar="FILE", help="partial TOML file overriding the defaults (repeatable)")
-
-
-def build_parser() -> argparse.ArgumentParser:
-    ap = argparse.ArgumentParser(prog="mrhs", description="MRHS simulator and identification (mrhs-jax)")
-    sub = ap.add_subparsers(dest="cmd", required=True)
-
+def add_commands(sub) -> None:
     sp = sub.add_parser("params", help="print the parameters (defaults plus overrides) as TOML with units")
-    _add_params(sp)
+    add_params(sp)
     sp.set_defaults(func=cmd_params)
 
     sp = sub.add_parser("modes", help="beam modes: beta_i L, omega_i, f_i, mass fractions, static sag and torque")
-    _add_params(sp)
+    add_params(sp)
     sp.add_argument("--n", type=int, default=None, help="number of modes (default: the parameters' n_modes)")
     sp.add_argument("--json", action="store_true", help="print JSON")
     sp.set_defaults(func=cmd_modes)
 
     sp = sub.add_parser("simulate", help="closed-loop simulation to CSV (and figures)")
-    _add_params(sp)
+    add_params(sp)
     g = sp.add_mutually_exclusive_group()
     g.add_argument("--preset", default="paper-like", help="reference preset (paper-like, validation, breakaway, ring, rest)")
     g.add_argument("--reference", metavar="FILE", help="reference CSV: t [s], p_b [m] or theta_w [rad], theta_a [deg|rad]")
@@ -189,41 +135,3 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument("--out", required=True, help="output CSV")
     sp.add_argument("--plot", metavar="PNG", help="figure file (paper's Figures 3-6 layout)")
     sp.set_defaults(func=cmd_simulate)
-
-    from identification.cli import add_commands as _add_ident
-
-    _add_ident(sub, _add_params)
-    from ._batch_cli import add_commands as _add_batch
-
-    _add_batch(sub, _add_params)
-    return ap
-
-
-def main(argv: list[str] | None = None) -> int:
-    from ._params import ParameterError
-    from ._reference import ReferenceError
-    from ._simulate import SimulationError
-
-    ap = build_parser()
-    args = ap.parse_args(argv)
-    from identification._fit import FitError
-    from identification._log import LogError
-
-    if getattr(args, "cpu_devices", None) is not None:
-        from ._devices import use_cpu_cores
-
-        try:
-            use_cpu_cores(args.cpu_devices or None)
-        except RuntimeError as exc:  # JAX already running in this process (e.g. called from Python)
-            if args.cpu_devices:
-                print(f"mrhs {args.cmd}: note: {exc}; using the existing devices", file=sys.stderr)
-    known = (ParameterError, ReferenceError, SimulationError, CLIError, FileNotFoundError, LogError, FitError, ValueError)
-    try:
-        return args.func(args)
-    except known as exc:
-        print(f"mrhs {args.cmd}: error: {exc}", file=sys.stderr)
-        return 2
-
-
-if __name__ == "__main__":
-    raise SystemExit(main())

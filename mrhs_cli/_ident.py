@@ -1,4 +1,4 @@
-"""``mrhs synth`` and ``mrhs fit``."""
+"""``mrhs synth`` and ``mrhs fit``: synthetic experiments and the fit of logs."""
 
 from __future__ import annotations
 
@@ -7,20 +7,26 @@ import json
 import sys
 from pathlib import Path
 
+from ._common import UsageError, add_params, check_writable, experiment_control, write_json
+
 
 def cmd_synth(args) -> int:
     import mrhs_jax as mj
+    from identification._log import write_log
+    from identification._synth import SensorModel, synthesize
     from mrhs_jax._params import unit_of
     from mrhs_jax._reference import PRESETS, preset, read_reference_csv
-    from mrhs_jax.cli import experiment_control
 
-    from ._log import write_log
-    from ._synth import SensorModel, synthesize
-
+    check_writable(args.out)
     p0 = mj.load_params(*(args.params or []))
     p = experiment_control(args, p0)
     ref = read_reference_csv(p, args.reference) if args.reference else preset(p, args.preset, args.duration)
-    sensors = SensorModel(**json.loads(args.sensors)) if args.sensors else SensorModel()
+    sensors = SensorModel()
+    if args.sensors:
+        try:
+            sensors = SensorModel(**json.loads(args.sensors))
+        except (json.JSONDecodeError, TypeError) as exc:
+            raise UsageError(f"--sensors: {exc}; write e.g. '{{\"ft_noise\": 2e-4}}' with names of identification.SensorModel") from None
     label = f"{'reference ' + args.reference if args.reference else 'preset ' + args.preset}; params: {', '.join(args.params) if args.params else 'defaults (Tables II, III)'}"
     before = mj.control_record(p0)
     changed = {k: v for k, v in mj.control_record(p).items() if v != before[k]}
@@ -37,11 +43,13 @@ def cmd_synth(args) -> int:
 
 def cmd_fit(args) -> int:
     import mrhs_jax as mj
+    from identification._fit import DEFAULT_FREE, FitOptions, channel_rmse, fit, prepare
+    from identification._log import MEASURED, read_log
+    from identification._report import params_from_meta, write_report
 
-    from ._fit import DEFAULT_FREE, FitOptions, channel_rmse, fit, prepare
-    from ._log import MEASURED, read_log
-    from ._report import params_from_meta, write_report
-
+    check_writable(args.out)
+    if args.report:
+        check_writable(Path(args.report) / "fit.json", "--report")
     base = mj.load_params(*(args.params or []))
     logs = [read_log(f, base) for f in args.logs]
     exact_only = [read_log(f, base) for f in (args.exact_only or [])]
@@ -70,8 +78,6 @@ def cmd_fit(args) -> int:
         if with_v:
             rdata = [prepare(v, res.params, channels=list(MEASURED), loop="replay") for v in with_v]
             out["validation_replay_rmse"] = channel_rmse(res.params, rdata, with_v, FitOptions(loop="replay", friction=res.friction))
-    Path(args.out).parent.mkdir(parents=True, exist_ok=True)
-    Path(args.out).write_text(json.dumps(out, indent=2))
     print(f"{'converged' if res.converged else 'NOT converged'} after {res.iterations} iterations, loss {res.initial_loss:.4g} -> {res.loss:.4g}, "
           f"{res.elapsed_s:.1f} s -> {args.out}")
     for n, e in out["parameters"].items():
@@ -83,14 +89,15 @@ def cmd_fit(args) -> int:
         print(f"  RMSE {Path(row['log']).name} (replay of its voltages): " + ", ".join(f"{c} {v['rmse']:.3g} {v['unit']}" for c, v in row.items() if c != "log"))
     for u in res.unidentifiable + res.warnings:
         print(f"  warning: {u}")
+    write_json(args.out, out)  # after the estimates are printed: a failure here loses nothing on screen
     if args.report:
         files = write_report(res, logs, dataclasses.replace(opts, friction=res.friction), args.report, reference, ref_label, validation, plots=not args.no_plots)
-        (Path(args.report) / "fit.json").write_text(json.dumps(out, indent=2))
+        write_json(Path(args.report) / "fit.json", out)
         print(f"report -> {args.report} ({', '.join(Path(f).name for f in files)})")
     return 0
 
 
-def add_commands(sub, add_params) -> None:
+def add_commands(sub) -> None:
     sp = sub.add_parser("synth", help="synthetic experiment log through sensor models (labelled synthetic)")
     add_params(sp)
     g = sp.add_mutually_exclusive_group()

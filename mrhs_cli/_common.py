@@ -1,0 +1,111 @@
+"""What every subcommand shares: the ``--params`` option, the experiment's controller
+constants, CSV and JSON output written whole or not at all, and the usage error."""
+
+from __future__ import annotations
+
+import json
+import os
+import sys
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+from mrhs_jax import MRHSError
+
+
+class UsageError(MRHSError):
+    """A command line that cannot work (options that contradict each other, an unwritable output)."""
+
+
+def add_params(sp) -> None:
+    sp.add_argument("--params", action="append", metavar="FILE", help="partial TOML file overriding the defaults (repeatable)")
+
+
+def load_cli_params(args):
+    """The parameters of ``--params`` (defaults overridden in order), with ``--n`` modes if given."""
+    from mrhs_jax import load_params, with_n_modes
+
+    p = load_params(*(args.params or []))
+    if getattr(args, "n", None) is not None:
+        p = with_n_modes(p, args.n)
+    return p
+
+
+def experiment_control(args, p):
+    """The parameters with the controller constants of the experiment: the preset's own
+    (e.g. ``breakaway`` turns the wheel's minimum push off), then ``--control`` JSON."""
+    from mrhs_jax import ParameterError, preset_control, with_control
+
+    if not getattr(args, "reference", None):
+        pc = preset_control(args.preset)
+        if pc:
+            print(f"preset {args.preset}: controller constants {json.dumps(pc)} (the experiment's; --control overrides)", file=sys.stderr)
+            p = with_control(p, pc, where=f"preset {args.preset}")
+    if getattr(args, "control", None):
+        try:
+            ov = json.loads(args.control)
+        except json.JSONDecodeError as exc:
+            raise ParameterError(f"--control: not valid JSON ({exc}); write e.g. '{{\"wheel_control.Vf_min\": 0}}'") from None
+        p = with_control(p, ov, where="--control")
+    return p
+
+
+def check_writable(path: str | Path, what: str = "--out") -> Path:
+    """Refuse, before any long work, an output path that cannot be written as a file."""
+    path = Path(path)
+    if path.is_dir():
+        raise UsageError(f"{what} {path}: is a directory; give a file name")
+    parent = path.parent if str(path.parent) else Path(".")
+    probe = parent
+    while not probe.exists():
+        probe = probe.parent
+    if not probe.is_dir() or not os.access(probe, os.W_OK):
+        raise UsageError(f"{what} {path}: cannot write in {probe}")
+    return path
+
+
+def _atomic_write(path: Path, write) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".part", dir=path.parent)
+    try:
+        with os.fdopen(fd, "w") as fh:
+            write(fh)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def write_json(path: str | Path, obj) -> None:
+    """Write ``obj`` as JSON, whole or not at all (a temporary file renamed into place).
+
+    NumPy/JAX values become plain numbers; infinities and NaN are written as JSON's
+    ``Infinity``/``NaN`` tokens, which Python's ``json`` reads back.
+    """
+    text = json.dumps(_to_plain(obj), indent=2)
+    _atomic_write(Path(path), lambda fh: fh.write(text))
+
+
+def _to_plain(x):
+    if isinstance(x, dict):
+        return {str(k): _to_plain(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_to_plain(v) for v in x]
+    if isinstance(x, (np.ndarray, np.generic)) or type(x).__module__.startswith("jax"):
+        return _to_plain(np.asarray(x).tolist())
+    return x
+
+
+def write_csv(path: str | Path, cols: dict, meta: list[str] | None = None) -> None:
+    """A CSV with a header 'name [unit]' and '#' metadata lines, written whole or not at all."""
+    names = list(cols)
+    data = np.column_stack([np.asarray(cols[n][0], dtype=float) for n in names])
+
+    def write(fh):
+        for line in meta or []:
+            fh.write(f"# {line}\n")
+        fh.write(",".join(f"{n} [{cols[n][1]}]" for n in names) + "\n")
+        np.savetxt(fh, data, delimiter=",", fmt="%.10g")
+
+    _atomic_write(Path(path), write)
