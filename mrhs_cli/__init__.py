@@ -27,6 +27,8 @@ EXIT_BUG = 70  # EX_SOFTWARE (sysexits.h)
 
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="mrhs", description="MRHS simulator and identification (mrhs-jax)")
+    ap.add_argument("--no-cache", action="store_true",
+                    help="do not keep compiled programs on disk (default: kept in ~/.cache/mrhs-jax/jax, or $MRHS_JAX_CACHE; MRHS_JAX_CACHE=off also turns it off)")
     sub = ap.add_subparsers(dest="cmd", required=True)
     for family in (_model, _ident, _batch):
         family.add_commands(sub)
@@ -49,6 +51,10 @@ def main(argv: list[str] | None = None) -> int:
     """Run ``mrhs`` with `argv` (default ``sys.argv[1:]``); returns the exit status."""
     args = build_parser().parse_args(argv)
     _select_devices(args)
+    if not args.no_cache:
+        from mrhs_jax import enable_compilation_cache
+
+        enable_compilation_cache()
     try:
         return args.func(args)
     except MRHSError as exc:

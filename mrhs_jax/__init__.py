@@ -15,6 +15,8 @@ from ._batch import batch_params as batch_params
 from ._batch import batch_simulate as batch_simulate
 from ._batch import monte_carlo as monte_carlo
 from ._batch import sensitivities as sensitivities
+from ._cache import disable_compilation_cache as disable_compilation_cache
+from ._cache import enable_compilation_cache as enable_compilation_cache
 from ._controller import AbstractCompensator as AbstractCompensator
 from ._controller import DeadbandCompensator as DeadbandCompensator
 from ._controller import encoder_counts as encoder_counts
