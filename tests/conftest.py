@@ -8,6 +8,11 @@ import pytest  # noqa: E402
 
 import mrhs_jax as mj  # noqa: E402
 
+# Compiled programs persist on disk between runs of the suite (and are shared with the
+# command line's cache): a second run reads the closed loops back instead of compiling
+# them. MRHS_JAX_CACHE=off runs the suite without it (cold compilation every time).
+mj.enable_compilation_cache()
+
 
 @pytest.fixture(scope="session")
 def params():
