@@ -2,9 +2,11 @@
 
 Format (documented in the README, section "Experiment logs"):
 
-- ``#`` lines are metadata, ``# key: value`` (free text otherwise). A synthetic log says
+- ``#`` lines before the header are metadata, ``# key: value`` (free text otherwise); a
+  first line ``# format: mrhs-log 1`` names the format. A synthetic log says
   ``# synthetic: true`` with the ``seed``, the sensor model and the parameters that made it.
-- The first other line is the header: ``name [unit]`` per column; ``t [s]`` first.
+- The first other line is the header: ``name [unit]`` per column, separated by commas;
+  ``t [s]`` first.
 - One row per sample time; a channel without a sample at that time is empty or ``nan``.
   Channels may run at different rates (encoders and FT sensor every 10 ms, motion capture
   at its own rate): the rows are the union of their sample times.
@@ -14,138 +16,70 @@ Format (documented in the README, section "Experiment logs"):
   and applied voltages ``V_w``, ``V_a`` (cu), both on the 10 ms control ticks.
 
 The reader converts to SI (counts with the encoder resolution of the parameters), never
-modifies the file, and rejects what is wrong with ``file:line: column N (name): ...``.
+modifies the file, accepts a UTF-8 byte-order mark and CRLF line ends, and rejects what is
+wrong with ``file:line: column N (name): ...`` (the checks of :mod:`identification._logdata`,
+shared with the DataFrame and ROS bag readers).
 """
 
 from __future__ import annotations
 
-import csv
-import math
-from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
-from mrhs_jax import MRHSError
-from mrhs_jax._units import UnitError, convert
+from mrhs_jax._textfile import parse_header as _parse_header
+from mrhs_jax._textfile import parse_number as _parse_number
+from mrhs_jax._textfile import read_text as _read_text
+from mrhs_jax._textfile import separator_hint, split_cells
 
-# name -> (dimension, what records it)
-CHANNELS = {
-    "theta_w": ("angle", "wheel encoder"),
-    "theta_a": ("angle", "antenna encoder"),
-    "gamma_c": ("torque", "FT sensor"),
-    "p_b": ("length", "motion capture"),
-    "h_b": ("length", "motion capture"),
-    "p_t": ("length", "motion capture"),
-    "h_t": ("length", "motion capture"),
-    "theta_w_ref": ("angle", "reference"),
-    "theta_a_ref": ("angle", "reference"),
-    "p_b_ref": ("length", "reference"),
-    "V_w": ("voltage", "applied wheel voltage"),
-    "V_a": ("voltage", "applied antenna voltage"),
-}
-MEASURED = ("theta_w", "theta_a", "gamma_c", "p_b", "h_b", "p_t", "h_t")
-SI = {"angle": "rad", "torque": "N m", "length": "m", "voltage": "cu", "time": "s"}
-# values beyond these (in SI) mean the unit written is almost certainly wrong
-PLAUSIBLE = {"theta_a": (3.5, "deg"), "theta_a_ref": (3.5, "deg"), "gamma_c": (5.0, "mN m"), "p_b": (50.0, "mm"), "h_b": (5.0, "mm"),
-             "p_t": (50.0, "mm"), "h_t": (50.0, "mm"), "p_b_ref": (50.0, "mm")}
+from ._logdata import CHANNELS, MEASURED, SI, ExperimentLog, Locator, LogError, build_log
+from ._logdata import factor as _channel_factor
+
+__all__ = ["CHANNELS", "MEASURED", "SI", "ExperimentLog", "LogError", "read_log", "write_log"]
+
+MAX_LOG_BYTES = 512 * 2**20  # a log file larger than this is refused before it is read
+_META_KEYS = ("format", "control", "fit", "synthetic", "seed", "params")  # acted on by the readers and the fit
 
 
-class LogError(MRHSError, ValueError):
-    """A log file is malformed; the message names the file, line and column."""
+def read_text_file(path: Path, what: str = "log file") -> str:
+    return _read_text(path, what, LogError, MAX_LOG_BYTES)
 
 
-@dataclass
-class ExperimentLog:
-    """A log in SI units: ``t`` (s, every row) and ``data[name]`` (NaN where not sampled)."""
-
-    t: np.ndarray
-    data: dict[str, np.ndarray]
-    units: dict[str, str] = field(default_factory=dict)
-    meta: dict[str, str] = field(default_factory=dict)
-    comments: list[str] = field(default_factory=list)
-    path: str = "<memory>"
-
-    @property
-    def synthetic(self) -> bool:
-        return self.meta.get("synthetic", "").lower() == "true"
-
-    def channel(self, name: str) -> tuple[np.ndarray, np.ndarray]:
-        """(times, values) of the samples present of one channel, SI units."""
-        if name not in self.data:
-            raise LogError(f"{self.path}: no channel {name!r} (has: {', '.join(self.data)})")
-        x = self.data[name]
-        ok = np.isfinite(x)
-        return self.t[ok], x[ok]
-
-    def ticks(self, Ts: float) -> np.ndarray:
-        """The control ticks: the rows where the references are given, checked to be every Ts."""
-        ref = "theta_a_ref"
-        if ref not in self.data:
-            raise LogError(f"{self.path}: the log has no reference channel theta_a_ref; a closed-loop fit needs the references")
-        t, _ = self.channel(ref)
-        if t.size < 2:
-            raise LogError(f"{self.path}: fewer than two reference samples")
-        dt = np.diff(t)
-        bad = np.abs(dt - Ts) > 1e-6 * Ts + 1e-9
-        if np.any(bad):
-            i = int(np.argmax(bad))
-            raise LogError(f"{self.path}: references are not on a {Ts * 1e3:g} ms grid: step of {dt[i] * 1e3:.4g} ms after t = {t[i]:.4f} s")
-        return t
+def parse_header(path, lineno, text):
+    return _parse_header(path, lineno, text, LogError)
 
 
-def _parse_header(path, lineno, text):
-    names, units = [], []
-    for j, c in enumerate(next(csv.reader([text]))):
-        c = c.strip()
-        if not (c.endswith("]") and "[" in c):
-            raise LogError(f"{path}:{lineno}: column {j + 1} {c!r} has no unit; write it as 'name [unit]', e.g. 'gamma_c [N m]'")
-        n, u = c[:-1].split("[", 1)
-        names.append(n.strip())
-        units.append(u.strip())
-    if not names or names[0] != "t":
-        raise LogError(f"{path}:{lineno}: the first column must be the time 't [s]'")
-    seen = set()
-    for j, n in enumerate(names[1:], start=2):
-        if n not in CHANNELS:
-            raise LogError(f"{path}:{lineno}: column {j} {n!r} is not a known channel ({', '.join(CHANNELS)})")
-        if n in seen:
-            raise LogError(f"{path}:{lineno}: column {j} {n!r} appears twice")
-        seen.add(n)
-    return names, units
+def parse_number(v, where):
+    return _parse_number(v, where, LogError)
 
 
-def _factor(path, lineno, j, name, unit, params):
-    """Factor from the file's unit to SI for one column."""
-    dim = "time" if name == "t" else CHANNELS[name][0]
-    if unit == "count":
-        if dim != "angle":
-            raise LogError(f"{path}:{lineno}: column {j} ({name}): unit 'count' is only for encoder angles")
-        if params is None:
-            raise LogError(f"{path}:{lineno}: column {j} ({name}): counts need the encoder resolution; pass the parameters")
-        motor = params.wheel_motor if name.startswith("theta_w") else params.antenna_motor
-        return float(motor.rad_per_count)
-    try:
-        return convert(1.0, unit, SI[dim], where=f"{path}:{lineno}: column {j} ({name})")
-    except UnitError as exc:
-        raise LogError(str(exc)) from None
+class _CsvLocator(Locator):
+    def __init__(self, path, hline, lines, metalines):
+        self.source, self.hline, self.lines, self.metalines = str(path), hline, lines, metalines
+
+    def column(self, j, name):
+        return f"{self.source}:{self.hline}: column {j + 1} ({name})"
+
+    def cell(self, r, j, name):
+        return f"{self.source}:{self.lines[r]}: column {j + 1} ({name})"
+
+    def meta(self, key):
+        return f"{self.source}:{self.metalines.get(key, '?')}: '# {key}:'"
 
 
 def read_log(path: str | Path, params=None) -> ExperimentLog:
     """Read a log (see the module docstring). `params` gives the encoder resolutions for
-    columns in counts (default: the shipped parameters)."""
+    columns in counts (default: the shipped parameters).
+
+    **Raises:** :class:`LogError` naming the file, line and column of what is wrong.
+    """
     if params is None:
         from mrhs_jax import default_params
 
         params = default_params()
     path = Path(path)
-    try:
-        lines = path.read_text().splitlines()
-    except FileNotFoundError:
-        raise LogError(f"{path}: log file not found") from None
-    except UnicodeDecodeError:
-        raise LogError(f"{path}: not a text file") from None
-    meta, comments = {}, []
+    lines = read_text_file(path, "log file").splitlines()
+    meta, metalines, comments = {}, {}, []
     header = None
     rows = []
     for i, ln in enumerate(lines, start=1):
@@ -154,11 +88,14 @@ def read_log(path: str | Path, params=None) -> ExperimentLog:
             continue
         if s.startswith("#"):
             body = s[1:].strip()
-            if ":" in body and header is None:
-                k, v = body.split(":", 1)
-                if k.strip() and " " not in k.strip():
-                    meta[k.strip()] = v.strip()
-                    continue
+            key = body.split(":", 1)[0].strip() if ":" in body else ""
+            if header is None and key and " " not in key:
+                if key in meta:
+                    raise LogError(f"{path}:{i}: metadata '# {key}:' given twice (first on line {metalines[key]})")
+                meta[key], metalines[key] = body.split(":", 1)[1].strip(), i
+                continue
+            if header is not None and key in _META_KEYS:
+                raise LogError(f"{path}:{i}: metadata line '# {key}:' after the header (line {header[0]}); metadata goes before the header")
             comments.append(body)
             continue
         if header is None:
@@ -168,45 +105,22 @@ def read_log(path: str | Path, params=None) -> ExperimentLog:
     if header is None:
         raise LogError(f"{path}: no header line (expected e.g. 't [s],theta_a [count],gamma_c [N m]')")
     hline, htext = header
-    names, units = _parse_header(path, hline, htext)
-    factors = [_factor(path, hline, j + 1, n, u, params) for j, (n, u) in enumerate(zip(names, units))]
+    names, units = parse_header(path, hline, htext)
+    loc = _CsvLocator(path, hline, [r[0] for r in rows], metalines)
     if not rows:
         raise LogError(f"{path}: no data rows after the header (line {hline})")
     data = np.full((len(rows), len(names)), np.nan)
     for r, (ln, text) in enumerate(rows):
-        vals = next(csv.reader([text]))
+        vals = split_cells(text, f"{path}:{ln}")
         if len(vals) != len(names):
-            raise LogError(f"{path}:{ln}: {len(vals)} values, but the header (line {hline}) has {len(names)} columns")
+            raise LogError(f"{path}:{ln}: {len(vals)} values, but the header (line {hline}) has {len(names)} columns" + separator_hint(text))
         for j, v in enumerate(vals):
-            v = v.strip()
-            if v == "" or v.lower() == "nan":
-                if j == 0:
-                    raise LogError(f"{path}:{ln}: column 1 (t): the time is missing")
-                continue
-            try:
-                data[r, j] = float(v) * factors[j]
-            except ValueError:
-                raise LogError(f"{path}:{ln}: column {j + 1} ({names[j]}): {v!r} is not a number") from None
-            if not math.isfinite(data[r, j]):
-                raise LogError(f"{path}:{ln}: column {j + 1} ({names[j]}): {v!r} is not finite (write a missing sample as empty or nan)")
-    t = data[:, 0]
-    dt = np.diff(t)
-    if np.any(dt <= 0):
-        r = int(np.argmax(dt <= 0)) + 1
-        raise LogError(f"{path}:{rows[r][0]}: column 1 (t): time {t[r]:g} s does not increase (previous row: {t[r - 1]:g} s)")
-    out = {}
-    for j, n in enumerate(names[1:], start=1):
-        x = data[:, j]
-        if n in PLAUSIBLE and units[j] in ("rad", "m", "N m"):
-            lim, guess = PLAUSIBLE[n]
-            big = np.nanmax(np.abs(x)) if np.any(np.isfinite(x)) else 0.0
-            if big > lim:
-                r = int(np.nanargmax(np.abs(x)))
-                long = {"deg": "degrees", "mm": "millimetres", "mN m": "millinewton metres"}[guess]
-                raise LogError(f"{path}:{rows[r][0]}: column {j + 1} ({n} [{units[j]}]): value {big:g} {units[j]} is implausible for {n}; "
-                               f"it looks like {long}: write the unit in the header as '{n} [{guess}]'")
-        out[n] = x
-    return ExperimentLog(t=t, data=out, units=dict(zip(names, units)), meta=meta, comments=comments, path=str(path))
+            data[r, j] = parse_number(v, f"{path}:{ln}: column {j + 1} ({names[j]})")
+    return build_log(names, units, data, loc, params, meta=meta, comments=comments)
+
+
+def _factor(path, lineno, j, name, unit, params):
+    return _channel_factor(name, unit, params, f"{path}:{lineno}: column {j} ({name})")
 
 
 def write_log(path: str | Path, log: ExperimentLog, *, units: dict[str, str] | None = None, params=None) -> Path:

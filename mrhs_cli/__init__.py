@@ -25,8 +25,15 @@ EXIT_USER_ERROR = 2
 EXIT_BUG = 70  # EX_SOFTWARE (sysexits.h)
 
 
+class _Parser(argparse.ArgumentParser):
+    """argparse with a one-line error (no usage block): ``mrhs CMD: error: ...``, exit 2."""
+
+    def error(self, message):
+        self.exit(EXIT_USER_ERROR, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
+
+
 def build_parser() -> argparse.ArgumentParser:
-    ap = argparse.ArgumentParser(prog="mrhs", description="MRHS simulator and identification (mrhs-jax)")
+    ap = _Parser(prog="mrhs", description="MRHS simulator and identification (mrhs-jax)")
     ap.add_argument("--no-cache", action="store_true",
                     help="do not keep compiled programs on disk (default: kept in ~/.cache/mrhs-jax/jax, or $MRHS_JAX_CACHE; MRHS_JAX_CACHE=off also turns it off)")
     sub = ap.add_subparsers(dest="cmd", required=True)

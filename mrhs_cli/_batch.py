@@ -24,13 +24,58 @@ from __future__ import annotations
 
 import itertools
 import json
+import math
 import time
 import tomllib
 from pathlib import Path
 
 import numpy as np
 
-from ._common import UsageError, add_params
+from ._common import UsageError, add_params, check_out_dir, nonnegative_int, positive_int, seconds
+
+_SPEC_KEYS = {"preset": str, "reference": str, "duration": (int, float), "friction": str, "chunk_size": int, "grid": dict, "random": dict}
+
+
+def _number_list(path, table, k, v):
+    if not isinstance(v, list) or not v or not all(isinstance(x, (int, float)) and not isinstance(x, bool) for x in v):
+        raise UsageError(f"{path}: [{table}] {k} must be a non-empty list of numbers, got {v!r}")
+
+
+def check_spec(spec: dict, path) -> None:
+    """A sweep spec's keys and types, before any simulation."""
+    for k, v in spec.items():
+        if k not in _SPEC_KEYS:
+            raise UsageError(f"{path}: unknown key {k!r}; known: {', '.join(_SPEC_KEYS)}")
+        if isinstance(v, bool) or not isinstance(v, _SPEC_KEYS[k]):
+            raise UsageError(f"{path}: {k} = {v!r} has the wrong type")
+    if spec.get("friction", "exact") not in ("exact", "smooth"):
+        raise UsageError(f"{path}: friction = {spec['friction']!r} is not 'exact' or 'smooth'")
+    if "chunk_size" in spec and spec["chunk_size"] < 1:
+        raise UsageError(f"{path}: chunk_size must be >= 1")
+    if "preset" in spec and "reference" in spec:
+        raise UsageError(f"{path}: give preset or reference, not both")
+    if "reference" in spec and "duration" in spec:
+        raise UsageError(f"{path}: duration applies to a preset; the reference file's rows set its duration")
+    for k, v in spec.get("grid", {}).items():
+        _number_list(path, "grid", k, v)
+    r = spec.get("random", {})
+    for k in ("n", "seed"):
+        if k in r and (isinstance(r[k], bool) or not isinstance(r[k], int) or r[k] < (1 if k == "n" else 0)):
+            raise UsageError(f"{path}: [random] {k} must be an integer >= {1 if k == 'n' else 0}, got {r[k]!r}")
+    for k, v in r.items():
+        if k not in ("n", "seed") and isinstance(v, dict) and not all(
+                isinstance(v.get(b), (int, float)) and not isinstance(v.get(b), bool) and math.isfinite(v.get(b)) for b in ("low", "high")):
+            raise UsageError(f"{path}: [random] {k}: low and high must be finite numbers, got {v!r}")
+
+
+def check_batch_size(p, ref, n_runs: int, what: str) -> None:
+    """The whole batch's results are held on the host: refuse, with the estimate, one beyond the memory bound."""
+    from mrhs_jax._reference import MAX_SIMULATION_BYTES, SIM_BYTES_PER_TICK
+
+    need = n_runs * int(ref.n_ticks) * SIM_BYTES_PER_TICK
+    if need > MAX_SIMULATION_BYTES:
+        raise UsageError(f"{what}: {n_runs} runs of {ref.n_ticks} control periods would hold about {need / 2**30:.3g} GiB of results "
+                         f"({SIM_BYTES_PER_TICK} bytes per period), beyond the bound of {MAX_SIMULATION_BYTES / 2**30:g} GiB; run fewer or shorter")
 
 METRICS = {
     "theta_a_rmse": ("deg", "RMS of theta_a - theta_a* (tracking)"),
@@ -87,13 +132,18 @@ def cmd_sweep(args) -> int:
     from mrhs_jax._units import DEG
 
     path = Path(args.spec)
+    check_out_dir(args.out, inputs=[path, *(args.params or [])])
+    if path.is_dir():
+        raise UsageError(f"{path}: is a directory, not a sweep spec")
     try:
-        spec = tomllib.loads(path.read_text())
+        spec = tomllib.loads(path.read_bytes().decode("utf-8-sig"))
     except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError) as exc:
         raise UsageError(f"{path}: {exc}") from None
+    check_spec(spec, path)
     p = load_params(*(args.params or []))
     ref = read_reference_csv(p, spec["reference"]) if "reference" in spec else preset(p, spec.get("preset", "paper-like"), spec.get("duration"))
     samples = _samples(spec, path)
+    check_batch_size(p, ref, len(next(iter(samples.values()))), str(path))
     # file units -> internal units (degrees for angles), checked against the physics ranges
     from mrhs_jax._params import check_value
 
@@ -147,9 +197,17 @@ def cmd_sensitivity(args) -> int:
     from mrhs_jax._params import load_params
     from mrhs_jax._reference import preset
 
+    from mrhs_jax._params import resolve_name
+
+    check_out_dir(args.out, inputs=args.params or [])
+    names = [s.strip() for s in args.names.split(",")]
+    if not all(names):
+        raise UsageError(f"--names: an empty name in {args.names!r}")
+    full = [resolve_name(n) for n in names]
+    if len(set(full)) != len(full):
+        raise UsageError(f"--names: a parameter is named twice in {args.names!r}")
     p = load_params(*(args.params or []))
     ref = preset(p, args.preset, args.duration)
-    names = [s for s in args.names.split(",") if s]
     t0 = time.perf_counter()
     out = sensitivities(p, ref, names)
     dt = time.perf_counter() - t0
@@ -193,6 +251,7 @@ def cmd_montecarlo(args) -> int:
     from mrhs_jax._params import load_params, set_value, unit_of
     from mrhs_jax._reference import preset
 
+    check_out_dir(args.out, inputs=[args.fit, *(args.params or [])])
     p = load_params(*(args.params or []))
     fj = read_fit_json(args.fit)
     names, mean, cov = covariance_from_fit(fj, hold_unidentifiable=args.hold_unidentifiable)
@@ -202,6 +261,7 @@ def cmd_montecarlo(args) -> int:
             print(f"  {n:22s} {v:.6g} {unit_of(n)} held at its estimate (no finite standard error)")
     # the fitted values are the centre; the fit's other settings stay as in --params
     ref = preset(p, args.preset, args.duration)
+    check_batch_size(p, ref, args.n, "--n")
     t0 = time.perf_counter()
     mc = monte_carlo(p, ref, names, mean, cov, args.n, seed=args.seed, friction=args.friction, chunk_size=args.chunk_size)
     dt = time.perf_counter() - t0
@@ -238,7 +298,7 @@ def cmd_montecarlo(args) -> int:
 
 
 def _add_cpu_devices(sp) -> None:
-    sp.add_argument("--cpu-devices", type=int, default=0, metavar="N",
+    sp.add_argument("--cpu-devices", type=nonnegative_int, default=0, metavar="N",
                     help="CPU host devices to shard the batch over (default 0: one per core; 1: no sharding)")
 
 
@@ -246,12 +306,12 @@ def add_commands(sub) -> None:
     sp = sub.add_parser("montecarlo", help="Monte Carlo over a fit's covariance: percentile bands of tip position and Gamma_c")
     add_params(sp)
     sp.add_argument("--fit", required=True, help="fit.json from mrhs fit")
-    sp.add_argument("--n", type=int, default=256)
-    sp.add_argument("--seed", type=int, default=0)
+    sp.add_argument("--n", type=positive_int, default=256)
+    sp.add_argument("--seed", type=nonnegative_int, default=0)
     sp.add_argument("--preset", default="paper-like")
-    sp.add_argument("--duration", type=float, default=None)
+    sp.add_argument("--duration", type=seconds, default=None)
     sp.add_argument("--friction", choices=["exact", "smooth"], default="exact")
-    sp.add_argument("--chunk-size", type=int, default=None, help="runs per compiled call (default 512 per device)")
+    sp.add_argument("--chunk-size", type=positive_int, default=None, help="runs per compiled call (default 512 per device)")
     sp.add_argument("--hold-unidentifiable", action="store_true",
                     help="hold parameters without a finite standard error at their estimates (else refused)")
     _add_cpu_devices(sp)
@@ -266,7 +326,7 @@ def add_commands(sub) -> None:
     sp = sub.add_parser("sensitivity", help="scaled sensitivities of the outputs to the parameters (forward mode)")
     add_params(sp)
     sp.add_argument("--preset", default="paper-like")
-    sp.add_argument("--duration", type=float, default=None)
+    sp.add_argument("--duration", type=seconds, default=None)
     sp.add_argument("--names", default="antenna.EI,antenna.rho,wheel_motor.A,wheel_motor.B,wheel_motor.VfS,wheel_motor.VfK,wheel_motor.k_t,"
                     "antenna_motor.A,antenna_motor.B,antenna_motor.VfS,antenna_motor.k_t,platform.e,platform.M_b")
     sp.add_argument("--out", required=True)

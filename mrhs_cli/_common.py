@@ -4,6 +4,7 @@ constants, CSV and JSON output written whole or not at all, and the usage error.
 from __future__ import annotations
 
 import json
+import math
 import os
 import sys
 import tempfile
@@ -51,17 +52,79 @@ def experiment_control(args, p):
     return p
 
 
-def check_writable(path: str | Path, what: str = "--out") -> Path:
-    """Refuse, before any long work, an output path that cannot be written as a file."""
+def positive_int(text: str) -> int:
+    """argparse type: an integer >= 1."""
+    v = int(text)
+    if v < 1:
+        raise ValueError(text)
+    return v
+
+
+positive_int.__name__ = "integer >= 1"  # argparse names the type in its message
+
+
+def nonnegative_int(text: str) -> int:
+    """argparse type: an integer >= 0."""
+    v = int(text)
+    if v < 0:
+        raise ValueError(text)
+    return v
+
+
+nonnegative_int.__name__ = "integer >= 0"
+
+
+def seconds(text: str) -> float:
+    """argparse type: a positive, finite duration in s (its size is checked against the
+    memory bound once the control period is known)."""
+    v = float(text)
+    if not (math.isfinite(v) and v > 0):
+        raise ValueError(text)
+    return v
+
+
+seconds.__name__ = "positive finite duration in s"
+
+
+def _same_file(a: Path, b: Path) -> bool:
+    try:
+        return a.resolve() == b.resolve() or (a.exists() and b.exists() and os.path.samefile(a, b))
+    except OSError:
+        return False
+
+
+def check_writable(path: str | Path, what: str = "--out", inputs=()) -> Path:
+    """Refuse, before any long work, an output path that cannot be written as a file, or
+    that is one of the `inputs` (an output never replaces what the command reads)."""
     path = Path(path)
     if path.is_dir():
         raise UsageError(f"{what} {path}: is a directory; give a file name")
+    for f in inputs:
+        if f and _same_file(path, Path(f)):
+            raise UsageError(f"{what} {path}: is also an input of this command; give another file name")
     parent = path.parent if str(path.parent) else Path(".")
     probe = parent
     while not probe.exists():
         probe = probe.parent
     if not probe.is_dir() or not os.access(probe, os.W_OK):
         raise UsageError(f"{what} {path}: cannot write in {probe}")
+    return path
+
+
+def check_out_dir(path: str | Path, what: str = "--out", inputs=()) -> Path:
+    """Refuse, before any long work, an output folder that exists as a file, cannot be made,
+    or holds one of the `inputs`' names."""
+    path = Path(path)
+    if path.exists() and not path.is_dir():
+        raise UsageError(f"{what} {path}: exists and is not a folder; give a folder name")
+    probe = path
+    while not probe.exists():
+        probe = probe.parent
+    if not probe.is_dir() or not os.access(probe, os.W_OK):
+        raise UsageError(f"{what} {path}: cannot write in {probe}")
+    for f in inputs:
+        if f and _same_file(path, Path(f)):
+            raise UsageError(f"{what} {path}: is also an input of this command")
     return path
 
 

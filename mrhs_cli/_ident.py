@@ -7,7 +7,32 @@ import json
 import sys
 from pathlib import Path
 
-from ._common import UsageError, add_params, check_writable, experiment_control, write_json
+from ._common import UsageError, add_params, check_out_dir, check_writable, experiment_control, nonnegative_int, positive_int, seconds, write_json
+
+
+def _sensor_model(text):
+    """``--sensors`` JSON as a SensorModel: known names, finite values >= 0, fractions <= 1."""
+    import math
+
+    from identification._synth import SensorModel
+
+    try:
+        ov = json.loads(text)
+    except json.JSONDecodeError as exc:
+        raise UsageError(f"--sensors: not valid JSON ({exc}); write e.g. '{{\"ft_noise\": 2e-4}}'") from None
+    known = {f.name for f in dataclasses.fields(SensorModel)}
+    if not isinstance(ov, dict):
+        raise UsageError(f"--sensors: must be a JSON object {{name: value}} with names of identification.SensorModel ({', '.join(sorted(known))})")
+    for k, v in ov.items():
+        if k not in known:
+            raise UsageError(f"--sensors: unknown name {k!r}; known: {', '.join(sorted(known))}")
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v < 0:
+            raise UsageError(f"--sensors: {k} must be a finite number >= 0, got {v!r}")
+        if k.endswith("_drop") and v >= 1:
+            raise UsageError(f"--sensors: {k} is a fraction of samples dropped, in [0, 1), got {v!r}")
+        if k == "mocap_rate" and v == 0:
+            raise UsageError("--sensors: mocap_rate must be positive (Hz)")
+    return SensorModel(**ov)
 
 
 def cmd_synth(args) -> int:
@@ -17,16 +42,14 @@ def cmd_synth(args) -> int:
     from mrhs_jax._params import unit_of
     from mrhs_jax._reference import PRESETS, preset, read_reference_csv
 
-    check_writable(args.out)
+    from ._model import check_reference_options
+
+    check_reference_options(args)
+    check_writable(args.out, inputs=[*(args.params or []), args.reference])
+    sensors = _sensor_model(args.sensors) if args.sensors else SensorModel()
     p0 = mj.load_params(*(args.params or []))
     p = experiment_control(args, p0)
     ref = read_reference_csv(p, args.reference) if args.reference else preset(p, args.preset, args.duration)
-    sensors = SensorModel()
-    if args.sensors:
-        try:
-            sensors = SensorModel(**json.loads(args.sensors))
-        except (json.JSONDecodeError, TypeError) as exc:
-            raise UsageError(f"--sensors: {exc}; write e.g. '{{\"ft_noise\": 2e-4}}' with names of identification.SensorModel") from None
     label = f"{'reference ' + args.reference if args.reference else 'preset ' + args.preset}; params: {', '.join(args.params) if args.params else 'defaults (Tables II, III)'}"
     before = mj.control_record(p0)
     changed = {k: v for k, v in mj.control_record(p).items() if v != before[k]}
@@ -47,19 +70,33 @@ def cmd_fit(args) -> int:
     from identification._log import MEASURED, read_log
     from identification._report import params_from_meta, write_report
 
-    check_writable(args.out)
+    from identification._free import check_free
+
+    inputs = [*(args.params or []), *args.logs, *(args.exact_only or []), *(args.validate or []), args.init]
+    check_writable(args.out, inputs=inputs)
     if args.report:
-        check_writable(Path(args.report) / "fit.json", "--report")
+        check_out_dir(args.report, "--report", inputs=inputs)
+        check_writable(Path(args.report) / "fit.json", "--report", inputs=inputs)
+    # the names are checked before any log is read or any simulation compiled
+    free = check_free(",".join(args.free).split(",")) if args.free else list(DEFAULT_FREE)
+    channels = args.channels.split(",") if args.channels is not None else None
+    if channels is not None:
+        bad = [c for c in channels if c.strip() not in MEASURED]
+        if bad or not channels:
+            raise UsageError(f"--channels: {', '.join(map(repr, bad)) or 'none given'}: not a measured channel; known: {', '.join(MEASURED)}")
+        if len(set(channels)) != len(channels):
+            raise UsageError("--channels: a channel is named twice")
+        channels = [c.strip() for c in channels]
     base = mj.load_params(*(args.params or []))
     logs = [read_log(f, base) for f in args.logs]
     exact_only = [read_log(f, base) for f in (args.exact_only or [])]
+    vlogs = [read_log(f, base) for f in (args.validate or [])]  # read (and checked) before the fit, not after it
     logs += exact_only
     init = mj.load_params(*(args.params or []), args.init) if args.init else base
-    free = [s for s in ",".join(args.free).split(",") if s] if args.free else list(DEFAULT_FREE)
     opts = FitOptions(loop=args.loop, spectral_init=not args.no_spectral_init, stage1_steps=args.stage1_steps, exact_polish=not args.no_exact_stage)
     print(f"fitting {len(free)} parameters ({', '.join(free)}) to {len(logs)} log(s) by {args.method}", file=sys.stderr)
     res = fit(logs, init, free=free, method=args.method, options=opts, max_steps=args.max_steps, starts=args.starts, exact_only=exact_only,
-              channels=args.channels.split(",") if args.channels else None, progress=None if args.quiet else sys.stderr)
+              channels=channels, progress=None if args.quiet else sys.stderr)
     truth = params_from_meta(logs[0]) if logs[0].synthetic else None
     reference, ref_label = (truth, "the parameters that made the synthetic log") if truth is not None else (base, "the model parameters (Tables II and III unless overridden)")
     out = res.to_json(reference)
@@ -67,7 +104,6 @@ def cmd_fit(args) -> int:
     out["synthetic_logs"] = [lg.synthetic for lg in logs]
     validation = None
     if args.validate:
-        vlogs = [read_log(f, base) for f in args.validate]
         vloop = "replay" if args.loop == "replay" else "closed"
         vdata = [prepare(v, res.params, channels=list(MEASURED), loop=vloop) for v in vlogs]
         validation = channel_rmse(res.params, vdata, vlogs, FitOptions(loop=vloop, friction=res.friction))
@@ -103,10 +139,10 @@ def add_commands(sub) -> None:
     g = sp.add_mutually_exclusive_group()
     g.add_argument("--preset", default="paper-like", help="paper-like, validation, breakaway, ring, rest")
     g.add_argument("--reference", metavar="FILE")
-    sp.add_argument("--duration", type=float, default=None)
+    sp.add_argument("--duration", type=seconds, default=None)
     sp.add_argument("--control", metavar="JSON", help='controller constants of the experiment (recorded in the log), e.g. \'{"wheel_control.Vf_min": 0}\'; '
                     "a preset's own (breakaway: the wheel's minimum push off) apply first")
-    sp.add_argument("--seed", type=int, required=True)
+    sp.add_argument("--seed", type=nonnegative_int, required=True)
     sp.add_argument("--friction", choices=["smooth", "exact"], default="exact",
                     help="friction of the simulated robot (default exact stick-slip, as a robot behaves)")
     sp.add_argument("--sensors", metavar="JSON", help='sensor model overrides, e.g. \'{"ft_noise": 2e-4}\'')
@@ -125,13 +161,13 @@ def add_commands(sub) -> None:
     sp.add_argument("--loop", choices=["auto", "replay", "closed"], default="auto",
                     help="auto: closed loop, then replay of the logged voltages when recorded; or one of them only")
     sp.add_argument("--channels", help="comma-separated channels to fit (default: all measured ones present)")
-    sp.add_argument("--max-steps", type=int, default=60)
-    sp.add_argument("--stage1-steps", type=int, default=0,
+    sp.add_argument("--max-steps", type=positive_int, default=60)
+    sp.add_argument("--stage1-steps", type=nonnegative_int, default=0,
                     help="Levenberg-Marquardt steps on the closed loop before the corrected replay (default 0: none; a flagged fit is retried with 10)")
     sp.add_argument("--no-spectral-init", action="store_true", help="do not start EI from the rod's spectral line in a ring-down")
     sp.add_argument("--no-exact-stage", action="store_true",
                     help="skip stage 3 (the replay with exact stick-slip friction, V_f^S by profile scans): smooth-friction estimates only")
-    sp.add_argument("--starts", type=int, default=1, help="multi-start: number of starting points")
+    sp.add_argument("--starts", type=positive_int, default=1, help="multi-start: number of starting points")
     sp.add_argument("--validate", nargs="+", metavar="LOG", help="logs to reproduce with the fitted parameters (RMSE reported)")
     sp.add_argument("--out", required=True, help="fit.json")
     sp.add_argument("--report", metavar="DIR", help="write report.md and figures here")

@@ -8,7 +8,7 @@ import time
 
 import numpy as np
 
-from ._common import add_params, check_writable, experiment_control, load_cli_params, write_csv
+from ._common import UsageError, add_params, check_writable, experiment_control, load_cli_params, positive_int, seconds, write_csv
 
 
 def cmd_params(args) -> int:
@@ -72,6 +72,12 @@ def cmd_modes(args) -> int:
     return 0
 
 
+def check_reference_options(args) -> None:
+    """``--duration`` belongs to a preset: with ``--reference`` (whose rows set the span) it is refused."""
+    if getattr(args, "reference", None) and getattr(args, "duration", None) is not None:
+        raise UsageError("--duration applies to a preset; the reference file's rows set its duration")
+
+
 def _reference(args, p):
     from mrhs_jax._reference import preset, read_reference_csv
 
@@ -83,14 +89,22 @@ def _reference(args, p):
 def cmd_simulate(args) -> int:
     from mrhs_jax import simulate
 
+    from mrhs_jax._reference import PRESETS, check_duration
+
+    check_reference_options(args)
+    inputs = [*(args.params or []), args.reference]
+    out = check_writable(args.out, inputs=inputs)
     p = experiment_control(args, load_cli_params(args))
-    out = check_writable(args.out)
     if args.plot:
-        check_writable(args.plot, "--plot")
+        check_writable(args.plot, "--plot", inputs=inputs + [args.out])
         from mrhs_jax._plotting import _plt
 
         _plt()  # matplotlib missing: refused before the run, not after the CSV
+    if not args.reference and args.preset in PRESETS:  # the memory bound with the output substeps, before the reference is made
+        check_duration(p, args.duration if args.duration is not None else PRESETS[args.preset]["duration"], substeps=args.output_substeps)
     ref = _reference(args, p)
+    if args.reference:
+        check_duration(p, float(ref.t[-1] - ref.t[0]), substeps=args.output_substeps, what="reference span")
     t0 = time.perf_counter()
     res = simulate(p, ref, friction=args.friction, output_substeps=args.output_substeps)
     np.asarray(res.theta_w)
@@ -119,7 +133,7 @@ def add_commands(sub) -> None:
 
     sp = sub.add_parser("modes", help="beam modes: beta_i L, omega_i, f_i, mass fractions, static sag and torque")
     add_params(sp)
-    sp.add_argument("--n", type=int, default=None, help="number of modes (default: the parameters' n_modes)")
+    sp.add_argument("--n", type=positive_int, default=None, help="number of modes (default: the parameters' n_modes)")
     sp.add_argument("--json", action="store_true", help="print JSON")
     sp.set_defaults(func=cmd_modes)
 
@@ -128,10 +142,10 @@ def add_commands(sub) -> None:
     g = sp.add_mutually_exclusive_group()
     g.add_argument("--preset", default="paper-like", help="reference preset (paper-like, validation, breakaway, ring, rest)")
     g.add_argument("--reference", metavar="FILE", help="reference CSV: t [s], p_b [m] or theta_w [rad], theta_a [deg|rad]")
-    sp.add_argument("--duration", type=float, default=None, help="duration in s (presets)")
+    sp.add_argument("--duration", type=seconds, default=None, help="duration in s (presets)")
     sp.add_argument("--control", metavar="JSON", help='controller constants of the experiment, e.g. \'{"wheel_control.Vf_min": 0}\' (file units)')
     sp.add_argument("--friction", choices=["exact", "smooth"], default="exact")
-    sp.add_argument("--output-substeps", type=int, default=1, help="samples per 10 ms period in the CSV")
+    sp.add_argument("--output-substeps", type=positive_int, default=1, help="samples per 10 ms period in the CSV")
     sp.add_argument("--out", required=True, help="output CSV")
     sp.add_argument("--plot", metavar="PNG", help="figure file (paper's Figures 3-6 layout)")
     sp.set_defaults(func=cmd_simulate)

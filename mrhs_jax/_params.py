@@ -158,6 +158,7 @@ class Spec:
     doc: str
     lower_open: bool = False
     upper_open: bool = False
+    plausible: tuple[float, float] | None = None  # a narrower range (file unit) outside which a value is a slip, not physics
 
     @property
     def key(self) -> str:
@@ -169,8 +170,8 @@ class Spec:
         return f"{lo}{self.lower:g}, {self.upper:g}{hi} {self.unit}"
 
 
-def _s(section, name, unit, internal, lower, upper, source, doc, lo_open=False, hi_open=False):
-    return Spec(section, name, unit, internal, lower, upper, source, doc, lo_open, hi_open)
+def _s(section, name, unit, internal, lower, upper, source, doc, lo_open=False, hi_open=False, plausible=None):
+    return Spec(section, name, unit, internal, lower, upper, source, doc, lo_open, hi_open, plausible)
 
 
 _INF = math.inf
@@ -186,8 +187,8 @@ SPEC: dict[str, Spec] = {
         _s("platform", "g", "m/s^2", "m/s^2", 0, 100, "MODEL.md 8", "gravity", True),
         _s("antenna", "L", "m", "m", 0, 10, "Table III", "rod length", True),
         _s("antenna", "rho", "kg/m", "kg/m", 0, 100, "Table III", "rod linear density", True),
-        _s("antenna", "E", "Pa", "Pa", 0, 1e13, "Table III", "Young's modulus", True),
-        _s("antenna", "I", "m^4", "m^4", 0, 1.0, "Table III", "second moment of area", True),
+        _s("antenna", "E", "Pa", "Pa", 0, 1e13, "Table III", "Young's modulus", True, plausible=(1e9, 2e12)),
+        _s("antenna", "I", "m^4", "m^4", 0, 1.0, "Table III", "second moment of area", True, plausible=(1e-18, 1e-4)),
         _s("antenna", "J_a", "kg m^2", "kg m^2", 0, 10, "not printed (cancels in (36))", "antenna motor inertia"),
         _s("antenna", "zeta", "1", "1", 0, 1, "assumption (MODEL.md 2; 0 = paper)", "modal damping ratio, scalar or one per mode", False, True),
     ]
@@ -223,7 +224,7 @@ MODEL_OPTIONS: dict[str, tuple[type, tuple | None, str]] = {
     "wheel_load": (str, ("paper", "virtual_work"), "wheel load torque: (35) or virtual work"),
     "angle_unit": (str, ("counts", "degrees"), "angle unit of the motor models and controllers"),
     "antenna_kinetics": (str, ("first_order", "full"), "beam kinetic energy: paper's first order, or full (7)"),
-    "Ts": (float, None, "control period in s"),
+    "Ts": (float, None, "control period in s, 1e-4 to 1"),
 }
 
 # Aliases accepted wherever a parameter is named.
@@ -353,9 +354,17 @@ def leaf_names() -> list[str]:
 # --------------------------------------------------------------------------------------
 
 
+MAX_PARAMS_BYTES = 2**20  # a parameter file is a few kB; a larger one is refused unread
+
+
 def _read_toml(path) -> dict:
     try:
-        return tomllib.loads(path.read_bytes().decode("utf-8-sig"))
+        if path.is_file() and path.stat().st_size > MAX_PARAMS_BYTES:
+            raise ParameterError(f"{path}: {path.stat().st_size / 2**20:.1f} MiB is too large for a parameter file (at most 1 MiB)")
+        data = path.read_bytes()
+        if data[:2] in (b"\xff\xfe", b"\xfe\xff"):
+            raise ParameterError(f"{path}: the parameter file is UTF-16 text; save it as UTF-8")
+        return tomllib.loads(data.decode("utf-8-sig"))
     except FileNotFoundError:
         raise ParameterError(f"{path}: parameter file not found") from None
     except IsADirectoryError:
@@ -375,6 +384,8 @@ def _number(spec_key: str, raw: Any, unit: str, where: str) -> float:
             raise ParameterError(f"{where}: {spec_key} must be a number or {{value = ..., unit = \"...\"}}; got keys {sorted(raw)}")
         val = raw["value"]
         given = raw.get("unit", unit)
+        if not isinstance(given, str):
+            raise ParameterError(f"{where}: {spec_key}: unit must be a string such as \"{unit}\", got {given!r}")
     else:
         val, given = raw, unit
     if isinstance(val, bool) or not isinstance(val, (int, float)):
@@ -399,10 +410,13 @@ def _merge(base: dict, override: dict, where: str) -> dict:
     for section, table in override.items():
         if section in ("meta", "synthetic"):
             continue
+        if not isinstance(table, dict):
+            home = [k.split(".")[0] for k in SPEC if k.split(".")[1] == section] + (["model"] if section in MODEL_OPTIONS else [])
+            hint = f"; put it under [{home[0]}]" if home else ""
+            raise ParameterError(f"{where}: {section} = {table!r} is outside any section{hint}" if section not in out
+                                 else f"{where}: [{section}] must be a table")
         if section not in out:
             raise ParameterError(f"{where}: unknown section [{section}]; known: {', '.join(out)}")
-        if not isinstance(table, dict):
-            raise ParameterError(f"{where}: [{section}] must be a table")
         for key, raw in table.items():
             full = f"{section}.{key}"
             if section == "model":
@@ -414,9 +428,12 @@ def _merge(base: dict, override: dict, where: str) -> dict:
     return out
 
 
-def _flat_from_dict(merged: dict) -> tuple[dict[str, Any], dict[str, Any]]:
+def _flat_from_dict(merged: dict, sources: dict | None = None) -> tuple[dict[str, Any], dict[str, Any]]:
+    """Numbers (with the file each came from) and ``[model]`` options; `sources`, if given,
+    receives the file of each option."""
     numeric: dict[str, Any] = {}
     options: dict[str, Any] = {}
+    sources = {} if sources is None else sources
     for section, table in merged.items():
         for key, item in table.items():
             raw, where = item if isinstance(item, tuple) else (item, "defaults")
@@ -430,6 +447,7 @@ def _flat_from_dict(merged: dict) -> tuple[dict[str, Any], dict[str, Any]]:
                 if allowed and val not in allowed:
                     raise ParameterError(f"{where}: model.{key} = {val!r} is not one of {', '.join(map(repr, allowed))}")
                 options[key] = val
+                sources[key] = where
                 continue
             full = f"{section}.{key}"
             spec = SPEC[full]
@@ -441,23 +459,55 @@ def _flat_from_dict(merged: dict) -> tuple[dict[str, Any], dict[str, Any]]:
     return numeric, options
 
 
-def check_value(spec: Spec, v: float, where: str = "") -> None:
-    """Raise :class:`ParameterError` if ``v`` (in ``spec.unit``) is outside its range."""
-    prefix = f"{where}: " if where else ""
+def _in_range(spec: Spec, v: float) -> bool:
     bad = (not math.isfinite(v)) or v < spec.lower or v > spec.upper
     bad = bad or (spec.lower_open and v == spec.lower) or (spec.upper_open and v == spec.upper)
-    if bad:
-        raise ParameterError(f"{prefix}{spec.key} = {v:g} {spec.unit} is outside physics: allowed {spec.range_text()} ({spec.doc})")
+    if spec.plausible is not None and not bad:
+        bad = not (spec.plausible[0] <= v <= spec.plausible[1])
+    return not bad
 
 
-def build_params(numeric: dict[str, tuple[Any, str]], options: dict[str, Any]) -> Params:
-    """Check every value and assemble a :class:`Params` (file units in, SI inside)."""
+def unit_hint(spec: Spec, v: float) -> str:
+    """``"; did you mean 115 GPa?"`` when `v`, read in another unit of the same dimension,
+    would be in range (a number written without its unit); else ``""``."""
+    from ._units import _UNITS
+
+    if not math.isfinite(v) or spec.unit not in _UNITS:
+        return ""
+    dim = _UNITS[spec.unit][0]
+    fits = [u for u, (d, _) in _UNITS.items() if d == dim and u != spec.unit and _in_range(spec, convert(v, u, spec.unit))]
+    if not fits:
+        return ""
+    return (f"; did you mean {' or '.join(f'{v:g} {u}' for u in fits)}? write e.g. "
+            f"{spec.name} = {{ value = {v:g}, unit = \"{fits[0]}\" }} in [{spec.section}]")
+
+
+def check_value(spec: Spec, v: float, where: str = "") -> None:
+    """Raise :class:`ParameterError` if ``v`` (in ``spec.unit``) is outside its range (or,
+    for the few parameters with one, its plausible range: ``E = 115`` Pa is a slip for GPa)."""
+    prefix = f"{where}: " if where else ""
+    if _in_range(spec, v):
+        return
+    hint = unit_hint(spec, v)
+    if spec.plausible is not None and math.isfinite(v) and spec.lower <= v <= spec.upper:
+        lo, hi = spec.plausible
+        raise ParameterError(f"{prefix}{spec.key} = {v:g} {spec.unit} is implausible for the {spec.doc} (expected {lo:g} to {hi:g} {spec.unit}){hint}")
+    raise ParameterError(f"{prefix}{spec.key} = {v:g} {spec.unit} is outside physics: allowed {spec.range_text()} ({spec.doc}){hint}")
+
+
+def build_params(numeric: dict[str, tuple[Any, str]], options: dict[str, Any], option_sources: dict[str, str] | None = None) -> Params:
+    """Check every value and assemble a :class:`Params` (file units in, SI inside).
+
+    `numeric` maps each key to (value in file units, the file it came from);
+    `option_sources` names the file of each ``[model]`` option, for the messages.
+    """
+    osrc = {k: f"{v}: " for k, v in (option_sources or {}).items()}
     n = options.get("n_modes", 4)
     Ts = options.get("Ts", 0.01)
     if not (1 <= n <= 12):
-        raise ParameterError(f"model.n_modes = {n} is outside the allowed range [1, 12]")
-    if not (0 < Ts <= 1.0):
-        raise ParameterError(f"model.Ts = {Ts} s is outside the allowed range (0, 1] s")
+        raise ParameterError(f"{osrc.get('n_modes', '')}model.n_modes = {n} is outside the allowed range [1, 12]")
+    if not (1e-4 <= Ts <= 1.0):
+        raise ParameterError(f"{osrc.get('Ts', '')}model.Ts = {Ts:g} s is outside the allowed range [0.0001, 1] s (control period)")
     vals: dict[str, Any] = {}
     src = {k: w for k, (_, w) in numeric.items()}
     for key, spec in SPEC.items():
@@ -475,14 +525,25 @@ def build_params(numeric: dict[str, tuple[Any, str]], options: dict[str, Any]) -
         check_value(spec, v, where)
         vals[key] = v * DEG if (spec.internal == "rad" and spec.unit == "deg") else v
     # cross-field physics
+    def blame(*keys):
+        """The files the values of `keys` came from: the ones the user gave first."""
+        files = list(dict.fromkeys(src.get(k) or (option_sources or {}).get(k.split(".")[-1], "defaults") for k in keys))
+        user = [f for f in files if f != str(DEFAULT_PARAMS_FILE)]
+        return ", ".join(user or files)
+
     if not vals["platform.e"] < vals["platform.R"]:
-        raise ParameterError(f"{src['platform.e']}: platform.e = {vals['platform.e']:g} m must be smaller than platform.R = {vals['platform.R']:g} m (eq. (1) is invertible only for e < R)")
+        raise ParameterError(f"{blame('platform.e', 'platform.R')}: platform.e = {vals['platform.e']:g} m must be smaller than platform.R = "
+                             f"{vals['platform.R']:g} m (eq. (1) is invertible only for e < R)")
     for m in ("wheel_motor", "antenna_motor"):
         if vals[f"{m}.VfK"] > vals[f"{m}.VfS"]:
-            raise ParameterError(f"{src[m + '.VfK']}: {m}.VfK = {vals[m + '.VfK']:g} cu exceeds {m}.VfS = {vals[m + '.VfS']:g} cu: kinetic friction cannot exceed stiction")
+            raise ParameterError(f"{blame(m + '.VfK', m + '.VfS')}: {m}.VfK = {vals[m + '.VfK']:g} cu exceeds {m}.VfS = {vals[m + '.VfS']:g} cu: "
+                                 "kinetic friction cannot exceed stiction")
         ticks = vals[f"{m}.L"] / Ts
         if abs(ticks - round(ticks)) > 1e-9:
-            raise ParameterError(f"{src[m + '.L']}: {m}.L = {vals[m + '.L']:g} s is not a whole number of control periods (Ts = {Ts:g} s)")
+            ts_from = (option_sources or {}).get("Ts", "defaults")
+            raise ParameterError(f"{blame(m + '.L', 'model.Ts')}: {m}.L = {vals[m + '.L']:g} s (from {src[m + '.L']}) is not a whole number of "
+                                 f"control periods model.Ts = {Ts:g} s (from {ts_from}); give a Ts that divides the delays, or set {m}.L "
+                                 "in your file as well")
 
     def motor(m):
         return Motor(A=_f(vals[f"{m}.A"]), B=_f(vals[f"{m}.B"]), VfS=_f(vals[f"{m}.VfS"]), VfK=_f(vals[f"{m}.VfK"]),
@@ -532,8 +593,9 @@ def load_params(*overrides: str | Path | dict, base: str | Path | None = None) -
             merged = _merge(merged, ov, "override")
         else:
             merged = _merge(merged, _read_toml(Path(ov)), str(ov))
-    numeric, options = _flat_from_dict(merged)
-    return build_params(numeric, options)
+    sources: dict[str, str] = {}
+    numeric, options = _flat_from_dict(merged, sources)
+    return build_params(numeric, options, sources)
 
 
 def default_params(**options) -> Params:

@@ -9,7 +9,6 @@ before a simulation starts.
 
 from __future__ import annotations
 
-import csv
 import math
 from pathlib import Path
 
@@ -114,8 +113,40 @@ def _preset_signals(name: str, t: np.ndarray):
     return p, th
 
 
-def tick_times(params: Params, duration: float, t0: float = 0.0) -> np.ndarray:
-    n = int(round(duration / params.Ts))
+# A simulation holds its outputs at every tick (and its solver state per tick while it
+# runs); SIM_BYTES_PER_TICK is the measured peak resident memory per control tick of a
+# long exact-friction simulation with n = 4 modes (docs/performance.md, "Memory per
+# tick"). A duration whose estimate exceeds MAX_SIMULATION_BYTES is refused before any
+# array is made.
+SIM_BYTES_PER_TICK = 320
+MAX_SIMULATION_BYTES = 2 * 2**30
+
+
+def check_duration(params: Params, duration, *, substeps: int = 1, what: str = "duration") -> int:
+    """The number of control periods in `duration` (s), or :class:`ReferenceError` if it is
+    not finite and positive, or if a simulation of it would hold more than
+    :data:`MAX_SIMULATION_BYTES` (the message gives the estimate)."""
+    try:
+        duration = float(duration)
+    except (TypeError, ValueError):
+        raise ReferenceError(f"{what} must be a number of seconds, got {duration!r}") from None
+    if not (math.isfinite(duration) and duration > 0):
+        raise ReferenceError(f"{what} must be a positive, finite number of seconds, got {duration!r}")
+    n = duration / params.Ts
+    need = (n + 1) * SIM_BYTES_PER_TICK * max(1, substeps)
+    if need > MAX_SIMULATION_BYTES:
+        raise ReferenceError(f"{what} {duration:g} s is {n:.3g} control periods of {params.Ts * 1e3:g} ms: a simulation would hold about "
+                             f"{need / 2**30:.3g} GiB ({SIM_BYTES_PER_TICK} bytes per period{f' x {substeps} substeps' if substeps > 1 else ''}), "
+                             f"beyond the bound of {MAX_SIMULATION_BYTES / 2**30:g} GiB (mrhs_jax._reference.MAX_SIMULATION_BYTES); "
+                             "simulate shorter pieces")
+    if n < 1.0 - 1e-9:
+        raise ReferenceError(f"{what} {duration:g} s is shorter than one control period ({params.Ts:g} s)")
+    return int(round(n))
+
+
+def tick_times(params: Params, duration: float, t0: float = 0.0, what: str = "duration") -> np.ndarray:
+    """The control ticks t0 + k Ts covering `duration` (checked by :func:`check_duration`)."""
+    n = check_duration(params, duration, what=what)
     return t0 + params.Ts * np.arange(n + 1)
 
 
@@ -123,9 +154,7 @@ def preset(params: Params, name: str = "paper-like", duration: float | None = No
     """A documented reference preset (see :data:`PRESETS`), checked against the limits."""
     if name not in PRESETS:
         raise ReferenceError(f"unknown preset {name!r}; known: {', '.join(PRESETS)}")
-    duration = PRESETS[name]["duration"] if duration is None else float(duration)
-    if not duration > 0:
-        raise ReferenceError(f"duration must be positive, got {duration} s")
+    duration = PRESETS[name]["duration"] if duration is None else duration
     t = tick_times(params, duration)
     p, th = _preset_signals(name, t)
     return from_arrays(params, t, p_b=p, theta_a=th)
@@ -145,7 +174,7 @@ def from_arrays(params: Params, t, *, theta_a, p_b=None, theta_w=None, check: bo
         raise ReferenceError(f"reference time is not strictly increasing and finite at sample {i} (t = {t[i]!r} s)")
     if (p_b is None) == (theta_w is None):
         raise ReferenceError("give exactly one of p_b (m) or theta_w (rad) for the platform reference")
-    ticks = tick_times(params, t[-1] - t[0], t[0])
+    ticks = tick_times(params, float(t[-1] - t[0]), t[0], what="reference span")
     ticks = ticks[ticks <= t[-1] + 1e-12]
 
     def resample(name, v):
@@ -190,54 +219,65 @@ def check_limits(params: Params, ref: Reference, margin: float = 0.9) -> None:
             )
 
 
-_ANGLE_COLS = ("theta_a", "theta_w")
+MAX_REFERENCE_BYTES = 64 * 2**20  # a reference file larger than this is refused unread
+# |value| beyond these (SI) is implausible for a reference: the rod turns less than 200 deg,
+# the platform stays within 50 m (the wheel, R = 27 mm, turns at most 5000 rad)
+PLAUSIBLE_SI = {"theta_a": 3.5, "theta_w": 5e3, "p_b": 50.0}
 
 
 def read_reference_csv(params: Params, path: str | Path) -> Reference:
     """A reference from a CSV file with header ``t [s], p_b [m], theta_a [deg]`` (or theta_w).
 
     Units in brackets are converted (s/ms; m/mm; rad/deg); lines starting with ``#`` are
-    comments. Errors name the file, line and column.
+    comments. A UTF-8 byte-order mark and CRLF line ends are accepted.
+
+    **Raises:** :class:`ReferenceError` naming the file, line and column: a directory or
+    unreadable file, a header without units, an unknown or repeated column, a cell that is
+    not a finite number, a value implausible in the unit written, a span whose simulation
+    would exceed :data:`MAX_SIMULATION_BYTES`, a speed beyond the motors' (Table II).
     """
+    from ._textfile import parse_header, parse_number, read_text, separator_hint, split_cells
+
     path = Path(path)
-    try:
-        lines = path.read_text().splitlines()
-    except FileNotFoundError:
-        raise ReferenceError(f"{path}: reference file not found") from None
-    rows = [(i + 1, ln) for i, ln in enumerate(lines) if ln.strip() and not ln.lstrip().startswith("#")]
+    lines = read_text(path, "reference file", ReferenceError, MAX_REFERENCE_BYTES).splitlines()
+    rows = [(i + 1, ln.strip()) for i, ln in enumerate(lines) if ln.strip() and not ln.lstrip().startswith("#")]
     if not rows:
-        raise ReferenceError(f"{path}: no header line")
+        raise ReferenceError(f"{path}: no header line (expected e.g. 't [s],p_b [m],theta_a [deg]')")
     hline, header = rows[0]
-    cols = next(csv.reader([header]))
-    names, units = [], []
-    for j, c in enumerate(cols):
-        c = c.strip()
-        if "[" in c and c.endswith("]"):
-            n, u = c[:-1].split("[", 1)
-            names.append(n.strip())
-            units.append(u.strip())
-        else:
-            raise ReferenceError(f"{path}:{hline}: column {j + 1} {c!r} has no unit; write it as 'name [unit]'")
+    names, units = parse_header(path, hline, header, ReferenceError)
     known = {"t": "s", "p_b": "m", "theta_w": "rad", "theta_a": "rad"}
     for j, n in enumerate(names):
         if n not in known:
             raise ReferenceError(f"{path}:{hline}: column {j + 1} {n!r} is not a reference channel ({', '.join(known)})")
-    data = {n: [] for n in names}
-    for ln, text in rows[1:]:
-        vals = next(csv.reader([text]))
+        if names.index(n) != j:
+            raise ReferenceError(f"{path}:{hline}: column {j + 1} {n!r} appears twice")
+    if names[0] != "t" or "theta_a" not in names or ("p_b" in names) == ("theta_w" in names):
+        raise ReferenceError(f"{path}:{hline}: a reference needs the columns t (first), theta_a, and one of p_b or theta_w")
+    factors = []
+    for j, (n, u) in enumerate(zip(names, units)):
+        try:
+            factors.append(convert(1.0, u, known[n], where=f"{path}:{hline}: column {j + 1} ({n})"))
+        except UnitError as exc:
+            raise ReferenceError(str(exc)) from None
+    if len(rows) < 3:
+        raise ReferenceError(f"{path}: a reference needs at least two rows of values after the header (line {hline})")
+    data = {n: np.empty(len(rows) - 1) for n in names}
+    for r, (ln, text) in enumerate(rows[1:]):
+        vals = split_cells(text, f"{path}:{ln}")
         if len(vals) != len(names):
-            raise ReferenceError(f"{path}:{ln}: {len(vals)} values, expected {len(names)} ({', '.join(names)})")
-        for j, (n, u, v) in enumerate(zip(names, units, vals)):
-            try:
-                x = float(v)
-            except ValueError:
-                raise ReferenceError(f"{path}:{ln}: column {j + 1} ({n}): {v!r} is not a number") from None
-            try:
-                data[n].append(convert(x, u, known[n], where=f"{path}:{hline}: column {j + 1} ({n})"))
-            except UnitError as exc:
-                raise ReferenceError(str(exc)) from None
-    if "t" not in data or "theta_a" not in data:
-        raise ReferenceError(f"{path}:{hline}: a reference needs columns t and theta_a, and p_b or theta_w")
+            raise ReferenceError(f"{path}:{ln}: {len(vals)} values, expected {len(names)} ({', '.join(names)})" + separator_hint(text))
+        for j, (n, v) in enumerate(zip(names, vals)):
+            where = f"{path}:{ln}: column {j + 1} ({n})"
+            x = parse_number(v, where, ReferenceError)
+            if not math.isfinite(x):
+                raise ReferenceError(f"{where}: every reference value is needed (got {v!r})")
+            x = x * factors[j]
+            if n in PLAUSIBLE_SI and not abs(x) <= PLAUSIBLE_SI[n]:
+                raise ReferenceError(f"{where}: {v} {units[j]} (= {x:.4g} {known[n]}) is implausible for a reference {n} "
+                                     f"(|{n}| <= {PLAUSIBLE_SI[n]:g} {known[n]}); check the value and the unit written")
+            if n == "t" and r > 0 and not x > data["t"][r - 1]:
+                raise ReferenceError(f"{where}: time {x:g} s does not increase (previous row: {data['t'][r - 1]:g} s)")
+            data[n][r] = x
     try:
         return from_arrays(params, data["t"], theta_a=data["theta_a"], p_b=data.get("p_b"), theta_w=data.get("theta_w"))
     except ReferenceError as exc:

@@ -52,7 +52,7 @@ def _write(tmp_path, text):
         ("t [s],theta_a\n0.0,1\n", [":1:", "column 2", "has no unit"]),
         ("t [s],gamma_c [furlong]\n0.0,1\n", [":1:", "column 2 (gamma_c)", "unknown unit"]),
         ("t [s],gamma_c [mm]\n0.0,1\n", [":1:", "column 2 (gamma_c)", "length", "torque"]),
-        ("t [s],theta_a [rad]\n0.0,0.1\n0.01,45.0\n", [":3:", "column 2 (theta_a [rad])", "degrees", "'theta_a [deg]'"]),
+        ("t [s],theta_a [rad]\n0.0,0.1\n0.01,45.0\n", [":3:", "column 2 (theta_a)", "45 rad", "degrees", "'theta_a [deg]'"]),
         ("t [s],p_t [m]\n0.0,474.0\n", [":2:", "p_t", "mm"]),
         ("t [s],theta_a [count]\n0.0,1,2\n", [":2:", "3 values", "2 columns"]),
         ("t [s],theta_a [count]\n0.0,abc\n", [":2:", "column 2 (theta_a)", "'abc' is not a number"]),
