@@ -1,6 +1,8 @@
 """Identification of the MRHS plant from experiment logs.
 
-- :func:`read_log`, :func:`write_log`: the documented CSV log format (README).
+- :func:`read_log`, :func:`write_log`: the documented CSV log format (README);
+  :func:`log_from_dataframe` (a pandas DataFrame or a dict of arrays) and :func:`read_bag`
+  (ROS 1 / ROS 2 bags through a TOML mapping, :func:`read_mapping`) with the same checks.
 - :func:`synthesize`: synthetic experiments through sensor models, labelled synthetic.
 - :func:`fit`: weighted least squares by Levenberg-Marquardt (driven from the host around
   the compiled residuals and forward-mode Jacobian, :mod:`identification._lm`; or
@@ -30,10 +32,14 @@ from ._fit import spectral_stiffness as spectral_stiffness
 from ._fit_json import covariance_from_fit as covariance_from_fit
 from ._fit_json import read_fit_json as read_fit_json
 from ._fit_json import unidentifiable_in_fit as unidentifiable_in_fit
+from ._dataframe import log_from_dataframe as log_from_dataframe
+from ._free import check_free as check_free
 from ._log import CHANNELS as CHANNELS
 from ._log import ExperimentLog as ExperimentLog
 from ._log import LogError as LogError
 from ._log import read_log as read_log
 from ._log import write_log as write_log
+from ._rosbag import read_bag as read_bag
+from ._rosbag import read_mapping as read_mapping
 from ._synth import SensorModel as SensorModel
 from ._synth import synthesize as synthesize
