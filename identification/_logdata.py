@@ -181,6 +181,8 @@ def build_log(names: list[str], units: list[str], values: np.ndarray, loc: Locat
         raise LogError(f"{loc.source}: {values.shape} values for {len(names)} columns")
     if values.shape[0] == 0:
         raise LogError(f"{loc.source}: no data rows")
+    if len(names) < 2:
+        raise LogError(f"{loc.column(0, 't')}: the time is the only column; a log needs at least one channel ({', '.join(CHANNELS)})")
     factors = [factor(n, u, params, loc.column(j, n)) for j, (n, u) in enumerate(zip(names, units))]
     check_meta(meta, loc, params)
 

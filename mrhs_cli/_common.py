@@ -99,6 +99,8 @@ def check_writable(path: str | Path, what: str = "--out", inputs=()) -> Path:
     path = Path(path)
     if path.is_dir():
         raise UsageError(f"{what} {path}: is a directory; give a file name")
+    if path.exists() and not path.is_file():
+        raise UsageError(f"{what} {path}: is not a regular file (a device or a pipe); give a file name")
     for f in inputs:
         if f and _same_file(path, Path(f)):
             raise UsageError(f"{what} {path}: is also an input of this command; give another file name")

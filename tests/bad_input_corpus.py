@@ -72,6 +72,9 @@ def log_cases():
     c.append(_log("log/blank-lines-only", "\n\n  \n", "no header line"))
     c.append(_log("log/comments-only", "# format: mrhs-log 1\n# label: x\n", "no header line"))
     c.append(_log("log/header-only", f"{h}\n", "no data rows"))
+    c.append(_log("log/time-only", "t [s]\n0.0\n0.01\n", ":1:", "only column"))
+    c.append(_log("log/trailing-comma-header", f"{h},\n{rows}", ":1:", "column 5", "has no unit"))
+    c.append(_log("log/unicode-minus", f"{h}\n0.0,\u22121,0,0\n", ":2:", "not a number"))
     c.append(_log("log/header-only-crlf", f"{h}\r\n\r\n", "no data rows"))
     c.append(_log("log/undecodable-latin1", f"# label: caf\xe9\n{h}\n{rows}".encode("latin-1"), "not a UTF-8 text file"))
     c.append(_log("log/undecodable-binary", bytes(range(256)) * 4, "not a UTF-8 text file"))
@@ -305,6 +308,8 @@ def cli_cases():
     c.append(_cli("cli/simulate-substeps-0", [*sim, "--output-substeps", "0", *out], "--output-substeps", "integer >= 1"))
     c.append(_cli("cli/simulate-out-directory", [*sim, "--duration", "0.05", "--out", "{d}/outdir"], "--out", "is a directory",
                   files={"outdir/": None}, outputs=()))
+    c.append(_cli("cli/simulate-out-dev-null", [*sim, "--duration", "0.05", "--out", "/dev/null"], "not a regular file", outputs=()))
+    c.append(_cli("cli/simulate-out-empty", [*sim, "--duration", "0.05", "--out", ""], "is a directory", outputs=()))
     c.append(_cli("cli/simulate-out-under-a-file", [*sim, "--duration", "0.05", "--out", "{d}/afile/out.csv"], "cannot write in",
                   files={"afile": "x"}, outputs=("afile/out.csv",)))
     c.append(_cli("cli/simulate-out-is-params", [*sim, "--duration", "0.05", "--params", "{d}/p.toml", "--out", "{d}/p.toml"], "also an input",
@@ -329,7 +334,8 @@ def cli_cases():
     c.append(_cli("cli/simulate-params-E-115", [*sim, "--params", "{d}/p.toml", *out], "did you mean 115 GPa?", files={"p.toml": "[antenna]\nE = 115\n"}))
     c.append(_cli("cli/simulate-params-Ts-changed", [*sim, "--params", "{d}/p.toml", *out], "model.Ts = 0.015 s (from {d}/p.toml)",
                   files={"p.toml": "[model]\nTs = 0.015\n"}))
-    for name, js, words in (("bad-json", "{Vf_min: 0}", ("--control", "not valid JSON")), ("list", "[1, 2]", ("must be an object",)),
+    for name, js, words in (("nan", '{"wheel_control.Kc": NaN}', ("outside physics",)), ("bool", '{"wheel_control.Kc": true}', ("must be a number",)),
+                            ("bad-json", "{Vf_min: 0}", ("--control", "not valid JSON")), ("list", "[1, 2]", ("must be an object",)),
                             ("unknown", '{"wheel_control.nope": 1}', ("unknown parameter",)),
                             ("plant", '{"antenna.E": 1}', ("not a controller constant",)),
                             ("range", '{"wheel_control.Kc": -1}', ("outside physics",))):
