@@ -46,6 +46,7 @@ CHANNELS = {
 MEASURED = ("theta_w", "theta_a", "gamma_c", "p_b", "h_b", "p_t", "h_t")
 SI = {"angle": "rad", "torque": "N m", "length": "m", "voltage": "cu", "time": "s"}
 FORMAT = "mrhs-log 1"  # the one format version this reader reads
+ACTED_META = ("format", "control", "fit", "synthetic")  # metadata keys the readers and the fit act on
 MAX_TIME_S = 1.0e6  # s: times are from the start of the experiment (not epoch seconds)
 # |value| beyond these (SI) is implausible for the channel: the robot's rod turns less than
 # 200 deg, the platform stays within 50 m, the FT sensor reads a 5.3 g rod (mN m), the wheel
@@ -149,6 +150,12 @@ def factor(name: str, unit: str, params, where: str) -> float:
 
 def check_meta(meta: dict, loc: Locator, params) -> None:
     """The metadata the reader acts on: the format version and the controller constants."""
+    import difflib
+
+    for k in meta:
+        close = difflib.get_close_matches(k, ACTED_META, n=1, cutoff=0.75)
+        if k not in ACTED_META and close:
+            raise LogError(f"{loc.meta(k)}: unknown metadata key {k!r}; did you mean {close[0]!r}? (the reader acts on: {', '.join(ACTED_META)})")
     fmt = meta.get("format")
     if fmt is not None and " ".join(str(fmt).split()) != FORMAT:
         raise LogError(f"{loc.meta('format')}: format {fmt!r} is not one this reader reads ({FORMAT!r}); "

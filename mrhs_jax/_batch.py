@@ -6,9 +6,11 @@
   ``NamedSharding`` over a one-axis ``Mesh``), every device simulating its own shard
   in its own host thread. The same call runs on a laptop (one CPU device, or one XLA
   host device per core: :func:`mrhs_jax.use_cpu_cores`), on a multi-GPU host, and on
-  several hosts once ``jax.distributed.initialize()`` has been called (each host runs
-  the shards of its own devices and the results are gathered onto every host: pass the
-  same inputs on every host).
+  several hosts once ``jax.distributed.initialize()`` has been called (each process runs
+  the shards of its own devices and the results are gathered onto every process: pass the
+  same inputs in every process; on CPUs the gathering needs
+  ``jax_cpu_collectives_implementation = "gloo"``). Tested as two processes on one machine
+  against one process (``tests/test_multihost.py``; README "Running on a cluster").
 - :func:`monte_carlo`: parameters drawn from a Gaussian (e.g. a fit's covariance),
   simulated in a batch, summarised by percentile bands.
 - :func:`sensitivities`: time-resolved scaled sensitivities

@@ -160,6 +160,8 @@ def log_cases():
                              ("wrong-unit", '{"wheel_control.e_min": {"value": 1, "unit": "mm"}}', ("length", "angle")),
                              ("not-an-object", "[1, 2]", ("must be an object",))):
         c.append(_log(f"log/control-{name}", f"# control: {val}\n{h}\n{rows}", ":1:", "control", *words))
+    for typo in ("fomat", "controls", "fiit", "synthetik"):
+        c.append(_log(f"log/metadata-typo-{typo}", f"# {typo}: x\n{h}\n{rows}", ":1:", "did you mean"))
     c.append(_log("log/metadata-twice", f"# fit: exact-only\n# fit: all\n{h}\n{rows}", ":2:", "given twice"))
     # channels without a sample
     c.append(_log("log/all-empty-gamma_c", f"{h}\n0.0,0,,0\n0.01,1,,0.1\n0.02,2,nan,0.2\n", ":1:", "column 3 (gamma_c)", "no samples"))

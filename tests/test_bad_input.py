@@ -134,3 +134,53 @@ def test_case(case, tmp_path, capsys, monkeypatch, good_log, params):
         assert str(d / (case.args if isinstance(case.args, str) else "")) in msg, msg
     for w in words:
         assert w in msg, (w, msg)
+
+
+def _mutants(text: str, n: int, seed: int):
+    """`n` copies of `text`, each with a few random edits: a character deleted, doubled,
+    replaced by one that files hold by accident, or a line dropped or repeated."""
+    rng = np.random.default_rng(seed)
+    alphabet = list(",;.\t\n\r#[]-+eE0123456789 naif\"\ufeff\u2212\x00\xe9") + ["1e308", "inf", "nan", "1e-400", "99999999999"]
+    for _ in range(n):
+        s = text
+        for _ in range(int(rng.integers(1, 4))):
+            i = int(rng.integers(0, max(1, len(s))))
+            op = int(rng.integers(0, 5))
+            if op == 0:
+                s = s[:i] + s[i + 1:]
+            elif op == 1:
+                s = s[:i] + s[i:i + 1] * 2 + s[i + 1:]
+            elif op == 2:
+                s = s[:i] + str(rng.choice(alphabet)) + s[i + 1:]
+            else:
+                lines = s.split("\n")
+                k = int(rng.integers(0, len(lines)))
+                lines = lines[:k] + lines[k + 1:] if op == 3 else lines[:k + 1] + lines[k:]
+                s = "\n".join(lines)
+        yield s
+
+
+@pytest.mark.parametrize("entry", ["log", "params", "reference"])
+def test_random_mutants_never_escape_as_other_errors(entry, tmp_path, params):
+    """A fresh corpus, not written by hand: 150 random mutants of a valid input each. Every
+    one is accepted or refused with the reader's error, in at most two lines naming the file."""
+    from bad_input_corpus import GOOD_REF
+
+    good = {"log": GOOD_LOG, "params": '[antenna]\nE = { value = 115, unit = "GPa" }\nrho = 5.3e-3\n[platform]\ne = 0.005\n[model]\nn_modes = 2\n',
+            "reference": GOOD_REF}[entry]
+    want = {"log": LogError, "params": ParameterError, "reference": ReferenceError}[entry]
+    f = tmp_path / "in.txt"
+    refused = 0
+    for k, text in enumerate(_mutants(good, 150, seed={"log": 1, "params": 2, "reference": 3}[entry])):
+        f.write_bytes(text.encode("utf-8", "surrogatepass"))
+        try:
+            if entry == "log":
+                read_log(f, params)
+            elif entry == "params":
+                mj.load_params(f)
+            else:
+                read_reference_csv(params, f)
+        except want as exc:
+            refused += 1
+            assert str(f) in str(exc) and len(str(exc).splitlines()) <= 2, (k, text, str(exc))
+    assert refused > 20  # the mutants do reach the checks
