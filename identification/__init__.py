@@ -15,6 +15,7 @@
   replay with exact stick-slip, the static friction levels by :func:`profile_scan`.
 """
 
+from ._dataframe import log_from_dataframe as log_from_dataframe
 from ._fit import DEFAULT_FREE as DEFAULT_FREE
 from ._fit import FitError as FitError
 from ._fit import FitOptions as FitOptions
@@ -32,7 +33,6 @@ from ._fit import spectral_stiffness as spectral_stiffness
 from ._fit_json import covariance_from_fit as covariance_from_fit
 from ._fit_json import read_fit_json as read_fit_json
 from ._fit_json import unidentifiable_in_fit as unidentifiable_in_fit
-from ._dataframe import log_from_dataframe as log_from_dataframe
 from ._free import check_free as check_free
 from ._log import CHANNELS as CHANNELS
 from ._log import ExperimentLog as ExperimentLog

@@ -194,10 +194,8 @@ def cmd_sweep(args) -> int:
 
 def cmd_sensitivity(args) -> int:
     from mrhs_jax._batch import sensitivities
-    from mrhs_jax._params import load_params
+    from mrhs_jax._params import load_params, resolve_name
     from mrhs_jax._reference import preset
-
-    from mrhs_jax._params import resolve_name
 
     check_out_dir(args.out, inputs=args.params or [])
     names = [s.strip() for s in args.names.split(",")]

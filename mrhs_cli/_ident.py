@@ -7,7 +7,17 @@ import json
 import sys
 from pathlib import Path
 
-from ._common import UsageError, add_params, check_out_dir, check_writable, experiment_control, nonnegative_int, positive_int, seconds, write_json
+from ._common import (
+    UsageError,
+    add_params,
+    check_out_dir,
+    check_writable,
+    experiment_control,
+    nonnegative_int,
+    positive_int,
+    seconds,
+    write_json,
+)
 
 
 def _sensor_model(text):
@@ -67,10 +77,9 @@ def cmd_synth(args) -> int:
 def cmd_fit(args) -> int:
     import mrhs_jax as mj
     from identification._fit import DEFAULT_FREE, FitOptions, channel_rmse, fit, prepare
+    from identification._free import check_free
     from identification._log import MEASURED, read_log
     from identification._report import params_from_meta, write_report
-
-    from identification._free import check_free
 
     inputs = [*(args.params or []), *args.logs, *(args.exact_only or []), *(args.validate or []), args.init]
     check_writable(args.out, inputs=inputs)

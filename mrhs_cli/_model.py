@@ -88,7 +88,6 @@ def _reference(args, p):
 
 def cmd_simulate(args) -> int:
     from mrhs_jax import simulate
-
     from mrhs_jax._reference import PRESETS, check_duration
 
     check_reference_options(args)

@@ -16,8 +16,9 @@ import pytest
 
 sys.path.insert(0, str(Path(__file__).parent))
 
-import mrhs_jax as mj  # noqa: E402
 from bad_input_corpus import GOOD_LOG, cases, expand, materialize  # noqa: E402
+
+import mrhs_jax as mj  # noqa: E402
 from identification import LogError, read_log  # noqa: E402
 from mrhs_cli import main  # noqa: E402
 from mrhs_jax._params import ParameterError  # noqa: E402
