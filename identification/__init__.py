@@ -2,38 +2,51 @@
 
 - :func:`read_log`, :func:`write_log`: the documented CSV log format (README).
 - :func:`synthesize`: synthetic experiments through sensor models, labelled synthetic.
-- :func:`fit`: weighted least squares by Levenberg-Marquardt (driven from the host around
-  the compiled residuals and forward-mode Jacobian, :mod:`identification._lm`; or
-  optimistix's) or Adam (optax), gradients through the diffrax simulator; standard errors,
-  correlations, identifiability; several logs at once (stacked into one compiled
-  simulation), breakaway tests (:func:`exact_only_log`) in the exact stage only.
-  The stages (README "How the fit works"): :func:`spectral_stiffness` (EI from a
-  ring-down, via :func:`ring_frequency`), then :func:`fit_stage` on the closed loop, the
-  corrected replay and the replay (smooth friction), then :func:`exact_polish`: the
-  replay with exact stick-slip, the static friction levels by :func:`profile_scan`.
+- :func:`fit`: weighted least squares through the diffrax simulator, run as a
+  :class:`Strategy` of stages, each named by what it does (README "How the fit works"):
+  :class:`SpectralStart`, :class:`ClosedLoopFit`, :class:`ObserverReplay`,
+  :class:`SmoothReplay`, :class:`ExactFrictionReplay`; standard errors, correlations,
+  identifiability, and the misfit test (reduced chi-square beyond 1 + 3 sqrt(2/N)).
+
+The package by concern: ``_data`` (prepared logs, channels, weights, stacking),
+``_freeset`` (free parameters and their transforms), ``_residuals`` (residuals, loss,
+their compiled programs; :class:`SimOptions`), ``_lm`` and ``_optim`` (optimisers),
+``_least_squares`` (one fit: :func:`fit_stage`), ``_uncertainty`` (covariance,
+identifiability, the misfit test), ``_profile`` (profile scans), ``_exact`` (the exact
+stick-slip replay: :func:`exact_polish`), ``_spectral`` (the spectral start),
+``_stages`` (the stage objects), ``_fit`` (the driver), ``_result`` (:class:`FitResult`,
+its JSON), ``_progress`` (progress lines), ``_report``, ``_fit_json``.
 """
 
-from ._fit import DEFAULT_FREE as DEFAULT_FREE
-from ._fit import FitError as FitError
-from ._fit import FitOptions as FitOptions
-from ._fit import FitResult as FitResult
-from ._fit import default_channels as default_channels
-from ._fit import default_sigma as default_sigma
-from ._fit import exact_only_log as exact_only_log
-from ._fit import exact_polish as exact_polish
+from ._data import default_channels as default_channels
+from ._data import default_sigma as default_sigma
+from ._data import exact_only_log as exact_only_log
+from ._errors import FitError as FitError
+from ._exact import exact_polish as exact_polish
+from ._fit import Strategy as Strategy
 from ._fit import fit as fit
-from ._fit import fit_stage as fit_stage
-from ._fit import profile_scan as profile_scan
-from ._fit import ring_frequency as ring_frequency
-from ._fit import simulate_log as simulate_log
-from ._fit import spectral_stiffness as spectral_stiffness
 from ._fit_json import covariance_from_fit as covariance_from_fit
 from ._fit_json import read_fit_json as read_fit_json
 from ._fit_json import unidentifiable_in_fit as unidentifiable_in_fit
+from ._freeset import DEFAULT_FREE as DEFAULT_FREE
+from ._least_squares import fit_stage as fit_stage
 from ._log import CHANNELS as CHANNELS
 from ._log import ExperimentLog as ExperimentLog
 from ._log import LogError as LogError
 from ._log import read_log as read_log
 from ._log import write_log as write_log
+from ._profile import profile_scan as profile_scan
+from ._progress import Progress as Progress
+from ._residuals import SimOptions as SimOptions
+from ._residuals import simulate_log as simulate_log
+from ._result import FitResult as FitResult
+from ._spectral import ring_frequency as ring_frequency
+from ._spectral import spectral_stiffness as spectral_stiffness
+from ._stages import ClosedLoopFit as ClosedLoopFit
+from ._stages import ExactFrictionReplay as ExactFrictionReplay
+from ._stages import ObserverReplay as ObserverReplay
+from ._stages import SmoothReplay as SmoothReplay
+from ._stages import SpectralStart as SpectralStart
+from ._stages import Stage as Stage
 from ._synth import SensorModel as SensorModel
 from ._synth import synthesize as synthesize

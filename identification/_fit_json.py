@@ -11,7 +11,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ._fit import FitError
+from ._errors import FitError
 
 
 def read_fit_json(path: str | Path) -> dict:

@@ -10,8 +10,9 @@ import numpy as np
 import mrhs_jax as mj
 from mrhs_jax._params import MODEL_OPTIONS, SPEC, unit_of
 
-from ._fit import REPORT_UNITS, FitOptions, simulate_log
+from ._data import REPORT_UNITS
 from ._log import ExperimentLog
+from ._residuals import SimOptions, log_residuals, simulate_log
 
 
 def params_from_meta(log: ExperimentLog):
@@ -66,6 +67,19 @@ def markdown(result, reference, ref_label: str, logs, validation=None) -> str:
             lo, hi = prof["interval"]
             lines.append(f"| {n} | {prof['value']:.5g} | {'unbounded' if lo is None else f'{lo:.5g}'} .. {'unbounded' if hi is None else f'{hi:.5g}'} | "
                          f"{min(prof['grid']):.4g} .. {max(prof['grid']):.4g} |")
+    mf = result.misfit
+    if mf:
+        verdict = "within the noise" if mf["passed"] else "**MISSES: beyond what the noise allows**"
+        lines += ["", "## Misfit test", "", f"Reduced chi-square {mf['reduced_chi2']:.4g} over {mf['n_residuals']} residuals; bound "
+                  f"1 + 3 sqrt(2/N) = {mf['bound']:.4g}: {verdict}."]
+        if mf["channels"]:
+            lines += ["", "| log | channel | reduced chi-square | bound | samples |", "|---|---|---|---|---|"]
+            lines += [f"| {e['log']} | {e['channel']} | {e['chi2']:.4g} | {e['bound']:.4g} | {e['n']} |" for e in mf["channels"]]
+    if result.stages:
+        lines += ["", "## Stages", "", "| path | stage | ran | loss | seconds | note |", "|---|---|---|---|---|---|"]
+        for s in result.stages:
+            lines.append(f"| {s['path']} | {s['stage']} | {'yes' if s['ran'] else 'skipped'} | {s.get('loss', ''):{'.6g' if 'loss' in s else ''}} | "
+                         f"{s.get('seconds', 0.0):.1f} | {s.get('what', s.get('why', ''))} |")
     if result.unidentifiable:
         lines += ["", "## Identifiability", ""] + [f"- {u}" for u in result.unidentifiable]
     if result.warnings:
@@ -75,7 +89,7 @@ def markdown(result, reference, ref_label: str, logs, validation=None) -> str:
     return "\n".join(lines) + "\n"
 
 
-def plot_fit(result, logs, options: FitOptions, outdir: Path):
+def plot_fit(result, logs, options: SimOptions, outdir: Path):
     """trajectories_N.png (simulated against logged), residuals_N.png, correlation.png."""
     from mrhs_jax._plotting import _plt, plot_simulation, save_figure
 
@@ -97,8 +111,6 @@ def plot_fit(result, logs, options: FitOptions, outdir: Path):
         chans = list(d.channels)
         fig, ax = plt.subplots(len(chans), 1, figsize=(11, 1.8 * len(chans)), sharex=True)
         ax = np.atleast_1d(ax)
-        from ._fit import log_residuals
-
         r, _ = log_residuals(result.params, d, options)
         for a, c in zip(ax, chans):
             ch = d.channels[c]

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import dataclasses
 import json
 import sys
 from pathlib import Path
@@ -41,11 +40,26 @@ def cmd_synth(args) -> int:
     return 0
 
 
+def strategy_from_args(args):
+    """The :class:`identification.Strategy` that the command-line options ask for."""
+    from identification import Strategy
+
+    spectral = not args.no_spectral_init
+    if args.loop == "replay":
+        return Strategy.replay(spectral=spectral)
+    if args.loop == "closed":
+        return Strategy.closed_loop(spectral=spectral)
+    return Strategy.default(closed_loop_steps=args.closed_loop_steps, spectral=spectral, exact=not args.no_exact_stage,
+                            retry=not args.no_retry)
+
+
 def cmd_fit(args) -> int:
     import mrhs_jax as mj
-    from identification._fit import DEFAULT_FREE, FitOptions, channel_rmse, fit, prepare
+    from identification import DEFAULT_FREE, Progress, SimOptions, fit
+    from identification._data import lacks_voltages, prepare
     from identification._log import MEASURED, read_log
     from identification._report import params_from_meta, write_report
+    from identification._residuals import channel_rmse
 
     check_writable(args.out)
     if args.report:
@@ -56,10 +70,17 @@ def cmd_fit(args) -> int:
     logs += exact_only
     init = mj.load_params(*(args.params or []), args.init) if args.init else base
     free = [s for s in ",".join(args.free).split(",") if s] if args.free else list(DEFAULT_FREE)
-    opts = FitOptions(loop=args.loop, spectral_init=not args.no_spectral_init, stage1_steps=args.stage1_steps, exact_polish=not args.no_exact_stage)
-    print(f"fitting {len(free)} parameters ({', '.join(free)}) to {len(logs)} log(s) by {args.method}", file=sys.stderr)
-    res = fit(logs, init, free=free, method=args.method, options=opts, max_steps=args.max_steps, starts=args.starts, exact_only=exact_only,
-              channels=args.channels.split(",") if args.channels else None, progress=None if args.quiet else sys.stderr)
+    strategy = strategy_from_args(args)
+    if args.loop == "auto" and any(lacks_voltages(lg, base.Ts) for lg in logs):
+        from identification import Strategy
+
+        strategy = Strategy.closed_loop(spectral=not args.no_spectral_init)
+    progress = None if args.quiet else Progress(sys.stderr)
+    print(f"fitting {len(free)} parameters ({', '.join(free)}) to {len(logs)} log(s) by {args.method}; stages: "
+          f"{', '.join(s.name for s in strategy.stages)}" + (f" (retry: {', '.join(s.name for s in strategy.retry.stages)})" if strategy.retry else ""),
+          file=sys.stderr)
+    res = fit(logs, init, free=free, method=args.method, strategy=strategy, max_steps=args.max_steps, starts=args.starts, exact_only=exact_only,
+              channels=args.channels.split(",") if args.channels else None, progress=progress)
     truth = params_from_meta(logs[0]) if logs[0].synthetic else None
     reference, ref_label = (truth, "the parameters that made the synthetic log") if truth is not None else (base, "the model parameters (Tables II and III unless overridden)")
     out = res.to_json(reference)
@@ -69,20 +90,28 @@ def cmd_fit(args) -> int:
     if args.validate:
         vlogs = [read_log(f, base) for f in args.validate]
         vloop = "replay" if args.loop == "replay" else "closed"
+        if progress is not None:
+            progress.doing(f"validation: {vloop} simulation of {len(vlogs)} log(s) with the estimates")
         vdata = [prepare(v, res.params, channels=list(MEASURED), loop=vloop) for v in vlogs]
-        validation = channel_rmse(res.params, vdata, vlogs, FitOptions(loop=vloop, friction=res.friction))
+        validation = channel_rmse(res.params, vdata, vlogs, SimOptions(loop=vloop, friction=res.friction))
         out["validation_rmse"] = validation
         # the replay of the validation logs' voltages: free of the closed loop's sensitivity (a
         # 0.03% change of the wheel's A moved the closed-loop p_b RMSE from 0.20 to 0.34 mm)
-        with_v = [v for v in vlogs if all(c in v.data for c in ("V_w", "V_a"))]
+        with_v = [v for v in vlogs if lacks_voltages(v, base.Ts) is None]
         if with_v:
             rdata = [prepare(v, res.params, channels=list(MEASURED), loop="replay") for v in with_v]
-            out["validation_replay_rmse"] = channel_rmse(res.params, rdata, with_v, FitOptions(loop="replay", friction=res.friction))
+            out["validation_replay_rmse"] = channel_rmse(res.params, rdata, with_v, SimOptions(loop="replay", friction=res.friction))
+        if progress is not None:
+            progress.doing(None)
     print(f"{'converged' if res.converged else 'NOT converged'} after {res.iterations} iterations, loss {res.initial_loss:.4g} -> {res.loss:.4g}, "
           f"{res.elapsed_s:.1f} s -> {args.out}")
     for n, e in out["parameters"].items():
         rel = e.get("relative_error")
         print(f"  {n:22s} {e['value']:12.6g} +- {e['stderr']:.3g} {e['unit']:9s}" + ("" if rel is None else f"  ({rel:+.2%} from reference)"))
+    mf = res.misfit
+    print(f"  misfit test: reduced chi-square {mf['reduced_chi2']:.4g} over {mf['n_residuals']} residuals, bound {mf['bound']:.4g}: "
+          + ("within the noise" if mf["passed"] else "MISSES (" + (", ".join(f"{e['channel']} of {Path(e['log']).name} {e['chi2']:.3g}" for e in mf["channels"][:6])
+                                                              or "no single channel") + ")"))
     for row in out["rmse"] + (validation or []):
         print(f"  RMSE {Path(row['log']).name}: " + ", ".join(f"{c} {v['rmse']:.3g} {v['unit']}" for c, v in row.items() if c != "log"))
     for row in out.get("validation_replay_rmse", []):
@@ -91,9 +120,12 @@ def cmd_fit(args) -> int:
         print(f"  warning: {u}")
     write_json(args.out, out)  # after the estimates are printed: a failure here loses nothing on screen
     if args.report:
-        files = write_report(res, logs, dataclasses.replace(opts, friction=res.friction), args.report, reference, ref_label, validation, plots=not args.no_plots)
+        ropts = SimOptions(loop="replay" if args.loop == "replay" else "closed", friction=res.friction)
+        files = write_report(res, logs, ropts, args.report, reference, ref_label, validation, plots=not args.no_plots)
         write_json(Path(args.report) / "fit.json", out)
         print(f"report -> {args.report} ({', '.join(Path(f).name for f in files)})")
+    if progress is not None:
+        progress.close()
     return 0
 
 
@@ -123,18 +155,19 @@ def add_commands(sub) -> None:
     sp.add_argument("--method", choices=["lm", "optimistix", "adam"], default="lm",
                     help="lm: Levenberg-Marquardt from the host around the compiled residuals and Jacobian (default); optimistix: optimistix LM; adam: optax Adam on the loss")
     sp.add_argument("--loop", choices=["auto", "replay", "closed"], default="auto",
-                    help="auto: closed loop, then replay of the logged voltages when recorded; or one of them only")
+                    help="auto: the default strategy (the closed loop only without logged voltages); replay: SmoothReplay only; closed: ClosedLoopFit only")
     sp.add_argument("--channels", help="comma-separated channels to fit (default: all measured ones present)")
     sp.add_argument("--max-steps", type=int, default=60)
-    sp.add_argument("--stage1-steps", type=int, default=0,
-                    help="Levenberg-Marquardt steps on the closed loop before the corrected replay (default 0: none; a flagged fit is retried with 10)")
+    sp.add_argument("--closed-loop-steps", "--stage1-steps", dest="closed_loop_steps", type=int, default=0,
+                    help="ClosedLoopFit: Levenberg-Marquardt steps on the closed loop before ObserverReplay (default 0: none; a fit that misses is retried with 10)")
+    sp.add_argument("--no-retry", action="store_true", help="no second path when the fit misses by the misfit test")
     sp.add_argument("--no-spectral-init", action="store_true", help="do not start EI from the rod's spectral line in a ring-down")
     sp.add_argument("--no-exact-stage", action="store_true",
-                    help="skip stage 3 (the replay with exact stick-slip friction, V_f^S by profile scans): smooth-friction estimates only")
+                    help="SmoothReplay instead of ExactFrictionReplay (the replay with exact stick-slip friction, V_f^S by profile scans): smooth-friction estimates only")
     sp.add_argument("--starts", type=int, default=1, help="multi-start: number of starting points")
     sp.add_argument("--validate", nargs="+", metavar="LOG", help="logs to reproduce with the fitted parameters (RMSE reported)")
     sp.add_argument("--out", required=True, help="fit.json")
     sp.add_argument("--report", metavar="DIR", help="write report.md and figures here")
     sp.add_argument("--no-plots", action="store_true")
-    sp.add_argument("--quiet", action="store_true", help="no per-iteration progress")
+    sp.add_argument("--quiet", action="store_true", help="no progress lines (by default: a line at least every 3 s, with elapsed time)")
     sp.set_defaults(func=cmd_fit)

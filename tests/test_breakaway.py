@@ -16,7 +16,8 @@ import pytest
 
 import identification as idn
 import mrhs_jax as mj
-from identification._fit import FitOptions, prepare, profile_scan
+from identification import SimOptions, profile_scan
+from identification._data import prepare
 
 QUIET = idn.SensorModel(ft_noise=0.0, ft_offset=3e-4, ft_drop=0.0, mocap_noise=0.0, mocap_drop=0.0)
 
@@ -54,7 +55,7 @@ def test_the_push_rises_slowly_through_the_breakaway_level(params1, breakaway_lo
 
 
 def test_the_exact_replay_bounds_the_wheels_static_friction(params1, breakaway_log):
-    opts = FitOptions(friction="exact", loop="replay")
+    opts = SimOptions(friction="exact", loop="replay")
     start = mj.set_value(params1, "wheel_motor.VfS", 340.0 * 1.06)
     prof = profile_scan([breakaway_log], start, "wheel_motor.VfS", opts)
     lo, hi = prof["interval"]
@@ -96,7 +97,7 @@ def test_fit_with_an_exact_only_breakaway_log_identifies_the_wheel(params1, brea
     assert idn.exact_only_log(breakaway_log) is False  # written by synthesize(), not by the CLI: not marked ...
     start = mj.set_value(mj.set_value(params1, "wheel_motor.VfS", 340.0 * 0.8), "wheel_motor.A", 8.698 * 1.1)
     free = ["wheel_motor.A", "wheel_motor.VfS"]
-    r = idn.fit([paper, breakaway_log], start, free=free, exact_only=[breakaway_log], options=FitOptions(stage1_steps=3, feedback_steps=3),
+    r = idn.fit([paper, breakaway_log], start, free=free, exact_only=[breakaway_log], strategy=idn.Strategy.default(closed_loop_steps=3, observer_steps=3),
                 max_steps=20)  # ... so named here
     assert r.friction == "exact"
     A, VfS = (float(v) for v in r.values)

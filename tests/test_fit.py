@@ -7,7 +7,9 @@ import pytest
 
 import identification as idn
 import mrhs_jax as mj
-from identification._fit import FitOptions, FreeSet, prepare, residual_vector
+from identification._data import prepare
+from identification._freeset import FreeSet
+from identification._residuals import SimOptions, residual_vector
 
 QUIET = idn.SensorModel(ft_noise=0.0, ft_offset=3e-4, ft_drop=0.0, mocap_noise=0.0, mocap_drop=0.0)
 
@@ -29,7 +31,7 @@ def test_noise_free_recovery_to_high_precision(params1, clean_log):
     # noise-free FT and motion capture (the encoders are left out: they are quantised)
     names = ["EI", "rho"]
     start = _off(params1, names, 1.1)
-    res = idn.fit([clean_log], start, free=names, options=FitOptions(loop="replay"), channels=["gamma_c", "p_t", "h_t"], max_steps=40)
+    res = idn.fit([clean_log], start, free=names, strategy=idn.Strategy.replay(), channels=["gamma_c", "p_t", "h_t"], max_steps=40)
     assert res.converged
     for n, v in zip(res.names, res.values):
         truth = float(mj.get_value(params1, n))
@@ -48,7 +50,7 @@ def test_loss_gradient_matches_finite_differences(params1, clean_log):
     names = ["EI", "wheel_motor.A", "antenna_motor.B", "wheel_motor.VfK"]
     fs = FreeSet.build(params1, names)
     d = (prepare(clean_log, params1, loop="replay"),)
-    args = (fs, params1, d, FitOptions(loop="replay"), None)
+    args = (fs, params1, d, SimOptions(loop="replay"), None)
     z = jnp.array([0.05, -0.03, 0.02, 0.04])
     loss = lambda zz: 0.5 * jnp.sum(residual_vector(zz, args) ** 2)
     g = jax.grad(loss)(z)
@@ -59,13 +61,13 @@ def test_loss_gradient_matches_finite_differences(params1, clean_log):
     # forward mode (what Levenberg-Marquardt uses) agrees with reverse mode
     import diffrax
 
-    args_f = (fs, params1, d, FitOptions(loop="replay"), diffrax.ForwardMode())
+    args_f = (fs, params1, d, SimOptions(loop="replay"), diffrax.ForwardMode())
     J = jax.jacfwd(residual_vector)(z, args_f)
     np.testing.assert_allclose(J.T @ residual_vector(z, args_f), np.asarray(g), rtol=1e-8)
 
 
 def test_E_and_I_are_only_identifiable_as_EI(params1, clean_log):
-    res = idn.fit([clean_log], params1, free=["antenna.E", "antenna.I", "rho"], options=FitOptions(loop="replay"),
+    res = idn.fit([clean_log], params1, free=["antenna.E", "antenna.I", "rho"], strategy=idn.Strategy.replay(),
                   channels=["gamma_c", "p_t"], max_steps=5)
     assert any("antenna.E" in u and "antenna.I" in u and "EI" in u for u in res.unidentifiable)
     i = res.names.index("antenna.E")
@@ -107,7 +109,7 @@ def test_fit_cli_writes_json_and_report(tmp_path, params1, clean_log, capsys):
 def test_adam_first_order_fit_descends(params1, clean_log):
     names = ["EI", "rho"]
     start = _off(params1, names, 1.1)
-    res = idn.fit([clean_log], start, free=names, method="adam", options=FitOptions(loop="replay"), channels=["gamma_c", "p_t", "h_t"],
+    res = idn.fit([clean_log], start, free=names, method="adam", strategy=idn.Strategy.replay(), channels=["gamma_c", "p_t", "h_t"],
                   max_steps=60, learning_rate=0.02)
     assert res.loss < res.initial_loss / 100
     for n, v in zip(res.names, res.values):
@@ -115,14 +117,23 @@ def test_adam_first_order_fit_descends(params1, clean_log):
     assert len([h for h in res.history if "step" in h]) == res.iterations
 
 
-def test_chi2_warning():
-    from identification._fit import _chi2_warning
+def test_misfit_test_is_statistical():
+    """The bound is 1 + 3 sqrt(2/N): 1.1 passes with 100 residuals (bound 1.42), fails with
+    10 000 (bound 1.042); the channels beyond their own bound are named, worst first."""
+    from identification._uncertainty import chi2_bound, misfit_test, misfit_warning
 
-    assert _chi2_warning(1.1) == [] and "reduced chi-square 23.6" in _chi2_warning(23.6)[0]
+    assert chi2_bound(100) == pytest.approx(1.0 + 3.0 * np.sqrt(0.02))
+    chans = [{"log": "a.csv", "channel": "p_b", "n": 5000, "chi2": 1.0}, {"log": "a.csv", "channel": "gamma_c", "n": 5000, "chi2": 1.2}]
+    assert misfit_test(1.1, 100, chans)["passed"] is True
+    t = misfit_test(1.1, 10000, chans)
+    assert t["passed"] is False and [e["channel"] for e in t["channels"]] == ["gamma_c"]
+    w = misfit_warning(t)[0]
+    assert "reduced chi-square 1.1" in w and "gamma_c in a.csv" in w and "p_b" not in w
+    assert misfit_warning(misfit_test(1.01, 10000, chans)) == []
 
 
 def test_ring_frequency_of_a_damped_sinusoid():
-    from identification._fit import ring_frequency
+    from identification import ring_frequency
 
     t = np.arange(0.0, 5.0, 0.01)
     f = 9.81
@@ -132,7 +143,7 @@ def test_ring_frequency_of_a_damped_sinusoid():
 
 
 def test_spectral_stiffness_puts_EI_where_the_ring_is(params1):
-    from identification._fit import spectral_stiffness
+    from identification import spectral_stiffness
 
     ref = mj.reference_preset(params1, "paper-like")  # rings down after 6 s
     log = idn.synthesize(params1, ref, seed=4, friction="smooth")
@@ -149,25 +160,24 @@ def test_spectral_stiffness_puts_EI_where_the_ring_is(params1):
 def test_several_logs_stack_into_one_simulation(params1):
     """Logs of one kind are padded and stacked (one compiled simulation, run log after log):
     the same residuals as one simulation per log, the padding not counted."""
-    import dataclasses
-
     import diffrax
     import jax.numpy as jnp
 
-    from identification import _fit as F
+    from identification import _data as D
+    from identification import _residuals as R
 
     logs = [idn.synthesize(params1, mj.reference_preset(params1, "paper-like", duration=0.8), seed=1),
             idn.synthesize(params1, mj.reference_preset(params1, "validation", duration=0.5), seed=2)]
-    fs = F.FreeSet.build(params1, ["EI", "wheel_motor.A", "antenna_motor.B"])
-    opts = dataclasses.replace(FitOptions(), loop="replay")
-    tup = tuple(F.prepare(lg, params1, loop="replay") for lg in logs)
-    st = F.stack_data(tup)
-    assert isinstance(st, F._Stacked) and st.n_logs == 2
+    fs = FreeSet.build(params1, ["EI", "wheel_motor.A", "antenna_motor.B"])
+    opts = SimOptions(loop="replay")
+    tup = tuple(D.prepare(lg, params1, loop="replay") for lg in logs)
+    st = D.stack_data(tup)
+    assert isinstance(st, D._Stacked) and st.n_logs == 2
     z = jnp.asarray([0.01, -0.02, 0.03])
-    r1, J1 = (np.asarray(a) for a in F._RJ(z, (fs, params1, tup, opts, diffrax.ForwardMode())))
-    r2, J2 = (np.asarray(a) for a in F._RJ(z, (fs, params1, st, opts, diffrax.ForwardMode())))
+    r1, J1 = (np.asarray(a) for a in R._RJ(z, (fs, params1, tup, opts, diffrax.ForwardMode())))
+    r2, J2 = (np.asarray(a) for a in R._RJ(z, (fs, params1, st, opts, diffrax.ForwardMode())))
     assert r2.size > r1.size  # the shorter log is padded ...
-    assert F._n_samples(st) == F._n_samples(tup) == r1.size  # ... and the padding is not counted
+    assert D.n_samples(st) == D.n_samples(tup) == r1.size  # ... and the padding is not counted
     keep = np.abs(r2) > 0
     np.testing.assert_allclose(np.sort(r2[keep]), np.sort(r1[np.abs(r1) > 0]), rtol=1e-12)
     np.testing.assert_allclose(J2.T @ r2, J1.T @ r1, rtol=1e-10)
@@ -178,9 +188,9 @@ def test_fit_stage_holds_the_fixed_names(params1, clean_log):
     """fit_stage(free=..., fixed=...): the held parameter stays, the others are fitted."""
     start = mj.set_value(mj.set_value(params1, "antenna_motor.A", 11956.0 * 1.1), "antenna_motor.B", 200.0 * 1.05)
     r = idn.fit_stage([clean_log], start, free=["antenna_motor.A", "antenna_motor.B"], fixed=["antenna_motor.B"],
-                      options=FitOptions(loop="replay"), max_steps=20, final=True, report=False)
+                      options=SimOptions(loop="replay"), max_steps=20, final=True, report=False)
     assert r.names == ["antenna_motor.A"]
     assert float(r.params.antenna_motor.B) == 200.0 * 1.05
     assert float(r.params.antenna_motor.A) != 11956.0 * 1.1 and np.isfinite(r.stderr).all()
     with pytest.raises(idn.FitError, match="not among the free"):
-        idn.fit_stage([clean_log], start, free=["antenna_motor.A"], fixed=["antenna_motor.B"], options=FitOptions(loop="replay"))
+        idn.fit_stage([clean_log], start, free=["antenna_motor.A"], fixed=["antenna_motor.B"], options=SimOptions(loop="replay"))

@@ -5,12 +5,14 @@ breakaway level is bounded on both sides by the data (its controller's push rise
 error, 0.45 cu per count), the wheel's only from above (its controller pushes 0 or at least
 V_f^min = 350 cu, never between)."""
 
+import json
+
 import numpy as np
 import pytest
 
 import identification as idn
 import mrhs_jax as mj
-from identification._fit import FitOptions, profile_scan
+from identification import SimOptions, profile_scan
 
 QUIET = idn.SensorModel(ft_noise=0.0, ft_offset=3e-4, ft_drop=0.0, mocap_noise=0.0, mocap_drop=0.0)
 
@@ -22,7 +24,7 @@ def exact_log(params1):
 
 
 def test_profile_scans_bound_the_static_friction_levels(params1, exact_log):
-    opts = FitOptions(friction="exact", loop="replay")
+    opts = SimOptions(friction="exact", loop="replay")
     wheel = profile_scan([exact_log], params1, "wheel_motor.VfS", opts)
     lo, hi = wheel["interval"]
     # nothing below: the loss is flat down to the scan's edge (70% of 340 cu)
@@ -41,7 +43,7 @@ def test_profile_scans_bound_the_static_friction_levels(params1, exact_log):
 
 def test_exact_polish_recovers_the_antenna_motor(params1, exact_log):
     start = mj.set_value(mj.set_value(params1, "antenna_motor.A", 11956.0 * 1.03), "antenna_motor.VfS", 18.0 * 0.92)
-    r = idn.exact_polish([exact_log], start, free=["antenna_motor.A", "antenna_motor.VfS"], options=FitOptions(polish_rounds=2))
+    r = idn.exact_polish([exact_log], start, free=["antenna_motor.A", "antenna_motor.VfS"], rounds=2)
     assert r.friction == "exact"
     A, VfS = (float(v) for v in r.values)
     assert A == pytest.approx(11956.0, rel=2e-3)
@@ -64,20 +66,92 @@ def test_fit_cli_ends_with_the_exact_stage(tmp_path, params1, exact_log):
     init = tmp_path / "init.toml"
     init.write_text("[antenna_motor]\nA = 12314.7\nVfS = 16.56\n")  # +3%, -8%
     out = tmp_path / "fit.json"
-    rc = main(["fit", str(f), "--params", str(ov), "--init", str(init), "--free", "antenna_motor.A,antenna_motor.VfS", "--stage1-steps", "0",
+    rc = main(["fit", str(f), "--params", str(ov), "--init", str(init), "--free", "antenna_motor.A,antenna_motor.VfS", "--closed-loop-steps", "0",
                "--no-spectral-init", "--validate", str(f), "--out", str(out), "--report", str(tmp_path / "rep"), "--quiet"])
     assert rc == 0
     js = json.loads(out.read_text())
+    assert idn.read_fit_json(out) == js and json.loads((tmp_path / "rep" / "fit.json").read_text()) == js
+    assert [s["stage"] for s in js["stages"] if s["ran"]] == ["ObserverReplay", "ExactFrictionReplay"]
+    assert js["misfit"]["passed"] is True and js["misfit"]["channels"] == []
     # validation: the closed loop (the paper's comparison) and the replay of the logged voltages
     for key in ("validation_rmse", "validation_replay_rmse"):
         row = js[key][0]
         assert row["log"] == str(f) and {"p_t", "gamma_c", "theta_a"} <= set(row)
         assert all(np.isfinite(v["rmse"]) for c, v in row.items() if c != "log")
     assert js["validation_replay_rmse"][0]["p_t"]["rmse"] < 0.5  # mm: the replay at the estimate follows its own log
-    assert js["friction"] == "exact" and "stage 3" in " ".join(js["warnings"])
+    assert js["friction"] == "exact" and "ExactFrictionReplay lowered the loss" in " ".join(js["warnings"])
     assert js["parameters"]["antenna_motor.A"]["value"] == pytest.approx(11956.0, rel=3e-3)
     assert js["parameters"]["antenna_motor.VfS"]["value"] == pytest.approx(18.0, rel=0.03)
     lo, hi = js["profiles"]["antenna_motor.VfS"]["interval"]
     assert lo < js["parameters"]["antenna_motor.VfS"]["value"] < hi
     rep = (tmp_path / "rep" / "report.md").read_text()
     assert "Profile scans" in rep and (tmp_path / "rep" / "profiles.png").stat().st_size > 5000
+
+
+def _fit_cli(tmp_path, log_path, *extra):
+    """`mrhs fit` on one log (one mode, the antenna motor's A and V_f^S free): its fit.json
+    read back by identification.read_fit_json, and the printed output."""
+    import contextlib
+    import io
+
+    from mrhs_cli import main
+
+    ov = tmp_path / "p.toml"
+    ov.write_text("[model]\nn_modes = 1\n")
+    out = tmp_path / "fit.json"
+    buf = io.StringIO()
+    with contextlib.redirect_stdout(buf):
+        rc = main(["fit", str(log_path), "--params", str(ov), "--free", "antenna_motor.A,antenna_motor.VfS", "--no-spectral-init", "--out", str(out),
+                   "--quiet", *extra])
+    assert rc == 0
+    text = out.read_text()
+    assert not list(tmp_path.glob(".fit.json.*.part"))  # written whole: no temporary file left
+    return idn.read_fit_json(out), text, buf.getvalue()
+
+
+def test_fit_cli_retries_a_fit_that_misses(tmp_path, params1, exact_log):
+    """A model mismatch (rho held 15% off) makes the first path miss by the misfit test:
+    the retry runs (ClosedLoopFit first), both paths are recorded, the miss is printed with
+    its channels, and fit.json is written whole and read back."""
+    f = idn.write_log(tmp_path / "log.csv", exact_log, params=params1)
+    init = tmp_path / "init.toml"
+    init.write_text("[antenna]\nrho = 6.095e-3\n")  # +15%, held
+    js, text, printed = _fit_cli(tmp_path, f, "--init", str(init))
+    paths = {(s["path"], s["stage"]) for s in js["stages"] if s["ran"]}
+    assert {(1, "ObserverReplay"), (1, "ExactFrictionReplay"), (2, "ClosedLoopFit"), (2, "ObserverReplay"), (2, "ExactFrictionReplay")} <= paths
+    assert any("a second path" in w for w in js["warnings"])
+    mf = js["misfit"]
+    assert mf["passed"] is False and mf["reduced_chi2"] > mf["bound"] == pytest.approx(1 + 3 * np.sqrt(2 / mf["n_residuals"]))
+    assert mf["channels"] and all(e["chi2"] > e["bound"] for e in mf["channels"])
+    assert "misfit test" in printed and "MISSES" in printed and mf["channels"][0]["channel"] in printed
+    assert json.loads(text) == js
+
+
+def test_fit_cli_without_voltages_fits_the_closed_loop(tmp_path, params1, exact_log):
+    lg = idn.ExperimentLog(t=exact_log.t, data={k: v for k, v in exact_log.data.items() if k not in ("V_w", "V_a")}, meta=dict(exact_log.meta),
+                           path="novolt.csv")
+    f = idn.write_log(tmp_path / "novolt.csv", lg, params=params1)
+    js, _, printed = _fit_cli(tmp_path, f, "--init", str(_init(tmp_path)))
+    ran = [s["stage"] for s in js["stages"] if s["ran"]]
+    assert ran == ["ClosedLoopFit"] and js["friction"] == "smooth"
+    # from 3% off: nearer the truth (the smooth law's closed loop on a stick-slip log is biased, so no tighter claim)
+    assert abs(js["parameters"]["antenna_motor.A"]["value"] - 11956.0) < abs(12314.7 - 11956.0)
+    assert "misfit test" in printed
+
+
+def test_fit_cli_smooth_replay_paths(tmp_path, params1, exact_log):
+    """--no-exact-stage (ObserverReplay, then SmoothReplay) and --loop replay
+    (SmoothReplay alone): smooth-friction estimates, the stages recorded."""
+    f = idn.write_log(tmp_path / "log.csv", exact_log, params=params1)
+    js, _, _ = _fit_cli(tmp_path, f, "--init", str(_init(tmp_path)), "--no-exact-stage", "--no-retry")
+    assert [s["stage"] for s in js["stages"] if s["ran"]] == ["ObserverReplay", "SmoothReplay"] and js["friction"] == "smooth"
+    js2, _, _ = _fit_cli(tmp_path, f, "--init", str(_init(tmp_path)), "--loop", "replay")
+    assert [s["stage"] for s in js2["stages"] if s["ran"]] == ["SmoothReplay"] and js2["friction"] == "smooth"
+    # the same replay from the same start: the same estimate
+    assert js2["parameters"]["antenna_motor.A"]["value"] == pytest.approx(js["parameters"]["antenna_motor.A"]["value"], rel=1e-3)
+
+
+def _init(tmp_path):
+    init = tmp_path / "init.toml"
+    init.write_text("[antenna_motor]\nA = 12314.7\nVfS = 16.56\n")  # +3%, -8%
+    return init

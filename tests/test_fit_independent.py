@@ -5,7 +5,6 @@ from independent_log import independent_log
 
 import identification as idn
 import mrhs_jax as mj
-from identification._fit import FitOptions
 
 
 @pytest.fixture(scope="module")
@@ -21,7 +20,7 @@ def test_fit_of_an_independent_implementations_log(truth):
     log = independent_log(truth, ref, seed=5)
     assert log.synthetic and "independent" in log.meta["generator"]
     names = ["EI", "rho", "antenna_motor.A", "antenna_motor.B"]
-    res = idn.fit([log], mj.default_params(n_modes=1), free=names, options=FitOptions(loop="replay"), max_steps=40)
+    res = idn.fit([log], mj.default_params(n_modes=1), free=names, strategy=idn.Strategy.replay(), max_steps=40)
     assert res.converged
     assert res.reduced_chi2 < 1.5  # the logs are reproduced within the sensor noise
     for n, v, se in zip(res.names, res.values, res.stderr):

@@ -1,8 +1,8 @@
 """Shared pieces of the fit trials (benchmarks/trials/run.py)."""
 import numpy as np
 
+import identification as F
 import mrhs_jax as mj
-from identification import _fit as F
 from identification._synth import synthesize
 
 TRUE = mj.default_params()

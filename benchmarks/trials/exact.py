@@ -22,7 +22,7 @@ log = synthesize(TRUE, ref, seed=1, friction="exact")
 t = time.perf_counter()
 vs = tuple(float(x) for x in sys.argv[1].split(",")) if len(sys.argv) > 1 else (5.0, 100.0)
 sub = int(sys.argv[2]) if len(sys.argv) > 2 else None
-res = F.fit([log], start_from(TRUE, [1.25] * len(FREE)), options=F.FitOptions(smoothing=vs, substeps=sub), progress=sys.stderr)
+res = F.fit([log], start_from(TRUE, [1.25] * len(FREE)), sim=F.SimOptions(smoothing=vs, substeps=sub), progress=sys.stderr)
 report(res, TRUE, f"exact-friction log, +25% start ({time.perf_counter() - t:.0f} s)")
 for row in res.rmse:
     print("   RMSE", {k: round(v["rmse"], 5) for k, v in row.items() if isinstance(v, dict)})

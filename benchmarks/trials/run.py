@@ -4,14 +4,13 @@
 
 CASE: A (shipped log, +25% start), B (shipped log, mixed +-25% start), C (a log made from
 parameters moved 5-10% with random signs, seed 11, fitted from Tables II-III), D (20%, seed 12).
-STRATEGY: S0 (closed loop with quantised encoders, then replay; no spectral start),
-S1 (S0 with the spectral start of EI), S2 (spectral start, replay only),
-S4 (spectral start, unquantised stage 1, replay), S5 (the default since session 4: spectral
-start, stage 2a, the replay corrected towards the logged encoder angles, 8 steps, then
-stage 3; a flagged result retried with 10 closed-loop steps first), S6 (no stage 1, 15 steps
-of stage 2a, no retry), S7 (stage 1, stage 2a, no retry), S8 (S5 without stage 3: smooth
-friction only), S9 (session 3's default: stage 1 first, a flagged result retried as S6).
-Every strategy but S8 ends with stage 3 (the exact stick-slip replay, V_f^S by profile scans).
+STRATEGY (identification.Strategy): S0 (ClosedLoopFit with quantised encoders, then SmoothReplay;
+no spectral start), S1 (S0 after SpectralStart), S2 (SpectralStart, SmoothReplay),
+S4 (SpectralStart, unquantised ClosedLoopFit, SmoothReplay), S5 (the default: SpectralStart,
+ObserverReplay of 8 steps, ExactFrictionReplay; a miss retried with ClosedLoopFit of 10 steps
+first), S6 (ObserverReplay of 15 steps, no retry), S7 (ClosedLoopFit, ObserverReplay, no retry),
+S8 (S5 with SmoothReplay in place of ExactFrictionReplay), S9 (ClosedLoopFit first, a miss
+retried as S6). S0-S4 and S8 end with a smooth-friction replay, the others with ExactFrictionReplay.
 Logs: the shipped ones (exact stick-slip); C and D are synthesised here with exact stick-slip.
 """
 
@@ -38,17 +37,18 @@ elif case == "D":
     (truth, log), p0 = log_mixed(12, 0.2), TRUE
 else:
     raise SystemExit(f"unknown case {case!r}")
+S, St = F.Strategy, F
 opts = {
-    "S0": F.FitOptions(spectral_init=False, stage1_steps=10, stage1_quantization=True, feedback_steps=0, retry=False),
-    "S1": F.FitOptions(stage1_steps=10, stage1_quantization=True, feedback_steps=0, retry=False),
-    "S2": F.FitOptions(stage1_steps=0, feedback_steps=0, retry=False),
-    "S4": F.FitOptions(stage1_steps=10, feedback_steps=0, retry=False),
-    "S5": F.FitOptions(),
-    "S6": F.FitOptions(stage1_steps=0, feedback_steps=15, retry=False),
-    "S7": F.FitOptions(stage1_steps=10, retry=False),
-    "S9": F.FitOptions(stage1_steps=10),  # session 3's default: stage 1 first, the retry without it
-    "S8": F.FitOptions(exact_polish=False),
+    "S0": S((St.ClosedLoopFit(10, quantization=True), St.SmoothReplay())),
+    "S1": S((St.SpectralStart(), St.ClosedLoopFit(10, quantization=True), St.SmoothReplay())),
+    "S2": S((St.SpectralStart(), St.SmoothReplay())),
+    "S4": S((St.SpectralStart(), St.ClosedLoopFit(10), St.SmoothReplay())),
+    "S5": S.default(),
+    "S6": S.default(observer_steps=15, retry=False),
+    "S7": S.default(closed_loop_steps=10, retry=False),
+    "S9": S.default(closed_loop_steps=10),  # a closed loop first, the retry without it
+    "S8": S.default(exact=False),
 }[strat]
 t = time.perf_counter()
-res = F.fit([log], p0, options=opts, progress=sys.stderr)
+res = F.fit([log], p0, strategy=opts, progress=sys.stderr)
 report(res, truth, f"case {case} {strat} ({time.perf_counter() - t:.0f} s)")

@@ -1,0 +1,133 @@
+"""Robustness trial of the fit (a benchmark, not a test: minutes per fit).
+
+    python3 benchmarks/trials/robustness.py [--n N] [--seed S] [--starts-trial K] [--json FILE]
+
+Part 1: 20 logs (trial i = 0..19, seed S + i), each from its own random parameter set:
+each of the nine default free parameters independently 5-20% off Tables II-III with a
+random sign (``numpy.random.default_rng(S + i)``); the experiment cycles through four
+kinds: ``paper-like`` (10 s, a ring-down at the end), ``no-rest`` (the paper-like
+motion cut at 6 s: no rest period, so no spectral start), ``single-motion`` (the
+validation preset cut at 4 s: one platform motion), ``damped`` (paper-like with
+antenna.zeta = 1% on every mode, antenna.zeta freed too, from 0). Each log is made with
+exact stick-slip and fitted from Tables II-III by ``identification.fit`` (default
+strategy). `--n` runs the first N of them.
+
+Part 2 (``--starts-trial K``, K > 0): the log of trial 0 fitted from K random starts,
+each parameter within +-25% of its truth (uniform, seed S + 1000).
+
+A fit succeeds when its reduced chi-square is below 1.1 and every estimate with a finite
+standard error is within 3 standard errors of the truth. Reported per fit: the time,
+the reduced chi-square, the misfit test, the worst |error| / stderr, and for a failure
+its cause (which estimates are off, which channels carry the excess).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parent.parent.parent
+sys.path.insert(0, str(ROOT))
+
+import identification as idn  # noqa: E402
+import mrhs_jax as mj  # noqa: E402
+
+FREE = list(idn.DEFAULT_FREE)
+KINDS = ("paper-like", "no-rest", "single-motion", "damped")
+
+
+def make_trial(i: int, seed: int):
+    rng = np.random.default_rng(seed + i)
+    f = 1.0 + rng.choice([-1.0, 1.0], len(FREE)) * rng.uniform(0.05, 0.20, len(FREE))
+    p = mj.default_params()
+    for n, x in zip(FREE, f):
+        p = mj.set_value(p, n, float(mj.get_value(p, n)) * x)
+    kind = KINDS[i % len(KINDS)]
+    free = list(FREE)
+    if kind == "damped":
+        p = mj.set_value(p, "antenna.zeta", 0.01)
+        free.append("antenna.zeta")
+    preset, dur = {"paper-like": ("paper-like", None), "no-rest": ("paper-like", 6.0), "single-motion": ("validation", 4.0),
+                   "damped": ("paper-like", None)}[kind]
+    ref = mj.reference_preset(p, preset, duration=dur)
+    log = idn.synthesize(p, ref, seed=seed + i, friction="exact", label=f"robustness trial {i} ({kind})")
+    log.path = f"trial{i}-{kind}"
+    return kind, p, free, dict(zip(FREE, f.tolist())), log
+
+
+def judge(res, truth):
+    rows, worst = [], 0.0
+    for n, v, se in zip(res.names, res.values, res.stderr):
+        t = float(np.asarray(mj.get_value(truth, n)).flat[0])
+        z = (v - t) / se if np.isfinite(se) and se > 0 else math.nan
+        rows.append({"name": n, "truth": t, "estimate": float(v), "stderr": float(se), "relative_error": (v - t) / t if t else None, "z": z})
+        if np.isfinite(z):
+            worst = max(worst, abs(z))
+    off = [r for r in rows if np.isfinite(r["z"]) and abs(r["z"]) > 3.0]
+    ok = res.reduced_chi2 < 1.1 and not off
+    cause = []
+    if res.reduced_chi2 >= 1.1:
+        cause.append(f"reduced chi-square {res.reduced_chi2:.3g}" + (" (excess in " + ", ".join(e["channel"] for e in res.misfit["channels"][:4]) + ")"
+                                                                  if res.misfit.get("channels") else ""))
+    if off:
+        cause.append("off by more than 3 se: " + ", ".join(f"{r['name']} {r['relative_error']:+.2%} ({r['z']:+.1f} se)" for r in off))
+    return ok, worst, rows, "; ".join(cause)
+
+
+def run_one(tag, log, start, truth, free, out):
+    t = time.perf_counter()
+    try:
+        res = idn.fit([log], start, free=free, progress=None)
+    except Exception as exc:  # a trial records a crash as a failure with its cause
+        out.append({"trial": tag, "ok": False, "seconds": time.perf_counter() - t, "cause": f"{type(exc).__name__}: {exc}"})
+        print(f"{tag}: FAILED ({type(exc).__name__}: {exc})", flush=True)
+        return
+    ok, worst, rows, cause = judge(res, truth)
+    ran = [s["stage"] for s in res.stages if s["ran"]]
+    rec = {"trial": tag, "ok": bool(ok), "seconds": time.perf_counter() - t, "reduced_chi2": float(res.reduced_chi2),
+           "misfit_passed": bool(res.misfit["passed"]), "worst_z": worst, "cause": cause, "stages": ran, "estimates": rows}
+    out.append(rec)
+    print(f"{tag}: {'ok' if ok else 'FAILED'} in {rec['seconds']:.0f} s, reduced chi-square {res.reduced_chi2:.4f} (misfit test "
+          f"{'passed' if res.misfit['passed'] else 'failed'}), worst {worst:.2f} se; stages {', '.join(ran)}" + (f"; cause: {cause}" if cause else ""),
+          flush=True)
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--n", type=int, default=20, help="the first N of the 20 logs")
+    ap.add_argument("--first", type=int, default=0, help="start at this trial index")
+    ap.add_argument("--seed", type=int, default=100)
+    ap.add_argument("--starts-trial", type=int, default=0, help="fit the log of trial 0 from this many random starts (+-25%%)")
+    ap.add_argument("--json", default=None)
+    args = ap.parse_args(argv)
+    mj.enable_compilation_cache()
+    out = []
+    table = mj.default_params()
+    for i in range(args.first, args.first + args.n):
+        kind, truth, free, factors, log = make_trial(i, args.seed)
+        start = mj.set_value(table, "antenna.zeta", 0.0) if "antenna.zeta" in free else table
+        print(f"trial {i} ({kind}): truth/table " + ", ".join(f"{n.split('.')[-1]} {x:.3f}" for n, x in factors.items()), flush=True)
+        run_one(f"trial {i} ({kind})", log, start, truth, free, out)
+    if args.starts_trial:
+        kind, truth, free, _, log = make_trial(0, args.seed)
+        rng = np.random.default_rng(args.seed + 1000)
+        for k in range(args.starts_trial):
+            start = truth
+            for n in free:
+                start = mj.set_value(start, n, float(mj.get_value(truth, n)) * rng.uniform(0.75, 1.25))
+            run_one(f"start {k} (trial 0 log)", log, start, truth, free, out)
+    n_ok = sum(r["ok"] for r in out)
+    print(f"success {n_ok}/{len(out)} ({100.0 * n_ok / max(len(out), 1):.0f}%); times " + ", ".join(f"{r['seconds']:.0f}" for r in out) + " s")
+    if args.json:
+        Path(args.json).write_text(json.dumps(out, indent=2, default=float))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

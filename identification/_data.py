@@ -1,0 +1,314 @@
+"""Experiment data prepared for the residuals: channels, noise levels, stacked logs.
+
+A log (:class:`~identification.ExperimentLog`, SI units) becomes fixed-shape arrays
+(:func:`prepare`): the references on the 10 ms control ticks, the applied voltages and
+the encoder angles on the ticks (for the replays), the initial state (first encoder
+readings, at rest, rod in static equilibrium), and per fitted channel the sample
+positions on the simulation's fine grid (:data:`K_FINE` samples per control period,
+linear interpolation), the measured values and the channel's noise level sigma_c
+(:func:`default_sigma`). Several logs of one kind are padded and stacked
+(:func:`stack_data`) so that the residuals run one compiled simulation over them.
+
+What each stage needs from a log is checked here (:func:`lacks_voltages`,
+:func:`lacks_encoders`), so that a stage can refuse a log with a message that names it.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+import mrhs_jax as mj
+
+from ._errors import FitError
+from ._log import MEASURED, ExperimentLog, LogError
+
+
+def default_sigma(params) -> dict[str, float]:
+    """Noise level per channel (SI): encoders count/sqrt(12); FT 0.1 mN m; motion capture 0.2 mm."""
+    return {
+        "theta_w": float(params.wheel_motor.rad_per_count) / math.sqrt(12.0),
+        "theta_a": float(params.antenna_motor.rad_per_count) / math.sqrt(12.0),
+        "gamma_c": 1.0e-4,
+        "p_b": 2.0e-4, "h_b": 2.0e-4, "p_t": 2.0e-4, "h_t": 2.0e-4,
+    }
+
+
+def default_channels(log: ExperimentLog) -> list[str]:
+    """The channels fitted unless named: every measured channel, except an encoder whose
+    motion the motion capture also records (theta_w when p_b is logged, theta_a when p_t
+    or h_t is). An encoder's quantisation error is not white noise: while a shaft is at
+    rest it is a constant offset of up to half a count for as long as it stays there, and
+    weighting it as count/sqrt(12) white noise biased the wheel's A and B by 1.4% on the
+    shipped log (0.4% without the encoders; docs/identification in the README)."""
+    chans = [c for c in MEASURED if c in log.data]
+    if "p_b" in log.data:
+        chans = [c for c in chans if c != "theta_w"]
+    if "p_t" in log.data or "h_t" in log.data:
+        chans = [c for c in chans if c != "theta_a"]
+    return chans
+
+
+
+REPORT_UNITS = {"theta_w": ("deg", 180 / math.pi), "theta_a": ("deg", 180 / math.pi), "gamma_c": ("N m", 1.0),
+                "p_b": ("mm", 1e3), "h_b": ("mm", 1e3), "p_t": ("mm", 1e3), "h_t": ("mm", 1e3)}
+
+
+class _Channel(eqx.Module):
+    i0: jax.Array  # index into the fine simulation grid
+    w: jax.Array  # linear-interpolation weight
+    y: jax.Array  # measured values (0 where missing)
+    mask: jax.Array  # 1 where present
+    sigma: float = eqx.field(static=True)
+    offset_free: bool = eqx.field(static=True)
+
+
+class LogData(eqx.Module):
+    reference: mj.Reference
+    voltages: jax.Array | None
+    meas: jax.Array | None  # encoder angles on the ticks (rad), for the corrected replay
+    fb_gain: jax.Array | None  # factor on the controllers' gains: 0 = plain replay (same compiled code)
+    control: tuple  # (wheel, antenna) Control of this experiment: the log's "# control:" line over the parameters'
+    q0: jax.Array
+    channels: dict
+    n_samples: int = eqx.field(static=True)
+
+
+K_FINE = 4  # simulation samples per control period for channels off the tick grid
+
+
+def prepare(log: ExperimentLog, params, *, channels=None, sigma=None, loop: str = "auto", feedback_gain: float = 1.0) -> LogData:
+    """Turn a log into fixed-shape arrays for the residuals.
+
+    The controller constants are the experiment's: a ``# control: {json}`` metadata line
+    (names and values as :func:`mrhs_jax.with_control` takes them) sets them for this
+    log; the others are those of `params`.
+    """
+    Ts = params.Ts
+    params = log_control(log, params)
+    ticks = log.ticks(Ts)
+    th_a_ref = log.channel("theta_a_ref")[1]
+    if "theta_w_ref" in log.data:
+        ref = mj.reference_from_arrays(params, ticks, theta_a=th_a_ref, theta_w=log.channel("theta_w_ref")[1], check=False)
+    elif "p_b_ref" in log.data:
+        ref = mj.reference_from_arrays(params, ticks, theta_a=th_a_ref, p_b=log.channel("p_b_ref")[1], check=False)
+    else:
+        raise LogError(f"{log.path}: the log needs theta_w_ref or p_b_ref (the platform reference)")
+    has_v = all(n in log.data and np.all(np.isfinite(_on_ticks(log, n, ticks))) for n in ("V_w", "V_a"))
+    if loop == "auto":
+        loop = "closed"
+    meas = fb_gain = None
+    if loop in ("replay", "feedback"):
+        if not has_v:
+            raise LogError(f"{log.path}: loop '{loop}' needs the applied voltages V_w and V_a on every tick")
+        V = jnp.stack([jnp.asarray(_on_ticks(log, "V_w", ticks)), jnp.asarray(_on_ticks(log, "V_a", ticks))], axis=1)
+        has_enc = all(n in log.data for n in ("theta_w", "theta_a"))
+        if loop == "feedback" and not has_enc:
+            raise LogError(f"{log.path}: loop 'feedback' needs the encoder channels theta_w and theta_a")
+        if has_enc:
+            # the plain replay carries them too, with gain 0: one compiled residual for both
+            cols = []
+            for n in ("theta_w", "theta_a"):
+                x = _on_ticks(log, n, ticks)
+                ok = np.isfinite(x)
+                cols.append(np.interp(ticks, ticks[ok], x[ok]))
+            meas = jnp.asarray(np.stack(cols, axis=1))
+            fb_gain = jnp.asarray(feedback_gain if loop == "feedback" else 0.0)
+    elif loop == "closed":
+        V = None
+    else:
+        raise FitError(f"loop must be 'auto', 'replay', 'feedback' or 'closed', got {loop!r}")
+    # initial state: first encoder readings (else the references), at rest, rod in equilibrium
+    th_w0 = _first(log, "theta_w", float(ref.theta_w[0]))
+    th_a0 = _first(log, "theta_a", float(ref.theta_a[0]))
+    m = mj.modes(params)
+    phi0 = mj.static_modal_state(params, th_a0, m)
+    q0 = jnp.concatenate([jnp.array([th_w0, th_a0]), phi0])
+    sig = {**default_sigma(params), **(sigma or {})}
+    use = [c for c in (channels or default_channels(log)) if c in log.data]
+    if not use:
+        raise LogError(f"{log.path}: none of the channels {', '.join(channels or MEASURED)} is in the log")
+    tf = ticks[0] + Ts / K_FINE * np.arange(ticks.size * K_FINE)
+    chans = {}
+    total = 0
+    for c in use:
+        t, y = log.channel(c)
+        keep = (t >= tf[0]) & (t <= tf[-1])
+        t, y = t[keep], y[keep]
+        if t.size == 0:
+            continue
+        pos = (t - tf[0]) / (Ts / K_FINE)
+        i0 = np.clip(np.floor(pos).astype(int), 0, tf.size - 2)
+        w = pos - i0
+        chans[c] = _Channel(i0=jnp.asarray(i0), w=jnp.asarray(w), y=jnp.asarray(y), mask=jnp.ones(t.size), sigma=float(sig[c]),
+                            offset_free=(c == "gamma_c"))
+        total += t.size
+    return LogData(reference=ref, voltages=V, meas=meas, fb_gain=fb_gain, control=(params.wheel_control, params.antenna_control), q0=q0,
+                    channels=chans, n_samples=total)
+
+
+class _Stacked(eqx.Module):
+    """Several logs' data padded to one shape and stacked on a leading axis: the residuals
+    run one compiled simulation over them in turn (``jax.lax.map``), so that a fit of
+    several logs compiles the simulation once. Measured (two 10 s logs, exact friction,
+    residuals and Jacobian): 14.1 s to compile against 22.3 s for one simulation per log,
+    1.42 against 1.23 s to run; ``jax.vmap`` over the logs compiled no faster (29.9 s)
+    and ran slower (1.58 s): its batched event loops run every member's branches."""
+
+    d: LogData
+    n_logs: int = eqx.field(static=True)
+    n_samples: int = eqx.field(static=True)
+
+
+def _pad(a, n, mode):
+    a = jnp.asarray(a)
+    k = n - a.shape[0]
+    if k == 0:
+        return a
+    tail = jnp.broadcast_to(a[-1:], (k,) + a.shape[1:]) if mode == "edge" else jnp.zeros((k,) + a.shape[1:], a.dtype)
+    return jnp.concatenate([a, tail])
+
+
+def stack_data(data):
+    """One :class:`_Stacked` for several prepared logs of one kind (same channels, loop
+    and voltages), else the tuple unchanged. Shorter logs are padded: references and
+    measured angles held at their last value, voltages zero, samples masked out (their
+    residuals are exactly zero and do not count in the degrees of freedom)."""
+    data = tuple(data)
+    if len(data) < 2:
+        return data
+    d0 = data[0]
+    same = all(set(d.channels) == set(d0.channels) and (d.voltages is None) == (d0.voltages is None) and (d.meas is None) == (d0.meas is None)
+               and (d.fb_gain is None) == (d0.fb_gain is None) and d.q0.shape == d0.q0.shape
+               and all(d.channels[c].sigma == d0.channels[c].sigma and d.channels[c].offset_free == d0.channels[c].offset_free for c in d0.channels)
+               for d in data)
+    if not same:
+        return data
+    K = max(int(d.reference.t.shape[0]) for d in data)
+    Ts = float(d0.reference.t[1] - d0.reference.t[0])
+
+    def pad_ref(r):
+        k = K - int(r.t.shape[0])
+        t = jnp.concatenate([r.t, r.t[-1] + Ts * jnp.arange(1, k + 1)]) if k else r.t
+        return mj.Reference(t=t, p_b=_pad(r.p_b, K, "edge"), theta_w=_pad(r.theta_w, K, "edge"), theta_a=_pad(r.theta_a, K, "edge"))
+
+    padded = []
+    for d in data:
+        chans = {}
+        for c, ch in d.channels.items():
+            n = max(int(e.channels[c].y.shape[0]) for e in data)
+            chans[c] = _Channel(i0=_pad(ch.i0, n, "zero"), w=_pad(ch.w, n, "zero"), y=_pad(ch.y, n, "zero"), mask=_pad(ch.mask, n, "zero"),
+                                sigma=ch.sigma, offset_free=ch.offset_free)
+        padded.append(LogData(reference=pad_ref(d.reference), voltages=None if d.voltages is None else _pad(d.voltages, K, "zero"),
+                               meas=None if d.meas is None else _pad(d.meas, K, "edge"), fb_gain=d.fb_gain, control=d.control, q0=d.q0,
+                               channels=chans, n_samples=0))
+    stacked = jax.tree_util.tree_map(lambda *xs: jnp.stack(xs), *padded)
+    return _Stacked(d=stacked, n_logs=len(data), n_samples=sum(d.n_samples for d in data))
+
+
+def n_samples(data) -> int:
+    """The number of residuals that count (padding excluded)."""
+    return data.n_samples if isinstance(data, _Stacked) else sum(d.n_samples for d in data)
+
+
+_n_samples = n_samples
+
+
+def prepare_all(logs, params, **kw):
+    """:func:`prepare` for every log, stacked (:func:`stack_data`) where they allow."""
+    return stack_data(prepare(lg, params, **kw) for lg in logs)
+
+
+def log_control(log: ExperimentLog, params):
+    """`params` with the controller constants of the log's ``# control:`` line, if any."""
+    raw = log.meta.get("control")
+    if not raw:
+        return params
+    where = f"{log.path}: metadata '# control:'"
+    try:
+        ov = json.loads(raw)
+    except json.JSONDecodeError as exc:
+        raise LogError(f"{where}: not valid JSON ({exc}); write e.g. # control: {{\"wheel_control.Vf_min\": 0}}") from None
+    try:
+        return mj.with_control(params, ov, where=where)
+    except mj.ParameterError as exc:
+        raise LogError(str(exc)) from None
+
+
+def _on_ticks(log, name, ticks):
+    t, x = log.channel(name)
+    out = np.full(ticks.size, np.nan)
+    idx = np.searchsorted(np.round(t, 9), np.round(ticks, 9))
+    idx = np.clip(idx, 0, t.size - 1)
+    ok = np.abs(t[idx] - ticks) < 1e-9 if t.size else np.zeros(ticks.size, bool)
+    out[ok] = x[idx[ok]]
+    return out
+
+
+def _first(log, name, default):
+    if name not in log.data:
+        return default
+    t, x = log.channel(name)
+    return float(x[0]) if x.size else default
+
+
+# --------------------------------------------------------------------------------------
+# Parameter transforms
+# --------------------------------------------------------------------------------------
+
+def exact_only_log(log: ExperimentLog) -> bool:
+    """True for a log marked ``# fit: exact-only`` (e.g. a breakaway test: the smooth
+    friction law creeps where the robot sticks, so the log enters the exact-friction
+    stage only)."""
+    return log.meta.get("fit", "").strip().lower() == "exact-only"
+
+
+def lacks_voltages(log: ExperimentLog, Ts: float) -> str | None:
+    """Why `log` cannot be replayed (None if it can): the applied voltages ``V_w`` and
+    ``V_a`` must be on every control tick of period `Ts` (s)."""
+    miss = [n for n in ("V_w", "V_a") if n not in log.data]
+    if miss:
+        return f"{log.path}: no {' and no '.join(miss)} column (the applied voltages)"
+    ticks = log.ticks(Ts)
+    for n in ("V_w", "V_a"):
+        bad = int(np.sum(~np.isfinite(_on_ticks(log, n, ticks))))
+        if bad:
+            return f"{log.path}: {n} is missing on {bad} of {ticks.size} control ticks (the replay needs the applied voltage on every tick)"
+    return None
+
+
+def lacks_encoders(log: ExperimentLog) -> str | None:
+    """Why `log` cannot drive the observer (None if it can): it needs the encoder channels
+    ``theta_w`` and ``theta_a``."""
+    miss = [n for n in ("theta_w", "theta_a") if n not in log.data]
+    return f"{log.path}: no {' and no '.join(miss)} column (the encoder angles)" if miss else None
+
+
+def channel_layout(data) -> list[tuple[int, str, np.ndarray]]:
+    """Where each (log, channel) lies in the residual vector of `data` (what
+    :func:`~identification._residuals.residual_vector` returns for it): a list of
+    ``(log index, channel, indices)``, padding left out."""
+    out = []
+    if isinstance(data, _Stacked):
+        chans = sorted(data.d.channels)
+        sizes = [int(data.d.channels[c].y.shape[1]) for c in chans]
+        block = sum(sizes)
+        for i in range(data.n_logs):
+            off = i * block
+            for c, n in zip(chans, sizes):
+                m = np.asarray(data.d.channels[c].mask[i]) > 0
+                out.append((i, c, off + np.nonzero(m)[0]))
+                off += n
+        return out
+    off = 0
+    for i, d in enumerate(data):
+        for c in sorted(d.channels):
+            n = int(d.channels[c].y.shape[0])
+            out.append((i, c, off + np.nonzero(np.asarray(d.channels[c].mask) > 0)[0]))
+            off += n
+    return out

@@ -1,0 +1,132 @@
+"""One least-squares fit of a free set to logs: the building block of every stage.
+
+:func:`fit_stage` prepares the logs for one simulation (:class:`SimOptions`), compiles
+its two programs (residuals; residuals and Jacobian), runs the optimiser from one or
+several starts and, for a final fit, the Gauss-Newton covariance at the optimum with the
+misfit test per channel.
+"""
+
+from __future__ import annotations
+
+import time
+
+import diffrax
+import jax.numpy as jnp
+import numpy as np
+
+from mrhs_jax._params import resolve_name
+
+from ._data import MEASURED, n_samples, prepare, prepare_all
+from ._errors import FitError
+from ._freeset import DEFAULT_FREE, SEARCH_FACTOR, FreeSet
+from ._optim import adam, host_lm, optimistix_lm
+from ._progress import as_progress
+from ._residuals import _RES, _RJ, DEFAULT_SIM, SimOptions, channel_rmse
+from ._result import FitResult
+from ._uncertainty import channel_chi2, gauss_newton, misfit_test, misfit_warning
+
+
+def fit_stage(logs, params, *, free=DEFAULT_FREE, fixed=(), method: str = "lm", options: SimOptions = DEFAULT_SIM, channels=None, sigma=None,
+              max_steps: int = 60, rtol: float = 1e-6, atol: float = 1e-6, starts: int = 1, round_steps: int = 10, round_rtol: float = 1e-6,
+              seed: int = 0, learning_rate: float = 0.02, feedback_gain: float = 0.0, progress=None, final: bool = True,
+              report: bool = True) -> FitResult:
+    """One fit of the free parameters to one or several logs (shared parameters).
+
+    **Arguments:**
+
+    - `logs`: :class:`~identification.ExperimentLog` s; `params`: initial and held values.
+    - `free`: parameter names (dotted or aliases, ``"EI"`` included).
+    - `fixed`: names among `free` held at their values in `params` (the compiled
+      programs are those of `free`: stages that free and hold different subsets of one
+      set share them); the result names only the others.
+    - `method`: ``"lm"``, ``"optimistix"`` or ``"adam"`` (:mod:`identification._optim`).
+    - `options`: the simulation fitted (:class:`SimOptions`); `feedback_gain`: with
+      ``options.loop = "replay"``, the observer's gain on the logged encoder angles
+      (times the controllers' own; 0: the plain replay, the same compiled program).
+    - `channels`, `sigma`: channels used and their noise levels.
+    - `max_steps`: iterations; `rtol`: relative decrease of the loss (or step in z) at
+      which LM stops; `atol`, `round_steps`, `round_rtol`: optimistix's and Adam's.
+    - `starts`: multi-start: also start from this many random points (+-30% log-normal).
+    - `progress`: a :class:`~identification._progress.Progress`, a stream, or None.
+    - `final`: False for an intermediate stage: estimates only (no covariance, no RMSE).
+    - `report`: False: no per-channel RMSE (a caller that reports another simulation).
+
+    **Returns:** a :class:`FitResult` with estimates, Gauss-Newton standard errors,
+    correlations, singular values of the scaled sensitivity Jacobian, the misfit test
+    and (with `report`) the per-channel RMSE of the fitted simulation.
+    """
+    t_start = time.perf_counter()
+    prog = as_progress(progress)
+    logs = list(logs)
+    if not logs:
+        raise FitError("no logs to fit")
+    fs = FreeSet.build(params, free)
+    held = {resolve_name(n) for n in fixed}
+    unknown = held - set(fs.names)
+    if unknown:
+        raise FitError(f"fixed names {sorted(unknown)} are not among the free ones {list(fs.names)}")
+    act = np.array([n not in held for n in fs.names])
+    aidx = np.nonzero(act)[0]
+    loop = options.loop
+    data = prepare_all(logs, params, channels=channels, sigma=sigma, loop="feedback" if feedback_gain else loop, feedback_gain=feedback_gain)
+    n_free = len(fs.names)
+    args_fwd = (fs, params, data, options, diffrax.ForwardMode())
+    args_rev = (fs, params, data, options, None)
+    res = lambda z: np.asarray(_RES(jnp.asarray(z), args_fwd))
+    rj = lambda z: tuple(map(np.asarray, _RJ(jnp.asarray(z), args_fwd)))
+    history: list[dict] = []
+    z0 = np.zeros(n_free)
+    last = {}  # the residuals and Jacobian at the LM estimate (the covariance reuses them)
+    kw = dict(act=act, max_steps=max_steps, rtol=rtol, progress=prog, history=history)
+    runners = {
+        "lm": lambda zs: host_lm(res, rj, zs, last=last, **kw),
+        "optimistix": lambda zs: optimistix_lm(res, args_fwd, zs, atol=atol, round_steps=round_steps, round_rtol=round_rtol, **kw),
+        "adam": lambda zs: adam(args_rev, zs, atol=atol, learning_rate=learning_rate, **kw),
+    }
+    runner = runners.get(method)
+    if runner is None:
+        raise FitError(f"method must be 'lm', 'optimistix' or 'adam', got {method!r}")
+    rng = np.random.default_rng(seed)
+    starts_z = [z0] + [np.where(act, rng.normal(0.0, 0.3, n_free), 0.0) for _ in range(max(starts, 1) - 1)]
+    best = None
+    for k, zs in enumerate(starts_z):
+        if len(starts_z) > 1:
+            prog.line(f" start {k + 1}/{len(starts_z)}")
+        z, loss, ok, iters = runner(zs)
+        history.append({"start": k, "loss": float(loss), "converged": bool(ok), "iterations": int(iters)})
+        if best is None or loss < best[1]:
+            best = (z, loss, ok, iters)
+    z, loss, ok, iters = best
+    loss0 = last["loss0"] if "loss0" in last else 0.5 * float(np.sum(res(z0) ** 2))
+    names = [fs.names[i] for i in aidx]
+    na = len(names)
+    N = n_samples(data)
+    common = dict(names=names, initial=np.array(fs.initial)[aidx], loss=float(loss), initial_loss=float(loss0), converged=bool(ok),
+                  iterations=int(iters), history=history, params=fs.to_params(params, jnp.asarray(z)), method=method, n_residuals=N,
+                  friction=options.friction)
+    if not final:  # an intermediate stage: estimates only, no covariance or report
+        nan = np.full(na, np.nan)
+        return FitResult(values=fs.values(params, z)[aidx], stderr=nan, correlation=np.full((na, na), np.nan), singular_values=np.array([]),
+                         unidentifiable=[], rmse=[], elapsed_s=time.perf_counter() - t_start, reduced_chi2=2.0 * float(loss) / max(N - na, 1),
+                         warnings=[], **common)
+    # uncertainty: Gauss-Newton at the optimum
+    r, J = last[tuple(z)] if tuple(z) in last else rj(z)
+    J = J[:, aidx]
+    s2 = float(r @ r) / max(N - na, 1)
+    if not np.all(np.isfinite(J)):
+        raise FitError("the Jacobian at the estimate is not finite: the simulation fails near the optimum; check the initial values and the logs")
+    D = fs.dvalue_dz(params, z).diagonal()[aidx]
+    stderr, corr, S, unident = gauss_newton(r, J, names, D, s2)
+    for nm in fs.at_bound(z):
+        if nm in names:
+            unident.append(f"{nm} ended at the edge of its search range (initial value x/÷ {SEARCH_FACTOR:g}): start nearer, or the data do not hold it")
+    chans = channel_chi2(r, data, logs)
+    test = misfit_test(s2, N, chans)
+    rmse = []
+    if report:
+        prog.doing(f"per-channel RMSE of the fitted simulation ({loop}) on {len(logs)} log(s)")
+        data_r = [prepare(lg, common["params"], channels=list(MEASURED), sigma=sigma, loop=loop) for lg in logs]
+        rmse = channel_rmse(common["params"], data_r, logs, options)
+    return FitResult(values=fs.values(params, z)[aidx], stderr=stderr, correlation=corr, singular_values=S, unidentifiable=unident, rmse=rmse,
+                     elapsed_s=time.perf_counter() - t_start, reduced_chi2=s2, warnings=misfit_warning(test), misfit=test, channel_chi2=chans,
+                     **common)

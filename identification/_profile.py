@@ -1,0 +1,178 @@
+"""Profile scans of the static friction levels V_f^S on the exact stick-slip replay.
+
+With exact friction and held voltages, a motor breaks away on the tick at which the held
+voltage first exceeds V_f^S: the loss is piecewise constant in V_f^S (zero gradient
+almost everywhere), so each is searched on a grid (:func:`profile_scan`), the other
+parameters following to first order by variable projection (:func:`projection_basis`);
+the plateaus the linearised scan cannot rank are tried for real (:func:`candidates`).
+"""
+
+from __future__ import annotations
+
+import math
+
+import diffrax
+import jax.numpy as jnp
+import numpy as np
+
+from mrhs_jax._params import get_value, resolve_name, set_value, unit_of
+
+from ._data import prepare_all
+from ._freeset import FreeSet
+from ._progress import as_progress
+from ._residuals import _RES, _RJ, SimOptions
+
+# Stage 3: exact stick-slip
+# --------------------------------------------------------------------------------------
+
+# Profile-scan grids (factors of the current value, points). The antenna's push rises by
+# K_c = 0.45 cu per count of error, so its breakaway plateaus in V_f^S are ~2.5% wide and a
+# deep one can be narrower: with 6% spacing the scan missed the right one (loss 3864
+# against 2829; docs/identification.md), hence 1.4%.
+SCAN_COARSE = (0.75, 1.3, 41)
+SCAN_FINE = 0.03  # then +- this factor around the coarse minimum, 11 points
+SCAN_FINAL = (0.94, 1.06, 25)  # the interval at the end
+SCAN_ROUND = (0.9, 1.1, 15)  # the scans after the start scan (the full window again where this one reaches its edge)
+POLISH_ROUND = 4  # LM steps of a candidate fit in stage 3 (from near its optimum: converges in 2-3)
+
+
+def profile_scan(logs, params, name, options: SimOptions, *, sigma=None, channels=None, s2: float = 1.0, basis=None,
+                 coarse=SCAN_COARSE, fine=SCAN_FINE, free=None, extend: bool = False, progress=None):
+    """The profile of the exact stick-slip replay's loss in `name` (a V_f^S).
+
+    With exact friction and held voltages, a motor breaks away on the tick at which
+    |V - Gamma^u / k_t| first exceeds V_f^S: the loss is piecewise constant in V_f^S (its
+    gradient is zero almost everywhere) and is searched on a grid instead: log-spaced
+    factors `coarse` = (low, high, points) of the current value, then 11 points within
+    +-`fine` of the best and 11 within +-`fine`/5 of the best again (every fifth coarse point first: when those are all equal the
+    profile is flat and the scan stops there). `basis`: an orthonormal basis Q of the columns of the
+    Jacobian of the residuals in the other free parameters; each grid point's loss is
+    then minimised over those to first order, 1/2 (|r|^2 - |Q^T r|^2) (variable
+    projection): a profile, in which the other parameters follow V_f^S. The estimate is
+    the middle of the run of grid points that share the minimum (the current value if it
+    is one of them); the interval is the range of grid points whose loss is within
+    0.5 s2 of it (the profile-likelihood 1-sigma rule, Delta chi^2 = 1, the noise scaled
+    by the reduced chi-square `s2`), ``interval_2sigma`` within 2 s2 (Delta chi^2 = 4).
+
+    **Returns:** dict with ``value``, ``interval`` and ``interval_2sigma`` (lo, hi; None
+    at a side where the scan's edge is within it: the data do not bound it there),
+    ``grid``, ``loss``. `free`: the free set whose compiled residuals evaluate the
+    grid (at z = 0, `name` set in the base parameters; default `name` alone): the
+    stage's own, so that a scan compiles nothing new. `extend`: when the sparse first
+    points fall towards an edge of the window, move the window that way (by its own
+    width, up to a factor 4 from the current value) before the full grid: a start far from
+    the plateau that the data prefer (measured: smooth stages on a log that does not hold
+    V_f^S left it at a third of the truth).
+    """
+    v0 = float(get_value(params, name))
+    fs = FreeSet.build(params, free or [name])
+    loop_opts = options.with_(friction="exact", loop="replay")
+    prog = as_progress(progress)
+    data = prepare_all(logs, params, channels=channels, sigma=sigma, loop="replay")
+    z0 = jnp.zeros(len(fs.names))
+
+    def loss_at(f):
+        r = np.asarray(_RES(z0, (fs, set_value(params, name, v0 * f), data, loop_opts, diffrax.ForwardMode())))
+        rr = float(r @ r)
+        if basis is not None:
+            rr -= float(np.sum((basis.T @ r) ** 2))
+        return 0.5 * rr
+
+    cache = {}  # one replay per distinct factor (log rounded to 1e-9)
+
+    def loss_of(f):
+        k = round(math.log(f), 9)
+        if k not in cache:
+            prog.status(f"profile scan of {name}: {len(cache)} points, now {v0 * f:.5g} {unit_of(name)}")
+            cache[k] = (float(f), loss_at(f))
+        return cache[k]
+
+    lo, hi, n = coarse
+    tol = 0.01 * s2  # "the same loss": far below the 1-sigma step of 0.5 s2
+    full = sorted(set(np.geomspace(lo, hi, n).tolist()) | {1.0})
+    # every 5th point first: a breakaway tick is monotone in V_f^S, so a replay that is the
+    # same at both ends and between is the same throughout (a flat profile: the data do
+    # not hold it) and the rest of the grid is not needed
+    pre = full[::5] + ([full[-1]] if (len(full) - 1) % 5 else [])
+    pre_pts = [loss_of(f) for f in pre]
+    flat = max(L for _, L in pre_pts) - min(L for _, L in pre_pts) <= tol
+    centre = 1.0
+    while extend and not flat:
+        pts = sorted(cache.values())
+        k = int(np.argmin([L for _, L in pts]))
+        if 0 < k < len(pts) - 1:
+            break
+        step = lo if k == 0 else hi
+        if not (0.25 <= centre * step <= 4.0):
+            break
+        centre *= step
+        for f in pre:
+            loss_of(centre * f)
+    if centre != 1.0:
+        full = sorted(set(centre * f for f in full) | {1.0})
+    pts = dict(cache) if flat else {round(math.log(f), 9): loss_of(f) for f in full}
+    # refine twice around the best point: +-fine, then +-fine/5 (11 points each); a
+    # breakaway test's staircase has plateaus ~0.3% wide (five breakaways, each moving
+    # by one tick per ~1% of V_f^S), which one refinement missed (measured: 384 above)
+    for width in [] if flat else (fine, fine / 5):
+        fb = min(pts.values(), key=lambda x: x[1])[0]
+        for f in np.geomspace(fb / (1 + width), fb * (1 + width), 11):
+            pts[round(math.log(f), 9)] = loss_of(f)
+    grid = [f for f, _ in pts.values()]
+    losses = [L for _, L in pts.values()]
+    order = np.argsort(grid)
+    grid, losses = np.asarray(grid)[order], np.asarray(losses)[order]
+    i = int(np.argmin(losses))
+    j0 = j1 = i
+    while j0 > 0 and losses[j0 - 1] <= losses[i] + tol:
+        j0 -= 1
+    while j1 < grid.size - 1 and losses[j1 + 1] <= losses[i] + tol:
+        j1 += 1
+    i1 = int(np.argmin(np.abs(grid - 1.0)))
+    value = v0 if losses[i1] <= losses[i] + tol else v0 * math.sqrt(grid[j0] * grid[j1])
+    def interval_at(dl):
+        within = np.nonzero(losses <= losses[i] + dl)[0]
+        a, b = int(within.min()), int(within.max())
+        return (v0 * grid[a - 1] if a > 0 else None, v0 * grid[b + 1] if b < grid.size - 1 else None)
+
+    return {"name": name, "value": value, "interval": interval_at(0.5 * s2), "interval_2sigma": interval_at(2.0 * s2),
+            "grid": (v0 * grid).tolist(), "loss": losses.tolist(), "at": v0,
+            "profiled_over": [] if basis is None else "the other free parameters (first order)"}
+
+
+def projection_basis(logs, params, free, cols, options, sigma, channels):
+    """Orthonormal basis of the columns of d r / d z for the names `cols` at `params`
+    (exact replay), from the compiled Jacobian of the free set `free`."""
+    fs = FreeSet.build(params, free)
+    data = prepare_all(logs, params, channels=channels, sigma=sigma, loop="replay")
+    _, J = _RJ(jnp.zeros(len(fs.names)), (fs, params, data, options, diffrax.ForwardMode()))
+    J = np.asarray(J)[:, [fs.names.index(resolve_name(n)) for n in cols]]
+    if not np.all(np.isfinite(J)):
+        return None
+    U, S, _ = np.linalg.svd(J, full_matrices=False)
+    return U[:, S > S[0] * 1e-10]
+
+
+def _iv(iv) -> str:
+    lo, hi = iv
+    return f"{'unbounded' if lo is None else f'{lo:.4g}'} .. {'unbounded' if hi is None else f'{hi:.4g}'}"
+
+
+def candidates(prof, width: float, current: float, most: int = 5):
+    """Up to `most` values of a profile scan to try for real: one per plateau within `width`
+    of its minimum (the middle of each run of equal losses), spread over the range, the
+    plateau of the current value left out."""
+    g, L = np.asarray(prof["grid"]), np.asarray(prof["loss"])
+    tol = 1e-3 * width
+    runs, a = [], 0
+    for b in range(1, g.size + 1):
+        if b == g.size or abs(L[b] - L[a]) > tol:
+            runs.append((a, b - 1))
+            a = b
+    ok = [(math.sqrt(g[a] * g[b]), L[a]) for a, b in runs if L[a] <= L.min() + width and not (g[a] * (1 - 1e-9) <= current <= g[b] * (1 + 1e-9))]
+    if len(ok) > most:
+        best = min(ok, key=lambda x: x[1])
+        idx = np.linspace(0, len(ok) - 1, most - 1).round().astype(int)
+        ok = [best] + [ok[i] for i in idx if ok[i] is not best]
+    return [v for v, _ in ok][:most]
+

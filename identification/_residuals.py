@@ -1,0 +1,164 @@
+"""Residuals and loss, with their compiled programs.
+
+The loss (README, "How the fit works") is the maximum-likelihood weighted least squares
+
+    L(theta) = 1/2 sum_logs sum_channels sum_samples ((sim_c(t_i; theta) - meas_c(t_i)) / sigma_c)^2,
+
+sigma_c the channel's noise level (:func:`~identification.default_sigma`). Per channel
+it is N_c RMSE_c^2 / sigma_c^2. The FT sensor's constant offset is a free constant per
+log, eliminated in closed form (the residual's mean is removed).
+
+Two compiled programs serve a stage (:data:`_RES`: the residual vector, for trial
+points and scans; :data:`_RJ`: the residuals and their forward-mode Jacobian, for the
+Levenberg-Marquardt steps, the covariance and the scans' projection basis). They are
+keyed by the free set, the :class:`SimOptions` and the shapes of the prepared data, so
+every stage that shares those shares the programs (the observer replay and the plain
+replay differ only in a traced gain, and share them).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import diffrax
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+import mrhs_jax as mj
+
+from ._data import K_FINE, REPORT_UNITS, LogData, _Stacked, prepare, prepare_all
+from ._freeset import DEFAULT_FREE, FreeSet
+from ._log import ExperimentLog
+
+
+@dataclasses.dataclass(frozen=True)
+class SimOptions:
+    """The simulation that a stage fits (static: part of the compiled programs' key).
+
+    - `friction`: ``"smooth"`` (gradients everywhere) or ``"exact"`` (stick-slip events);
+    - `smoothing`: the smooth law's velocity scales (wheel, antenna), u/s;
+    - `substeps`: integration steps per control period (None: the simulator's default);
+    - `quantization`: the simulated encoders read whole counts (closed loop);
+    - `loop`: ``"replay"`` (the logged voltages drive the plant; with a nonzero
+      observer gain in the data, the observer replay) or ``"closed"`` (the
+      controllers from the logged references).
+    """
+
+    friction: str = "smooth"
+    smoothing: tuple[float, float] = (5.0, 100.0)
+    substeps: int | None = None
+    quantization: bool = True
+    loop: str = "closed"
+
+    def with_(self, **kw) -> "SimOptions":
+        return dataclasses.replace(self, **kw)
+
+
+DEFAULT_SIM = SimOptions()
+
+
+def _simulate_log(p, d: LogData, opts: SimOptions, adjoint):
+    p = eqx.tree_at(lambda q: (q.wheel_control, q.antenna_control), p, d.control)  # the experiment's controllers
+    V = None if d.voltages is None else (d.voltages[:, 0], d.voltages[:, 1])
+    qd0 = jnp.zeros_like(d.q0)
+    # rod in static equilibrium for the current parameters
+    q0 = jnp.concatenate([d.q0[:2], mj.static_modal_state(p, d.q0[1])])
+    fb = None
+    if d.meas is not None and d.voltages is not None:
+        # the controllers' own proportional gains, in cu/rad, times d.fb_gain (0: plain replay)
+        k_w = p.wheel_control.Kc * p.motor_unit_per_rad(p.wheel_motor)
+        k_a = p.antenna_control.Kc * p.motor_unit_per_rad(p.antenna_motor)
+        fb = (d.meas[:, 0], d.meas[:, 1], d.fb_gain * jnp.stack([k_w, k_a]))
+    return mj.simulate(p, d.reference, friction=opts.friction, smoothing=opts.smoothing, substeps=opts.substeps, output_substeps=K_FINE,
+                       initial_state=(q0, qd0), voltages=V, voltage_feedback=fb, adjoint=adjoint, quantization=opts.quantization,
+                       check=False).fine
+
+
+def log_residuals(p, d: LogData, opts: SimOptions, adjoint=None):
+    """Weighted residuals of one log, as a dict channel -> array (NaN-free, fixed shape)."""
+    sim = _simulate_log(p, d, opts, adjoint)
+    out = {}
+    for c, ch in d.channels.items():
+        x = getattr(sim, "gamma_c_balance" if c == "gamma_c" else c)
+        pred = (1 - ch.w) * x[ch.i0] + ch.w * x[ch.i0 + 1]
+        r = (pred - ch.y) * ch.mask
+        if ch.offset_free:
+            r = r - jnp.sum(r) / jnp.sum(ch.mask) * ch.mask
+        out[c] = r / ch.sigma
+    return out, sim
+
+
+def residual_vector(z, args):
+    free, base, data, opts, adjoint = args
+    p = free.to_params(base, z)
+    if isinstance(data, _Stacked):
+        def one(d):
+            r, _ = log_residuals(p, d, opts, adjoint)
+            return jnp.concatenate([r[c] for c in sorted(r)])
+
+        r = jax.lax.map(one, data.d).reshape(-1)  # one compiled simulation, run log after log
+    else:
+        rs = []
+        for d in data:
+            r, _ = log_residuals(p, d, opts, adjoint)
+            rs.extend(r[c] for c in sorted(r))
+        r = jnp.concatenate(rs)
+    # a simulation that fails (a step far outside the basin can make the fixed-step
+    # integration unstable) gives a huge, finite residual: the optimiser rejects the step
+    return jnp.where(jnp.isfinite(r), r, FAILED_RESIDUAL)
+
+
+FAILED_RESIDUAL = 1.0e6
+
+def residuals_and_jacobian(z, args):
+    """The residual vector and its Jacobian d r / d z by forward mode (one ``jax.jvp``
+    per free parameter, vmapped; the primal is computed once)."""
+    f = lambda zz: residual_vector(zz, args)
+    return jax.vmap(lambda t: jax.jvp(f, (z,), (t,)), out_axes=(None, 1))(jnp.eye(z.size, dtype=z.dtype))
+
+
+# The two compiled programs of a stage (one compilation per problem: free set, loop,
+# friction and log shapes), shared by its LM steps, covariance, profile scans and candidates
+_RES = eqx.filter_jit(residual_vector)
+_RJ = eqx.filter_jit(residuals_and_jacobian)
+
+
+def replay_residuals(logs, params, free, options: SimOptions, sigma=None, channels=None) -> np.ndarray:
+    """The residual vector of the plain replay at `params` (z = 0 for the free set `free`)."""
+    fs = FreeSet.build(params, free)
+    data = prepare_all(logs, params, channels=channels, sigma=sigma, loop="replay")
+    return np.asarray(_RES(jnp.zeros(len(fs.names)), (fs, params, data, dataclasses.replace(options, loop="replay"), diffrax.ForwardMode())))
+
+
+def replay_loss(logs, params, *, free=DEFAULT_FREE, options: SimOptions = DEFAULT_SIM, sigma=None, channels=None) -> float:
+    """The loss of the plain replay (smooth friction unless `options` say otherwise) at `params`."""
+    r = replay_residuals(logs, params, free, options, sigma, channels)
+    return 0.5 * float(r @ r)
+
+
+
+_LOG_RES = eqx.filter_jit(lambda p, d, opts: log_residuals(p, d, opts)[0])
+
+
+def channel_rmse(p, data, logs, options: SimOptions) -> list[dict]:
+    """Per-log, per-channel RMSE (FT offset removed) in the paper's units."""
+    out = []
+    for d, lg in zip(data, logs):
+        r = _LOG_RES(p, d, options)
+        row = {"log": lg.path}
+        for c, rc in r.items():
+            ch = d.channels[c]
+            raw = np.asarray(rc) * ch.sigma
+            n = float(np.sum(np.asarray(ch.mask)))
+            u, f = REPORT_UNITS[c]
+            row[c] = {"rmse": float(np.sqrt(np.sum(raw**2) / n)) * f, "unit": u, "noise": ch.sigma * f, "samples": int(n)}
+        out.append(row)
+    return out
+
+
+def simulate_log(p, log: ExperimentLog, options: SimOptions = DEFAULT_SIM, channels=None):
+    """The model's closed-loop run for a log (reports, validation): (simulation, prepared data)."""
+    d = prepare(log, p, channels=channels, loop=options.loop)
+    return _simulate_log(p, d, options, None), d

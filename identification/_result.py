@@ -1,0 +1,98 @@
+"""The result of a fit, and its JSON form (every value a plain Python number, string,
+list or dict: nothing that :func:`json.dumps` cannot write)."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+
+from mrhs_jax._params import get_value, unit_of
+
+
+def plain(x):
+    """`x` with every NumPy/JAX scalar or array turned into Python numbers and lists,
+    recursively through dicts, lists and tuples (NumPy bools become ``bool``)."""
+    if isinstance(x, dict):
+        return {str(k): plain(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [plain(v) for v in x]
+    if isinstance(x, (np.ndarray, np.generic)) or type(x).__module__.startswith("jax"):
+        return plain(np.asarray(x).tolist())
+    return x
+
+
+@dataclasses.dataclass
+class FitResult:
+    """Estimates and what the data say about them.
+
+    `names`, `values`, `initial`, `stderr` (SI, shape (n,)); `correlation` (n, n);
+    `singular_values` of the scaled sensitivity Jacobian; `unidentifiable`: messages;
+    `rmse`: per log and channel, in the paper's units (README); `loss` and
+    `initial_loss` (1/2 chi^2); `reduced_chi2` = 2 loss / (N - n); `n_residuals` N;
+    `misfit`: the statistical test of :func:`identification._uncertainty.misfit_test`
+    (``passed``, ``bound``, the ``channels`` that carry an excess); `channel_chi2`: per
+    log and channel; `stages`: what each stage of the strategy did (name, ran or why
+    skipped, loss, iterations, seconds); `friction`: the law of the simulation that gave
+    the estimates; `profiles`: the exact stage's profile scans; `params`: the parameters
+    at the estimates.
+    """
+
+    names: list[str]
+    values: np.ndarray
+    initial: np.ndarray
+    stderr: np.ndarray
+    correlation: np.ndarray
+    singular_values: np.ndarray
+    unidentifiable: list[str]
+    rmse: list[dict]
+    loss: float
+    initial_loss: float
+    converged: bool
+    iterations: int
+    history: list[dict]
+    params: object
+    method: str
+    elapsed_s: float
+    n_residuals: int
+    reduced_chi2: float
+    warnings: list = dataclasses.field(default_factory=list)
+    friction: str = "smooth"
+    profiles: dict = dataclasses.field(default_factory=dict)
+    misfit: dict = dataclasses.field(default_factory=dict)
+    channel_chi2: list = dataclasses.field(default_factory=list)
+    stages: list = dataclasses.field(default_factory=list)
+
+    def to_json(self, reference_params=None) -> dict:
+        """The result as plain JSON values; with `reference_params`, each estimate's
+        relative error and (estimate - reference) / standard error."""
+        pars = {}
+        for i, n in enumerate(self.names):
+            entry = {"value": float(self.values[i]), "stderr": float(self.stderr[i]), "unit": unit_of(n), "initial": float(self.initial[i])}
+            if reference_params is not None:
+                ref = float(np.asarray(get_value(reference_params, n)).flat[0])
+                entry["reference"] = ref
+                entry["relative_error"] = (float(self.values[i]) - ref) / ref if ref != 0 else None
+                entry["error_in_stderr"] = (float(self.values[i]) - ref) / float(self.stderr[i]) if self.stderr[i] > 0 else None
+            pars[n] = entry
+        return plain({
+            "parameters": pars,
+            "rmse": self.rmse,
+            "converged": bool(self.converged),
+            "iterations": int(self.iterations),
+            "loss": float(self.loss),
+            "initial_loss": float(self.initial_loss),
+            "reduced_chi2": float(self.reduced_chi2),
+            "n_residuals": int(self.n_residuals),
+            "misfit": self.misfit,
+            "channel_chi2": self.channel_chi2,
+            "stages": self.stages,
+            "method": self.method,
+            "friction": self.friction,
+            "profiles": self.profiles,
+            "elapsed_s": float(self.elapsed_s),
+            "correlation": {"names": self.names, "matrix": np.asarray(self.correlation).tolist()},
+            "identifiability": {"singular_values": np.asarray(self.singular_values).tolist(), "not_separable": self.unidentifiable},
+            "warnings": self.warnings,
+            "history": self.history,
+        })

@@ -1,0 +1,305 @@
+"""The stages of a fit, each an object named by what it does.
+
+A stage has a contract (:meth:`Stage.needs`: what it needs from the logs; a stage that
+lacks it raises a :class:`FitError` naming the log and what is missing, unless it is
+optional, when the driver skips it and records why), changes the parameters of a
+:class:`FitState` (its docstring says which) and returns the new state. The driver
+(:func:`identification.fit`) runs them in the order of a
+:class:`~identification.Strategy`.
+
+- :class:`SpectralStart`: EI from the first-mode line of a ring-down (no fit).
+- :class:`ClosedLoopFit`: Levenberg-Marquardt on the closed loop from the references.
+- :class:`ObserverReplay`: the logged voltages plus the controllers' gain times the
+  error to the logged encoder angles (an output-error observer that cannot drift).
+- :class:`SmoothReplay`: the plain replay of the logged voltages, smooth friction.
+- :class:`ExactFrictionReplay`: the plain replay with exact stick-slip friction, the
+  static friction levels by profile scans.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import diffrax
+import jax.numpy as jnp
+import numpy as np
+
+from mrhs_jax._params import resolve_name
+
+from ._data import lacks_encoders, lacks_voltages, prepare_all
+from ._errors import FitError
+from ._exact import exact_polish
+from ._freeset import FreeSet
+from ._least_squares import fit_stage
+from ._progress import Progress
+from ._residuals import _RES, SimOptions
+from ._result import FitResult
+from ._spectral import ring_window, spectral_stiffness
+
+
+@dataclasses.dataclass
+class FitProblem:
+    """What every stage of one fit shares: the logs (`logs` run every stage,
+    `exact_logs` only the exact-friction one), the free names, the optimiser `method`,
+    the base simulation options `sim` (smoothing, substeps), `channels`, `sigma`, the
+    keyword arguments of :func:`~identification.fit_stage` (`fit_kw`: max_steps,
+    starts, seed, ...), the :class:`~identification._progress.Progress`, the control period `Ts` (s)."""
+
+    logs: list
+    exact_logs: list
+    free: tuple
+    method: str
+    sim: SimOptions
+    channels: list | None
+    sigma: dict | None
+    fit_kw: dict
+    progress: Progress
+    Ts: float = 0.01
+
+    @property
+    def max_steps(self) -> int:
+        return int(self.fit_kw.get("max_steps", 60))
+
+    def kw(self, **over) -> dict:
+        """fit_stage's keyword arguments, `over` replacing the problem's."""
+        return {**self.fit_kw, "channels": self.channels, "sigma": self.sigma, **over}
+
+
+@dataclasses.dataclass
+class FitState:
+    """What passes from stage to stage: the current `params`; `result`, the last
+    fitting stage's :class:`FitResult` (with covariance when it was the final one);
+    `sim`, the simulation that gave it; `fitted`, whether a stage has fitted yet."""
+
+    params: object
+    result: FitResult | None = None
+    sim: SimOptions | None = None
+    fitted: bool = False
+    notes: list = dataclasses.field(default_factory=list)
+
+
+class Stage:
+    """A step of the strategy. Subclasses set `optional` (skipped, not refused, when the
+    logs lack what it needs), `fits` (it runs the optimiser) and implement
+    :meth:`needs` and :meth:`run`."""
+
+    optional = False
+    fits = True
+
+    @property
+    def name(self) -> str:
+        return type(self).__name__
+
+    def needs(self, problem: FitProblem) -> list[str]:
+        """What the logs lack for this stage (empty when it can run)."""
+        return []
+
+    def check(self, problem: FitProblem) -> None:
+        """Raise a :class:`FitError` naming each log and what it lacks for this stage."""
+        missing = self.needs(problem)
+        if missing:
+            raise FitError(f"{self.name} cannot run: " + "; ".join(missing))
+
+    def run(self, problem: FitProblem, state: FitState, final: bool) -> FitState:  # pragma: no cover - interface
+        raise NotImplementedError
+
+    def describe(self, state: FitState) -> str:
+        return self.name
+
+
+def _voltages(logs, Ts):
+    return [m for m in (lacks_voltages(lg, Ts) for lg in logs) if m]
+
+
+@dataclasses.dataclass(frozen=True)
+class SpectralStart(Stage):
+    """EI from the rod's ringing (:func:`~identification.spectral_stiffness`).
+
+    **Needs:** ``antenna.EI`` free, and in some log the FT channel ``gamma_c`` with a
+    ring-down: both references at rest for `min_rest_s` (s) after a motion.
+    **Changes:** ``antenna.EI`` (the start of the stages after it). **Returns:** the state
+    with the new start; fits nothing. Optional in the default strategy (a log without a
+    rest period starts from the given EI).
+    """
+
+    iterations: int = 4
+    tol: float = 2e-3
+    min_rest_s: float = 0.6
+    optional = True
+    fits = False
+
+    def needs(self, problem):
+        if "antenna.EI" not in {resolve_name(n) for n in problem.free}:
+            return ["antenna.EI is not free"]
+        with_ft = [lg for lg in problem.logs if "gamma_c" in lg.data]
+        if not with_ft:
+            return [f"{lg.path}: no gamma_c column (the FT sensor)" for lg in problem.logs]
+        rings = [lg for lg in with_ft if ring_window(lg, lg.ticks(problem.Ts), self.min_rest_s) is not None]
+        if not rings:
+            return [f"{lg.path}: no ring-down (both references at rest for {self.min_rest_s:g} s after a motion)" for lg in with_ft]
+        return []
+
+    def run(self, problem, state, final):
+        p, info = spectral_stiffness(problem.logs, state.params, problem.sim, progress=problem.progress, iterations=self.iterations, tol=self.tol,
+                                     min_rest_s=self.min_rest_s)
+        state = dataclasses.replace(state, params=p)
+        state.notes.append({"stage": self.name, **({"used": info["used"]} if info["used"] else info)})
+        return state
+
+    def describe(self, state):
+        return "EI from the spectral line"
+
+
+@dataclasses.dataclass(frozen=True)
+class ClosedLoopFit(Stage):
+    """Levenberg-Marquardt on the closed loop: the controllers run from the logged
+    references, so the simulation stays near the data even far from the optimum.
+
+    **Needs:** the references (every log has them, or it is not read). **Changes:** the
+    free parameters. `steps`: iterations (None: to convergence, the fit's `max_steps`);
+    `quantization`: simulated encoders read whole counts (False: smooth residuals,
+    measured more robust as a start). **Returns:** the estimate (covariance when last).
+    """
+
+    steps: int | None = 10
+    quantization: bool = False
+
+    def run(self, problem, state, final):
+        sim = problem.sim.with_(loop="closed", quantization=self.quantization)
+        steps = problem.max_steps if self.steps is None else min(self.steps, problem.max_steps)
+        r = fit_stage(problem.logs, state.params, free=problem.free, method=problem.method, options=sim, progress=problem.progress,
+                      final=final, report=False, **problem.kw(max_steps=steps))
+        return dataclasses.replace(state, params=r.params, result=r, sim=sim, fitted=True)
+
+    def describe(self, state):
+        return f"closed loop ({state.result.iterations} steps)"
+
+
+@dataclasses.dataclass(frozen=True)
+class ObserverReplay(Stage):
+    """The replay of the logged voltages corrected towards the logged encoder angles:
+    V = V_logged + gain K_c (theta_logged - theta_sim) (``voltage_feedback`` of
+    :func:`mrhs_jax.simulate`), an output-error observer: an open-loop replay far from
+    the optimum drifts away from the log (a breakaway a tick early or late is never
+    corrected); this one cannot. Smooth friction.
+
+    **Needs:** ``V_w`` and ``V_a`` on every control tick, ``theta_w`` and ``theta_a``, in
+    every log. **Changes:** the free parameters; `steps` iterations, `gain` times the
+    controllers' proportional gains. **Returns:** the estimate. Shares its compiled
+    programs with :class:`SmoothReplay` (the gain is data). Optional in the default
+    strategy (logs without encoders go straight to the replay).
+    """
+
+    steps: int = 8
+    gain: float = 1.0
+    optional = True
+
+    def needs(self, problem):
+        return _voltages(problem.logs, problem.Ts) + [m for m in (lacks_encoders(lg) for lg in problem.logs) if m]
+
+    def run(self, problem, state, final):
+        sim = problem.sim.with_(loop="replay")
+        kw = problem.kw(max_steps=min(self.steps, problem.max_steps))
+        kw.setdefault("round_steps", 8)
+        if state.fitted:
+            kw["starts"] = 1
+        r = fit_stage(problem.logs, state.params, free=problem.free, method=problem.method, options=sim, feedback_gain=self.gain,
+                      progress=problem.progress, final=final, report=False, **kw)
+        return dataclasses.replace(state, params=r.params, result=r, sim=sim, fitted=True)
+
+    def describe(self, state):
+        return f"replay corrected towards the encoders ({state.result.iterations} steps)"
+
+
+@dataclasses.dataclass(frozen=True)
+class SmoothReplay(Stage):
+    """The plain replay of the logged voltages with smooth friction, to convergence:
+    residuals smooth in the parameters, exact forward-mode Jacobians through diffrax.
+    Unbiased on logs of a smooth-friction plant; biased on a robot's stick-slip log (use
+    :class:`ExactFrictionReplay` there).
+
+    **Needs:** ``V_w`` and ``V_a`` on every control tick of every log. **Changes:** the
+    free parameters (`max_steps` iterations; None: the fit's). **Returns:** the estimate
+    (covariance when last).
+    """
+
+    max_steps: int | None = None
+
+    def needs(self, problem):
+        return _voltages(problem.logs, problem.Ts)
+
+    def run(self, problem, state, final):
+        sim = problem.sim.with_(loop="replay")
+        kw = problem.kw(max_steps=problem.max_steps if self.max_steps is None else self.max_steps)
+        kw.setdefault("round_steps", 8)
+        kw.setdefault("round_rtol", 1e-6)
+        if state.fitted:
+            kw["starts"] = 1
+        r = fit_stage(problem.logs, state.params, free=problem.free, method=problem.method, options=sim, progress=problem.progress,
+                      final=final, report=False, **kw)
+        return dataclasses.replace(state, params=r.params, result=r, sim=sim, fitted=True)
+
+    def describe(self, state):
+        return "replay of the logged voltages"
+
+
+@dataclasses.dataclass(frozen=True)
+class ExactFrictionReplay(Stage):
+    """The replay of the logged voltages with exact stick-slip friction (events at every
+    breakaway and stop), on every log, the exact-only ones (breakaway tests) included
+    (:func:`~identification.exact_polish`): Levenberg-Marquardt on all but the static
+    friction levels, each V_f^S by profile scans and candidate refits.
+
+    **Needs:** ``V_w`` and ``V_a`` on every control tick of every log, exact-only ones
+    included. **Changes:** every free parameter. `rounds` of scans, `steps` LM steps per
+    run, `propagate` the V_f^S uncertainty into the others (two refits per V_f^S).
+    **Returns:** the estimate with its covariance and profiles, if it lowers the smooth
+    replay's loss at its start on the logs both fit; else `fallback` (a
+    :class:`SmoothReplay`) runs from the start and its estimate stands (with a warning).
+    """
+
+    rounds: int = 2
+    steps: int = 12
+    propagate: bool = True
+    fallback: Stage | None = SmoothReplay()
+
+    def needs(self, problem):
+        return _voltages(list(problem.logs) + list(problem.exact_logs), problem.Ts)
+
+    def run(self, problem, state, final):
+        prog = problem.progress
+        start = state.params
+        # the smooth replay's loss at the start, on the logs that run every stage (the
+        # compiled program of the replays before: nothing new to compile)
+        sim_s = problem.sim.with_(loop="replay")
+        fs = FreeSet.build(start, problem.free)
+        prog.doing("  the smooth replay's loss at the start")
+        d = prepare_all(problem.logs, start, channels=problem.channels, sigma=problem.sigma, loop="replay")
+        rs = np.asarray(_RES(jnp.zeros(len(fs.names)), (fs, start, d, sim_s, diffrax.ForwardMode())))
+        L_smooth = 0.5 * float(rs @ rs)
+        all_logs = list(problem.logs) + list(problem.exact_logs)
+        if problem.exact_logs:
+            prog.line(f"  with the exact-only log(s) {', '.join(lg.path for lg in problem.exact_logs)}")
+        r3 = exact_polish(all_logs, start, free=problem.free, options=problem.sim, rounds=self.rounds, steps=self.steps, propagate=self.propagate,
+                          progress=prog, sigma=problem.sigma, channels=problem.channels, report=False)
+        shared = {lg.path for lg in problem.logs}
+        L_exact = 0.5 * sum(e["chi2"] * e["n"] for e in r3.channel_chi2 if e["log"] in shared)
+        if L_exact < L_smooth or self.fallback is None:
+            r3.warnings = [f"{self.name} lowered the loss on the logs that every stage fits from {L_smooth:.6g} (smooth friction, at its "
+                           f"start) to {L_exact:.6g}: the estimates are the exact-friction ones"] + list(r3.warnings)
+            return dataclasses.replace(state, params=r3.params, result=r3, sim=problem.sim.with_(friction="exact", loop="replay"), fitted=True)
+        prog.line(f"  {self.name} ended higher ({L_exact:.6g} against {L_smooth:.6g}): {self.fallback.name} from its start")
+        st = self.fallback.run(problem, dataclasses.replace(state, params=start), final)
+        st.result.warnings = list(st.result.warnings) + [
+            f"{self.name} ended at a higher loss ({L_exact:.6g} against {L_smooth:.6g} on the logs every stage fits); kept the "
+            f"{self.fallback.name} estimates"] + ([f"the exact-only log(s) {', '.join(lg.path for lg in problem.exact_logs)} did not enter these "
+                                                   "estimates"] if problem.exact_logs else [])
+        return st
+
+    def describe(self, state):
+        if state.result is not None and state.result.friction == "exact":
+            return state.result.method
+        return f"{self.name} (not kept), then {self.fallback.describe(state) if self.fallback else ''}"
+
+
+__all__ = ["FitProblem", "FitState", "Stage", "SpectralStart", "ClosedLoopFit", "ObserverReplay", "SmoothReplay", "ExactFrictionReplay"]

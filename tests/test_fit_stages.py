@@ -1,0 +1,123 @@
+"""The stages' contracts (what each needs from the logs, refused with the log named), the
+driver's records, the shared damping ratio, and the JSON form of a result."""
+
+import json
+
+import numpy as np
+import pytest
+
+import identification as idn
+import mrhs_jax as mj
+from identification._progress import QUIET
+from identification._stages import FitProblem
+
+QUIET_SENSORS = idn.SensorModel(ft_noise=0.0, ft_offset=3e-4, ft_drop=0.0, mocap_noise=0.0, mocap_drop=0.0)
+
+
+@pytest.fixture(scope="module")
+def short_log(params1):
+    return idn.synthesize(params1, mj.reference_preset(params1, "paper-like", duration=0.5), seed=2, sensors=QUIET_SENSORS, friction="smooth")
+
+
+def _without(log, names, path):
+    return idn.ExperimentLog(t=log.t, data={k: v for k, v in log.data.items() if k not in names}, meta=dict(log.meta), path=path)
+
+
+def _problem(logs, free=("EI", "antenna_motor.A"), exact=()):
+    return FitProblem(logs=list(logs), exact_logs=list(exact), free=tuple(free), method="lm", sim=idn.SimOptions(), channels=None, sigma=None,
+                      fit_kw={}, progress=QUIET, Ts=0.01)
+
+
+def test_replays_refuse_a_log_without_voltages(short_log):
+    bad = _without(short_log, {"V_w", "V_a"}, "lab/run3.csv")
+    for stage in (idn.SmoothReplay(), idn.ObserverReplay(), idn.ExactFrictionReplay()):
+        with pytest.raises(idn.FitError, match=f"{type(stage).__name__} cannot run: lab/run3.csv: no V_w and no V_a column"):
+            stage.check(_problem([short_log, bad]))
+        stage.check(_problem([short_log]))  # the complete log passes
+    # the exact-only logs are the exact stage's too
+    with pytest.raises(idn.FitError, match="lab/run3.csv"):
+        idn.ExactFrictionReplay().check(_problem([short_log], exact=[bad]))
+    assert idn.SmoothReplay().needs(_problem([short_log], exact=[bad])) == []
+
+
+def test_a_voltage_missing_on_some_ticks_is_named(short_log):
+    data = dict(short_log.data)
+    v = data["V_a"].copy()
+    ticks = np.isfinite(v)
+    v[np.nonzero(ticks)[0][[3, 7]]] = np.nan
+    data["V_a"] = v
+    lg = idn.ExperimentLog(t=short_log.t, data=data, meta=dict(short_log.meta), path="lab/gaps.csv")
+    (msg,) = idn.SmoothReplay().needs(_problem([lg]))
+    assert msg.startswith("lab/gaps.csv: V_a is missing on 2 of ")
+
+
+def test_observer_needs_the_encoders_and_spectral_start_a_ring_down(short_log):
+    noenc = _without(short_log, {"theta_a"}, "lab/noenc.csv")
+    (msg,) = idn.ObserverReplay().needs(_problem([noenc]))
+    assert msg == "lab/noenc.csv: no theta_a column (the encoder angles)"
+    assert idn.ObserverReplay.optional and idn.SpectralStart.optional and not idn.ExactFrictionReplay.optional
+    (msg,) = idn.SpectralStart().needs(_problem([short_log]))
+    assert "no ring-down" in msg and short_log.path in msg
+    assert idn.SpectralStart().needs(_problem([short_log], free=("rho",))) == ["antenna.EI is not free"]
+    noft = _without(short_log, {"gamma_c"}, "lab/noft.csv")
+    assert idn.SpectralStart().needs(_problem([noft])) == ["lab/noft.csv: no gamma_c column (the FT sensor)"]
+
+
+def test_the_driver_refuses_before_any_work(short_log, params1):
+    bad = _without(short_log, {"V_w", "V_a"}, "lab/run3.csv")
+    # the default strategy: the optional observer is skipped, the exact stage refuses
+    with pytest.raises(idn.FitError, match="ExactFrictionReplay cannot run: lab/run3.csv"):
+        idn.fit([bad], params1, free=["antenna_motor.A"], strategy=idn.Strategy.default())
+    with pytest.raises(idn.FitError, match="no stage that fits"):
+        idn.fit([short_log], params1, free=["rho"], strategy=idn.Strategy((idn.SpectralStart(),)))
+    with pytest.raises(idn.FitError, match="exact-only logs are fitted by ExactFrictionReplay"):
+        idn.fit([short_log], params1, free=["rho"], strategy=idn.Strategy.replay(), exact_only=[short_log])
+
+
+def test_default_strategy_and_its_retry_are_stage_objects():
+    s = idn.Strategy.default()
+    assert [type(x).__name__ for x in s.stages] == ["SpectralStart", "ObserverReplay", "ExactFrictionReplay"]
+    assert [type(x).__name__ for x in s.retry.stages] == ["ClosedLoopFit", "ObserverReplay", "ExactFrictionReplay"]
+    assert s.retry.stages[0].steps == 10 and s.retry.retry is None
+    s1 = idn.Strategy.default(closed_loop_steps=5)
+    assert s1.stages[1] == idn.ClosedLoopFit(5) and [type(x).__name__ for x in s1.retry.stages] == ["ObserverReplay", "ExactFrictionReplay"]
+    assert s1.retry.stages[0].steps == 15
+    assert isinstance(idn.Strategy.default(exact=False).stages[-1], idn.SmoothReplay)
+
+
+def test_damping_is_one_shared_ratio(params):
+    from identification._freeset import FreeSet
+
+    fs = FreeSet.build(params, ["antenna.zeta"])  # 4 modes, zeta = 0 in the paper
+    assert fs.kind == ("damping",) and fs.initial == (0.0,)
+    p = fs.to_params(params, np.array([1.5]))
+    np.testing.assert_allclose(np.asarray(p.antenna.zeta), [0.015] * params.n_modes, rtol=1e-12)
+    assert float(fs.to_params(params, np.array([-3.0])).antenna.zeta[0]) == 0.0  # never negative
+    mixed = mj.set_value(params, "antenna.zeta", np.array([0.01, 0.02, 0.01, 0.01]))
+    with pytest.raises(idn.FitError, match="differs between the modes"):
+        FreeSet.build(mixed, ["antenna.zeta"])
+
+
+def test_result_json_is_plain(params1):
+    from identification._result import plain
+
+    obj = {"a": np.bool_(True), "b": [np.float64(1.5), np.int64(3)], "c": (np.arange(2),), "d": {"e": np.array([[1.0]])}}
+    out = plain(obj)
+    assert json.loads(json.dumps(out)) == {"a": True, "b": [1.5, 3], "c": [[0, 1]], "d": {"e": [[1.0]]}}
+    assert type(out["a"]) is bool
+
+
+def test_a_damped_rods_ratio_is_recovered(params1):
+    """A short log of a damped rod (zeta = 1%, a ring-down after an antenna step; FT and
+    motion-capture noise as shipped), fitted from the undamped rod: zeta within 10% and 3
+    standard errors of the truth."""
+    truth = mj.set_value(params1, "antenna.zeta", 0.01)
+    log = idn.synthesize(truth, mj.reference_preset(truth, "ring", duration=2.0), seed=8, friction="smooth")
+    res = idn.fit([log], params1, free=["antenna.zeta", "EI"], strategy=idn.Strategy((idn.SmoothReplay(),), closed_loop_rmse=False), max_steps=30)
+    i = res.names.index("antenna.zeta")
+    z, se = float(res.values[i]), float(res.stderr[i])
+    assert 0 < se < 0.001
+    assert abs(z - 0.01) < 0.1 * 0.01 and abs(z - 0.01) < 3 * se, (z, se)
+    assert res.misfit["passed"], res.misfit
+    js = json.loads(json.dumps(res.to_json(truth)))
+    assert js["parameters"]["antenna.zeta"]["reference"] == 0.01 and js["stages"][0]["stage"] == "SmoothReplay"
