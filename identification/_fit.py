@@ -97,7 +97,7 @@ def _run_path(problem: FitProblem, stages, state: FitState, records: list, path:
         raise FitError("the strategy has no stage that fits these logs: " + "; ".join(f"{r['stage']}: {r['why']}" for r in records if not r["ran"]))
     for i, st in enumerate(runnable):
         t = time.perf_counter()
-        prog.doing(f"{st.name}: {(st.__doc__ or '').strip().splitlines()[0]}")
+        prog.doing(f"{st.name}: {st.summary}")
         state = st.run(problem, state, final=(i == last_fit))
         rec = {"path": path, "stage": st.name, "ran": True, "seconds": time.perf_counter() - t, "what": st.describe(state)}
         if st.fits:
@@ -218,7 +218,7 @@ def _run_starts(problem, stages, state, records):
             prog.line(f"{st.name}: skipped ({'; '.join(missing)})")
             continue
         t = time.perf_counter()
-        prog.doing(f"{st.name}: {(st.__doc__ or '').strip().splitlines()[0]}")
+        prog.doing(f"{st.name}: {st.summary}")
         state = st.run(problem, state, final=False)
         records.append({"path": 0, "stage": st.name, "ran": True, "seconds": time.perf_counter() - t, "what": st.describe(state)})
         prog.line(f"{st.name}: done in {records[-1]['seconds']:.1f} s")

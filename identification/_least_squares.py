@@ -89,6 +89,7 @@ def fit_stage(logs, params, *, free=DEFAULT_FREE, fixed=(), method: str = "lm", 
     rng = np.random.default_rng(seed)
     starts_z = [z0] + [np.where(act, rng.normal(0.0, 0.3, n_free), 0.0) for _ in range(max(starts, 1) - 1)]
     best = None
+    prog.status(f"  {method}: residuals and Jacobian of {n_free} parameters over {n_samples(data)} residuals (the first call compiles them)")
     for k, zs in enumerate(starts_z):
         if len(starts_z) > 1:
             prog.line(f" start {k + 1}/{len(starts_z)}")

@@ -139,14 +139,13 @@ def replay_loss(logs, params, *, free=DEFAULT_FREE, options: SimOptions = DEFAUL
 
 
 
-_LOG_RES = eqx.filter_jit(lambda p, d, opts: log_residuals(p, d, opts)[0])
-
-
 def channel_rmse(p, data, logs, options: SimOptions) -> list[dict]:
     """Per-log, per-channel RMSE (FT offset removed) in the paper's units."""
     out = []
     for d, lg in zip(data, logs):
-        r = _LOG_RES(p, d, options)
+        # eager around the simulator's own compiled run: the report's and the spectral
+        # start's simulations of the same kind reuse it
+        r, _ = log_residuals(p, d, options)
         row = {"log": lg.path}
         for c, rc in r.items():
             ch = d.channels[c]

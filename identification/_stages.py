@@ -85,6 +85,7 @@ class Stage:
 
     optional = False
     fits = True
+    summary = ""
 
     @property
     def name(self) -> str:
@@ -121,6 +122,8 @@ class SpectralStart(Stage):
     with the new start; fits nothing. Optional in the default strategy (a log without a
     rest period starts from the given EI).
     """
+
+    summary = "EI from the first-mode line of the ring-down"
 
     iterations: int = 4
     tol: float = 2e-3
@@ -161,6 +164,8 @@ class ClosedLoopFit(Stage):
     measured more robust as a start). **Returns:** the estimate (covariance when last).
     """
 
+    summary = "Levenberg-Marquardt on the closed loop from the logged references"
+
     steps: int | None = 10
     quantization: bool = False
 
@@ -189,6 +194,8 @@ class ObserverReplay(Stage):
     programs with :class:`SmoothReplay` (the gain is data). Optional in the default
     strategy (logs without encoders go straight to the replay).
     """
+
+    summary = "Levenberg-Marquardt on the replay corrected towards the logged encoder angles"
 
     steps: int = 8
     gain: float = 1.0
@@ -222,6 +229,8 @@ class SmoothReplay(Stage):
     free parameters (`max_steps` iterations; None: the fit's). **Returns:** the estimate
     (covariance when last).
     """
+
+    summary = "Levenberg-Marquardt on the replay of the logged voltages, smooth friction"
 
     max_steps: int | None = None
 
@@ -257,6 +266,8 @@ class ExactFrictionReplay(Stage):
     replay's loss at its start on the logs both fit; else `fallback` (a
     :class:`SmoothReplay`) runs from the start and its estimate stands (with a warning).
     """
+
+    summary = "the replay with exact stick-slip friction, V_f^S by profile scans"
 
     rounds: int = 2
     steps: int = 12

@@ -71,7 +71,9 @@ def test_the_driver_refuses_before_any_work(short_log, params1):
     with pytest.raises(idn.FitError, match="no stage that fits"):
         idn.fit([short_log], params1, free=["rho"], strategy=idn.Strategy((idn.SpectralStart(),)))
     with pytest.raises(idn.FitError, match="exact-only logs are fitted by ExactFrictionReplay"):
-        idn.fit([short_log], params1, free=["rho"], strategy=idn.Strategy.replay(), exact_only=[short_log])
+        idn.fit([short_log], params1, free=["rho"], strategy=idn.Strategy.replay(), exact_only=[_without(short_log, set(), "lab/brk.csv")])
+    with pytest.raises(idn.FitError, match="every log is exact-only"):
+        idn.fit([short_log], params1, free=["rho"], exact_only=[short_log])
 
 
 def test_default_strategy_and_its_retry_are_stage_objects():
