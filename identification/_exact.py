@@ -92,6 +92,7 @@ def exact_polish(logs, params, *, free=DEFAULT_FREE, options: SimOptions = DEFAU
         # start each V_f^S on the plateau its profile prefers: with the smooth stages' value, a
         # breakaway off by a few ticks drags the others away (measured on a breakaway-test
         # log: the LM ended at a loss 45 times the noise level before the scans could help)
+        prog.doing(f"  Jacobian of the exact replay over {len(logs)} log(s) for the scans' projection (the first call compiles it)")
         Q = projection_basis(logs, p, names, cont, ex, sigma, channels)
         for n in scan:
             prof = scan_at(p, n, Q, extend=True)
@@ -100,12 +101,14 @@ def exact_polish(logs, params, *, free=DEFAULT_FREE, options: SimOptions = DEFAU
             if None not in prof["interval"]:  # a flat one is left alone (and scanned again below)
                 p = set_value(p, n, prof["value"])
     if cont:
+        prog.doing(f"  Levenberg-Marquardt on the {len(cont)} parameters other than V_f^S")
         r = fit_stage(logs, p, free=names, fixed=scan, options=ex, progress=prog, max_steps=steps, round_steps=POLISH_ROUND,
                       sigma=sigma, channels=channels, final=not scan, report=False)
         p, s2 = r.params, max(r.reduced_chi2, 1.0)
         history += r.history
     version, scanned_at = 0, {}  # p's version (bumped when a candidate is taken), per scan
     for _ in range(max(rounds, 1) if scan else 0):
+        prog.doing("  Jacobian of the exact replay for the scans' projection")
         Q = projection_basis(logs, p, names, cont, ex, sigma, channels) if cont else None
         improved = False
         for n in scan:

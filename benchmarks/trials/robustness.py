@@ -39,6 +39,7 @@ import identification as idn  # noqa: E402
 import mrhs_jax as mj  # noqa: E402
 
 FREE = list(idn.DEFAULT_FREE)
+VERBOSE = "-v" in sys.argv
 KINDS = ("paper-like", "no-rest", "single-motion", "damped")
 
 
@@ -83,7 +84,7 @@ def judge(res, truth):
 def run_one(tag, log, start, truth, free, out):
     t = time.perf_counter()
     try:
-        res = idn.fit([log], start, free=free, progress=None)
+        res = idn.fit([log], start, free=free, progress=idn.Progress(sys.stderr, every=30.0) if VERBOSE else None)
     except Exception as exc:  # a trial records a crash as a failure with its cause
         out.append({"trial": tag, "ok": False, "seconds": time.perf_counter() - t, "cause": f"{type(exc).__name__}: {exc}"})
         print(f"{tag}: FAILED ({type(exc).__name__}: {exc})", flush=True)
@@ -105,6 +106,7 @@ def main(argv=None):
     ap.add_argument("--seed", type=int, default=100)
     ap.add_argument("--starts-trial", type=int, default=0, help="fit the log of trial 0 from this many random starts (+-25%%)")
     ap.add_argument("--json", default=None)
+    ap.add_argument("-v", action="store_true", help="progress lines of each fit on stderr")
     args = ap.parse_args(argv)
     mj.enable_compilation_cache()
     out = []
