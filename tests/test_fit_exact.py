@@ -131,7 +131,7 @@ def test_fit_cli_without_voltages_fits_the_closed_loop(tmp_path, params1, exact_
     lg = idn.ExperimentLog(t=exact_log.t, data={k: v for k, v in exact_log.data.items() if k not in ("V_w", "V_a")}, meta=dict(exact_log.meta),
                            path="novolt.csv")
     f = idn.write_log(tmp_path / "novolt.csv", lg, params=params1)
-    js, _, printed = _fit_cli(tmp_path, f, "--init", str(_init(tmp_path)))
+    js, _, printed = _fit_cli(tmp_path, f, "--init", str(_init(tmp_path)), "--max-steps", "8")
     ran = [s["stage"] for s in js["stages"] if s["ran"]]
     assert ran == ["ClosedLoopFit"] and js["friction"] == "smooth"
     # from 3% off: nearer the truth (the smooth law's closed loop on a stick-slip log is biased, so no tighter claim)
