@@ -1,30 +1,78 @@
-"""The fit of a log made by the independent NumPy/SciPy implementation (tests/independent_log.py)."""
+"""The fit of a log made by the independent NumPy/SciPy implementation, at the paper's configuration.
 
+The log (tests/independent_log.py): n = 4 modes, exact stick-slip friction located by
+events, DOP853 at rtol 1e-9; the paper-like run (10 s: motion, sweep, 4 s at rest for
+the ring-down) through the sensor model of identification.synthesize; the truth 5-10%
+away from Tables II-III in all nine default free parameters (mixed signs). The fit
+starts from Tables II-III (mj.default_params()) with identification.DEFAULT_FREE.
+Every estimate must be within 1% of the truth (V_f^S, V_f^K within 5% where the data
+bound them: finite standard error) and within 3 standard errors; reduced chi-square
+below 1.2.
+"""
+
+import math
+
+import numpy as np
 import pytest
 from independent_log import independent_log
 
 import identification as idn
 import mrhs_jax as mj
-from identification._fit import FitOptions
+
+# the truth: Tables II-III moved 5-10%, mixed signs (values in no parameter file)
+TRUTH = {
+    "antenna.EI": 0.08671 * 1.062, "antenna.rho": 5.3e-3 * 0.947,
+    "wheel_motor.A": 8.698 * 1.071, "wheel_motor.B": 42.857 * 0.938, "wheel_motor.VfS": 340.0 * 0.942, "wheel_motor.VfK": 18.6 * 1.085,
+    "antenna_motor.A": 11956.0 * 0.926, "antenna_motor.B": 200.0 * 1.057, "antenna_motor.VfS": 18.0 * 1.068,
+}
+FRICTION_LEVELS = ("wheel_motor.VfS", "wheel_motor.VfK", "antenna_motor.VfS", "antenna_motor.VfK")
+
+
+def truth_params():
+    return mj.default_params().replace(**TRUTH)
 
 
 @pytest.fixture(scope="module")
-def truth():
-    # parameter values that are in no file of the repository
-    p = mj.default_params(n_modes=1)
-    return p.replace(EI=0.08671 * 0.93, rho=5.3e-3 * 1.04, **{"antenna_motor.A": float(p.antenna_motor.A) * 1.06,
-                                                                "antenna_motor.B": float(p.antenna_motor.B) * 0.95})
+def log():
+    p = truth_params()
+    return independent_log(p, mj.reference_preset(p, "paper-like"), seed=2024)
 
 
-def test_fit_of_an_independent_implementations_log(truth):
-    ref = mj.reference_preset(truth, "paper-like", duration=2.0)
-    log = independent_log(truth, ref, seed=5)
-    assert log.synthetic and "independent" in log.meta["generator"]
-    names = ["EI", "rho", "antenna_motor.A", "antenna_motor.B"]
-    res = idn.fit([log], mj.default_params(n_modes=1), free=names, options=FitOptions(loop="replay"), max_steps=40)
-    assert res.converged
-    assert res.reduced_chi2 < 1.5  # the logs are reproduced within the sensor noise
+def check_fit(res, truth):
+    """The acceptance of issue's item 3; returns the rows (name, estimate, truth, % error, stderr multiple)."""
+    rows = []
     for n, v, se in zip(res.names, res.values, res.stderr):
         t = float(mj.get_value(truth, n))
-        assert abs(v - t) < 4 * se, (n, v, t, se)
-        assert abs(v / t - 1) < 0.02, (n, v, t)
+        rows.append((n, float(v), t, 100 * (v / t - 1), abs(v - t) / se if se > 0 else math.inf))
+    assert res.reduced_chi2 < 1.2, (res.reduced_chi2, rows)
+    for n, v, t, pct, k in rows:
+        se = float(res.stderr[res.names.index(n)])
+        if n in FRICTION_LEVELS:
+            if not np.isfinite(se):
+                continue  # not bounded by the data (e.g. the wheel's V_f^S below the minimum push)
+            assert abs(pct) < 5, (n, v, t, pct)
+        else:
+            assert abs(pct) < 1, (n, v, t, pct)
+        assert k < 3, (n, v, t, se)
+    return rows
+
+
+def test_the_log_is_labelled_and_at_the_paper_configuration(log):
+    assert log.synthetic and "independent" in log.meta["generator"] and log.meta["seed"] == "2024"
+    import json
+
+    sim = json.loads(log.meta["simulation"])
+    assert sim["friction"] == "exact" and sim["n_modes"] == 4 and sim["rtol"] <= 1e-9 and sim["stick_slip_events"] > 0
+    rec = json.loads(log.meta["params"])
+    assert rec["wheel_motor.A"] == pytest.approx(TRUTH["wheel_motor.A"])
+    t, g = log.channel("gamma_c")
+    assert t[-1] >= 8.0
+    # the rest period at the end: the references stand still, the rod rings down
+    tr, ref = log.channel("theta_a_ref")
+    assert np.ptp(ref[tr > 6.5]) == 0.0 and np.nanstd(g[t > 6.5]) > 0.3e-3
+
+
+def test_fit_of_an_independent_implementations_log(log):
+    res = idn.fit([log], mj.default_params(), free=idn.DEFAULT_FREE)
+    assert list(res.names) == [mj._params.resolve_name(n) for n in idn.DEFAULT_FREE]
+    check_fit(res, truth_params())
