@@ -127,13 +127,15 @@ class NumpyMRHS:
         return m["VfK"] * math.tanh(s) + self.c_hump[j] * s * math.exp(0.5 * (1 - s * s))
 
     # ---------------------------------------------------------------- the plant
-    def solve(self, y, V, Vf, stuck=(False, False)):
+    def solve_generic(self, y, V, Vf, stuck=(False, False)):
         """Accelerations and loads at state `y` under voltages `V` and friction voltages `Vf` (cu).
 
         The (n+2) rows over x = [theta_w_dd, theta_a_dd, phi_dd] are assembled from the
         corrected (11)-(13), (26) and the motor model (33) in cu,
         (c theta_dd + B c theta_d) / A + Gamma^u / k_t + V_f - V = 0, with Gamma^u from (35)
-        or the virtual work (wheels) and (36) (antenna); a stuck motor's row is theta_dd = 0.
+        or the virtual work (wheels) and (36) (antenna); a stuck motor's row is theta_dd = 0;
+        the full matrix is solved by ``numpy.linalg.solve``. :meth:`solve` is the same
+        system by block elimination (tested equal).
 
         **Returns:** ``(x, gamma_u, v_req)``: accelerations ``(n+2,)``; load torques Gamma^u
         (N m) on one wheel motor and on the antenna motor; the friction voltages that hold
@@ -153,44 +155,97 @@ class NumpyMRHS:
         iw, iwd = float(self.S0 @ phi), float(self.S0 @ phid)  # rho int w dx, rho int w_d dx
         Asn, Acs = a1 * s + iw * c, a1 * c - iw * s
         p0, h0 = ddp * thd_w**2, ddh * thd_w**2  # p_dd = dp x_w + p0, h_dd = dh x_w + h0
-        # rows of F_a, F_r, Gamma_a over the unknowns x: (coef of th_w_dd, coef of th_a_dd,
-        # coef vector of phi_dd, constant)
-        Fa = (Mt * dp, -Asn, -s * self.S0, Mt * p0 - Acs * thd_a**2 - 2 * iwd * thd_a * c)  # (11), Coriolis factor 2
-        Fr = (Mt * dh, Acs, c * self.S0, Mt * h0 + g * Mt - Asn * thd_a**2 - 2 * iwd * thd_a * s)  # (12), corrected signs
-        Ga = (-Asn * dp + Acs * dh, rho * L**3 / 3, self.S1, g * a1 * c - Asn * p0 + Acs * h0)  # (13) - J_a th_dd, (36)
+        k = n + 2
+        # rows of F_a, F_r, Gamma_a over the unknowns x, and their constant parts
+        Fa = np.empty(k)
+        Fa[0], Fa[1], Fa[2:] = Mt * dp, -Asn, -s * self.S0  # (11)
+        Fr = np.empty(k)
+        Fr[0], Fr[1], Fr[2:] = Mt * dh, Acs, c * self.S0  # (12), corrected sign
+        Ga = np.empty(k)
+        Ga[0], Ga[1], Ga[2:] = -Asn * dp + Acs * dh, rho * L**3 / 3, self.S1  # (13) - J_a th_dd, (36)
+        Fa0 = Mt * p0 - Acs * thd_a**2 - 2 * iwd * thd_a * c  # (11), Coriolis factor 2
+        Fr0 = Mt * h0 + g * Mt - Asn * thd_a**2 - 2 * iwd * thd_a * s  # (12)
+        Ga0 = g * a1 * c - Asn * p0 + Acs * h0
         if self.paper_load:
-            Gw = tuple(-self.R / 4 * v for v in Fa)  # (35), signed by dp_b/dtheta_w ~ -R
+            Gw, Gw0 = -self.R / 4 * Fa, -self.R / 4 * Fa0  # (35), signed by dp_b/dtheta_w ~ -R
         else:
-            Gw = tuple((dp * u + dh * v) / 4 for u, v in zip(Fa, Fr))
-        # motor rows in cu: M11 [x_w, x_a] + M12 phi_dd = r1
-        M11 = np.zeros((2, 2))
-        M12 = np.zeros((2, n))
-        r1 = np.zeros(2)
-        for j, (G, vel) in enumerate(((Gw, thd_w), (Ga, thd_a))):
+            Gw, Gw0 = (dp * Fa + dh * Fr) / 4, (dp * Fa0 + dh * Fr0) / 4
+        Mm = np.zeros((k, k))
+        rhs = np.empty(k)
+        for j, (G, G0, vel) in enumerate(((Gw, Gw0, thd_w), (Ga, Ga0, thd_a))):
             m = self.mot[j]
             if stuck[j]:
-                M11[j, j] = 1.0
+                Mm[j, j], rhs[j] = 1.0, 0.0
                 continue
-            M11[j, 0], M11[j, 1], M12[j] = G[0] / m["kt"], G[1] / m["kt"], G[2] / m["kt"]
-            M11[j, j] += m["c"] / m["A"]
-            r1[j] = V[j] - Vf[j] - G[3] / m["kt"] - m["B"] * m["c"] * vel / m["A"]
-        # (26) + damping: phi_dd + S1 th_a_dd + S0 (-s p_dd + c h_dd) = -w^2 phi - g c S0 - 2 zeta w phid,
-        # i.e. M21 [x_w, x_a] + phi_dd = r2 (the modal block of the mass matrix is the identity, (24))
-        M21 = np.empty((n, 2))
-        M21[:, 0], M21[:, 1] = self.S0 * (-s * dp + c * dh), self.S1
-        r2 = -self.omega2 * phi - g * c * self.S0 - self.damp * phid - self.S0 * (-s * p0 + c * h0)
-        # block elimination of the (n+2)x(n+2) system: (M11 - M12 M21) x12 = r1 - M12 r2, 2x2 by Cramer
-        (a, b), (cc, dd) = M11 - M12 @ M21
-        r = r1 - M12 @ r2
-        det = a * dd - b * cc
-        x = np.empty(n + 2)
-        x[0], x[1] = (r[0] * dd - b * r[1]) / det, (a * r[1] - cc * r[0]) / det
-        x[2:] = r2 - M21 @ x[:2]
-        gw = Gw[0] * x[0] + Gw[1] * x[1] + float(Gw[2] @ x[2:]) + Gw[3]
-        ga = Ga[0] * x[0] + Ga[1] * x[1] + float(Ga[2] @ x[2:]) + Ga[3]
-        gamma_u = np.array([gw, ga])
-        v_req = np.array([V[0] - gw / self.mot[0]["kt"], V[1] - ga / self.mot[1]["kt"]])
+            Mm[j] = G / m["kt"]
+            Mm[j, j] += m["c"] / m["A"]
+            rhs[j] = V[j] - Vf[j] - G0 / m["kt"] - m["B"] * m["c"] * vel / m["A"]
+        # (26) + damping: phi_dd + S1 th_a_dd + S0 (-s p_dd + c h_dd) = -w^2 phi - g c S0 - 2 zeta w phid
+        Mm[2:, 2:] = np.eye(n)
+        Mm[2:, 1] = self.S1
+        Mm[2:, 0] = self.S0 * (-s * dp + c * dh)
+        rhs[2:] = -self.omega**2 * phi - g * c * self.S0 - 2 * self.zeta * self.omega * phid - self.S0 * (-s * p0 + c * h0)
+        x = np.linalg.solve(Mm, rhs)
+        gamma_u = np.array([Gw @ x + Gw0, Ga @ x + Ga0])
+        v_req = np.array([V[0] - gamma_u[0] / self.mot[0]["kt"], V[1] - gamma_u[1] / self.mot[1]["kt"]])
         return x, gamma_u, v_req
+
+    def solve(self, y, V, Vf, stuck=(False, False)):
+        """:meth:`solve_generic` by block elimination: the modal block of the mass matrix is
+        the identity (24), and every modal coupling of (11)-(13) is a multiple of
+        S0 = rho int psi or S1 = rho int x psi, so the Schur complement is a 2x2 system in
+        [theta_w_dd, theta_a_dd] with the scalars S0.S0, S0.S1, S1.S1 (solved by Cramer's
+        rule). Same arguments and returns."""
+        self.nfev += 1
+        n = self.n
+        th_w, th_a, thd_w, thd_a = float(y[0]), float(y[1]), float(y[2 + n]), float(y[3 + n])
+        phi, phid = y[2 : 2 + n], y[4 + n :]
+        a = th_w + self.vphi
+        sa, ca = math.sin(a), math.cos(a)
+        dp, dh, ddp, ddh = -self.R - self.e * sa, self.e * ca, -self.e * ca, -self.e * sa
+        s, c = math.sin(th_a), math.cos(th_a)
+        rho, L, g = self.rho, self.L, self.g
+        Mt, a1 = self.M_b + rho * L, rho * L**2 / 2
+        iw, iwd = float(self.S0 @ phi), float(self.S0 @ phid)
+        Asn, Acs = a1 * s + iw * c, a1 * c - iw * s
+        p0, h0 = ddp * thd_w**2, ddh * thd_w**2
+        nw, n0 = -s * dp + c * dh, -s * p0 + c * h0
+        # modal rows: phi_dd = r2 - S0 nw x_w - S1 x_a, r2 = -w^2 phi - (g c + n0) S0 - 2 zeta w phid
+        r2 = -self.omega2 * phi - (g * c + n0) * self.S0 - self.damp * phid
+        q0, q1 = float(self.S0 @ r2), float(self.S1 @ r2)
+        S00, S01, S11 = self.S00, self.S01, self.S11
+        # rows (coef x_w, coef x_a, coef of S0.phi_dd, coef of S1.phi_dd, constant)
+        Fa = (Mt * dp, -Asn, -s, 0.0, Mt * p0 - Acs * thd_a**2 - 2 * iwd * thd_a * c)
+        Fr = (Mt * dh, Acs, c, 0.0, Mt * h0 + g * Mt - Asn * thd_a**2 - 2 * iwd * thd_a * s)
+        Ga = (-Asn * dp + Acs * dh, rho * L**3 / 3, 0.0, 1.0, g * a1 * c - Asn * p0 + Acs * h0)
+        if self.paper_load:
+            Gw = tuple(-self.R / 4 * v for v in Fa)
+        else:
+            Gw = tuple((dp * u + dh * v) / 4 for u, v in zip(Fa, Fr))
+        # S0.phi_dd = q0 - S00 nw x_w - S01 x_a; S1.phi_dd = q1 - S01 nw x_w - S11 x_a: each
+        # load is then affine in (x_w, x_a): (coef x_w, coef x_a, constant)
+        lin = [(G[0] - (G[2] * S00 + G[3] * S01) * nw, G[1] - G[2] * S01 - G[3] * S11, G[4] + G[2] * q0 + G[3] * q1) for G in (Gw, Ga)]
+        rows = []
+        for j, vel in ((0, thd_w), (1, thd_a)):
+            m = self.mot[j]
+            if stuck[j]:
+                rows.append((1.0, 0.0, 0.0) if j == 0 else (0.0, 1.0, 0.0))
+                continue
+            lw, la, l0 = (v / m["kt"] for v in lin[j])
+            if j == 0:
+                lw += m["c"] / m["A"]
+            else:
+                la += m["c"] / m["A"]
+            rows.append((lw, la, V[j] - Vf[j] - l0 - m["B"] * m["c"] * vel / m["A"]))
+        (a00, a01, b0), (a10, a11, b1) = rows
+        det = a00 * a11 - a01 * a10
+        xw, xa = (b0 * a11 - a01 * b1) / det, (a00 * b1 - a10 * b0) / det
+        x = np.empty(n + 2)
+        x[0], x[1] = xw, xa
+        x[2:] = r2 - self.S0 * (nw * xw) - self.S1 * xa
+        gw = lin[0][0] * xw + lin[0][1] * xa + lin[0][2]
+        ga = lin[1][0] * xw + lin[1][1] * xa + lin[1][2]
+        return x, (gw, ga), (V[0] - gw / self.mot[0]["kt"], V[1] - ga / self.mot[1]["kt"])
 
     def velocities(self, y):
         """Motor velocities (u/s), [wheel, antenna]."""
