@@ -87,7 +87,7 @@ def errors(name: str, **simulate_kwargs) -> dict:
 
 
 def check(e: dict):
-    assert e["count_flip"] is None, f"count flip (quantised loops diverged, not an accuracy failure): {e['count_flip']}"
+    assert e["count_flip"] is None, f"count flip: the encoder readings differ first at {e['count_flip']} (the integration error flipped a count; the quantised loops diverge from there)"
     assert e["gamma_c_rms"] <= GAMMA_C_RMS, f"Gamma_c RMS {e['gamma_c_rms'] * 1e3:.4f} mN m > 0.02"
     for c in ("p_b", "p_t", "h_t"):
         assert e[c] <= POSITION_MAX, f"{c} max {e[c] * 1e3:.5f} mm > 0.01"
