@@ -39,7 +39,7 @@ def log():
 
 
 def check_fit(res, truth):
-    """The acceptance of issue's item 3; returns the rows (name, estimate, truth, % error, stderr multiple)."""
+    """The acceptance criteria above; returns the rows (name, estimate, truth, % error, stderr multiple)."""
     rows = []
     for n, v, se in zip(res.names, res.values, res.stderr):
         t = float(mj.get_value(truth, n))
