@@ -1,0 +1,97 @@
+"""Vibration-free moves against the anchors (docs/design.md, "Moves").
+
+For each move of MOVES: the quintic reference of the presets, the ZV and ZVD shapers on
+the model's first mode applied to it (ending at the same time T), and the reference of
+mrhs_jax.shape_move (optimised with n_modes = 2 and smooth friction), all checked with
+the paper's model (n_modes = 4), exact stick-slip friction and quantised encoders:
+residual vibration = RMS of w(L) and of Gamma_c over the 2 s after T.
+
+    python3 benchmarks/bench_shaping.py [--steps 6] [--out benchmarks/results/shaping.json]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+import mrhs_jax as mj
+
+D = math.radians
+MOVES = [
+    mj.Move(theta_0=0.0, theta_1=D(20), duration=1.0),
+    mj.Move(theta_0=0.0, theta_1=D(10), duration=0.6),
+    mj.Move(theta_0=D(-15), theta_1=D(15), duration=1.5),
+    mj.Move(dp=0.10, duration=1.5),
+    mj.Move(theta_0=0.0, theta_1=D(20), dp=0.05, duration=1.2),
+]
+HORIZON = 3.5  # s: the longest move (1.5 s) and its 2 s window; one compiled program for all
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--steps", type=int, default=6)
+    ap.add_argument("--out", default="benchmarks/results/shaping.json")
+    ap.add_argument("--plot", default="benchmarks/results/shaping.png")
+    args = ap.parse_args(argv)
+    p2 = mj.with_n_modes(mj.default_params(), 2)
+    p4 = mj.default_params()
+    rows = []
+    runs = []
+    for mv in MOVES:
+        t0 = time.perf_counter()
+        sm = mj.shape_move(p2, mv, steps=args.steps, horizon=HORIZON, progress=sys.stdout)
+        t_opt = time.perf_counter() - t0
+        refs = {
+            "quintic": mj.quintic_move(p4, mv, HORIZON),
+            "ZV": mj.shaped_quintic(p4, mv, mj.first_mode_shaper(p4, mj.zv_shaper), HORIZON),
+            "ZVD": mj.shaped_quintic(p4, mv, mj.first_mode_shaper(p4, mj.zvd_shaper), HORIZON),
+            "shaped": mj.shaped_reference(p4, mv, sm.coefficients, horizon=HORIZON),
+        }
+        res = {}
+        for name, ref in refs.items():
+            r = mj.residual_vibration(p4, ref, mv, friction="exact", quantization=True)
+            runs.append((mv, name, r.pop("run")))
+            res[name] = r
+        q = res["quintic"]
+        row = dict(move=dict(theta_0_deg=math.degrees(mv.theta_0), theta_1_deg=math.degrees(mv.theta_1), dp_m=mv.dp, T_s=mv.duration),
+                   optimise_s=t_opt, smooth_n2=dict(before=sm.before, after=sm.after), limits_usage=sm.limits_usage,
+                   exact_n4=res,
+                   ratio_quintic_over_shaped={k: q[k] / res["shaped"][k] for k in q},
+                   ratio_zvd_over_shaped={k: res["ZVD"][k] / res["shaped"][k] for k in q})
+        rows.append(row)
+        print(json.dumps(row), flush=True)
+    Path(args.out).parent.mkdir(parents=True, exist_ok=True)
+    Path(args.out).write_text(json.dumps(dict(horizon_s=HORIZON, steps=args.steps, rows=rows), indent=2))
+    try:
+        from mrhs_jax._plotting import _plt, save_figure
+
+        plt = _plt()
+        fig, ax = plt.subplots(len(MOVES), 2, figsize=(13, 2.6 * len(MOVES)))
+        for i, mv in enumerate(MOVES):
+            for mv2, name, run in runs:
+                if mv2 is not mv:
+                    continue
+                t = np.asarray(run.t)
+                ax[i, 0].plot(t, np.asarray(run.w_tip) * 1e3, lw=0.8, label=name)
+                ax[i, 1].plot(t, np.asarray(run.gamma_c_balance) * 1e3, lw=0.8, label=name)
+            for a, lab in zip(ax[i], ("w(L) [mm]", "Gamma_c [mN m]")):
+                a.axvline(mv.duration, color="k", lw=0.5)
+                a.set_ylabel(lab)
+                a.grid(alpha=0.3)
+            ax[i, 0].set_title(f"move {i + 1}: theta_a {math.degrees(mv.theta_0):g} -> {math.degrees(mv.theta_1):g} deg, dp {mv.dp:g} m, T {mv.duration:g} s", fontsize=8)
+            ax[i, 0].legend(fontsize=7)
+        ax[-1, 0].set_xlabel("t [s]")
+        ax[-1, 1].set_xlabel("t [s]")
+        save_figure(fig, args.plot)
+    except Exception as exc:  # figures optional
+        print("no figure:", exc)
+
+
+if __name__ == "__main__":
+    main()

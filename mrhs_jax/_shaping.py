@@ -1,0 +1,380 @@
+"""Vibration-free moves: references optimised through the closed loop, and the ZV/ZVD
+input shapers they are measured against.
+
+A :class:`Move` takes the antenna from theta_0 to theta_1 and/or the platform by dp in T
+seconds, starting at rest in static equilibrium. Its residual vibration is the RMS, over
+the `settle` seconds after the move ends, of the tip deflection w(L, t) (eq. (31)) and of
+the base moment Gamma_c (moment balance, as the FT sensor reads it), each about its mean
+over that window (a rod at rest in a new static pose has no vibration).
+
+- :func:`quintic_move`: the quintic reference of the presets (zero velocity and
+  acceleration at both ends).
+- :func:`zv_shaper`, :func:`zvd_shaper` (:class:`InputShaper`): the classical shapers of
+  one mode (Singer and Seering), built from the model's first mode by
+  :func:`first_mode_shaper`; :func:`shaped_quintic` applies one to the quintic so that the
+  shaped move ends at the same time T.
+- :func:`shape_move`: the reference quintic + sum_k c_k phi_k, phi_k windowed oscillations
+  at the first modal frequency with polynomial envelopes, c optimised by Levenberg-Marquardt on
+  forward-mode derivatives through the closed loop with smooth friction and unquantised
+  encoders; :func:`residual_vibration` checks any reference with the exact stick-slip law
+  and quantised encoders.
+- :class:`MotionLimits`: the speed, acceleration and travel limits a reference must keep
+  (also used by :mod:`identification` to design experiments).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from ._errors import MRHSError
+from ._kinematics import wheel_angle_from_position
+from ._modal import modes
+from ._params import Params
+from ._reference import Reference, tick_times, top_speeds
+from ._simulate import simulate
+
+
+class ShapingError(MRHSError, ValueError):
+    """A move or a shaper that cannot be built (e.g. a shaper longer than the move)."""
+
+
+# --------------------------------------------------------------------------------------
+# Limits
+# --------------------------------------------------------------------------------------
+
+
+@dataclasses.dataclass(frozen=True)
+class MotionLimits:
+    """What a reference may ask of the robot (the experimenter's choice, documented defaults).
+
+    - `speed_fraction`: of each motor's top speed A V_sat / B (Table II), 1.
+    - `platform_acceleration`: |p_b*''| bound, m/s^2.
+    - `antenna_acceleration`: |theta_a*''| bound, rad/s^2 (keeps the rod's deflection small:
+      50 rad/s^2 bends the nominal rod statically by about 7 mm at the tip).
+    - `platform_travel`: |p_b*| bound about the start, m.
+    - `antenna_range`: |theta_a*| bound, rad.
+    """
+
+    speed_fraction: float = 0.5
+    platform_acceleration: float = 1.0
+    antenna_acceleration: float = 50.0
+    platform_travel: float = 0.3
+    antenna_range: float = math.radians(30.0)
+
+    def bounds(self, params: Params) -> dict[str, float]:
+        """Each bound in SI units: theta_w_d and theta_a_d (rad/s), p_b_dd (m/s^2), theta_a_dd (rad/s^2), p_b (m), theta_a (rad)."""
+        vw, va = top_speeds(params)
+        return {"theta_w_d": self.speed_fraction * vw, "theta_a_d": self.speed_fraction * va,
+                "p_b_dd": self.platform_acceleration, "theta_a_dd": self.antenna_acceleration,
+                "p_b": self.platform_travel, "theta_a": self.antenna_range}
+
+    def _ratios(self, params: Params, ref: Reference, bounds):
+        Ts = params.Ts
+        d = lambda x: jnp.diff(x) / Ts  # noqa: E731
+        sig = {"theta_w_d": d(ref.theta_w), "theta_a_d": d(ref.theta_a), "p_b_dd": d(d(ref.p_b)), "theta_a_dd": d(d(ref.theta_a)),
+               "p_b": ref.p_b - ref.p_b[0], "theta_a": ref.theta_a}
+        b = self.bounds(params) if bounds is None else bounds
+        return {k: jnp.abs(v) / b[k] for k, v in sig.items()}
+
+    def usage(self, params: Params, ref: Reference, bounds: dict | None = None) -> dict:
+        """The largest |signal| / bound of each limit over the reference ((K,) ticks; finite
+        differences at the control period). Values <= 1 keep the limit. JAX-traceable when
+        `bounds` (from :meth:`bounds`, computed outside the trace) is given."""
+        return {k: jnp.max(v) for k, v in self._ratios(params, ref, bounds).items()}
+
+    def penalty(self, params: Params, ref: Reference, bounds: dict | None = None):
+        """Smooth penalty: sum over limits and ticks of max(|signal| / bound - 1, 0)^2, 1
+        (traceable with `bounds` given, as :meth:`usage`)."""
+        return sum(jnp.sum(jnp.maximum(v - 1.0, 0.0) ** 2) for v in self._ratios(params, ref, bounds).values())
+
+
+def check_motion_limits(params: Params, ref: Reference, limits: MotionLimits, what: str = "reference") -> dict[str, float]:
+    """The usage of every limit (see :meth:`MotionLimits.usage`); raise :class:`ShapingError` past one."""
+    use = {k: float(v) for k, v in limits.usage(params, ref).items()}
+    over = {k: v for k, v in use.items() if v > 1.0 + 1e-9}
+    if over:
+        raise ShapingError(f"{what} exceeds its limits: " + ", ".join(f"{k} at {v:.3g} x its bound" for k, v in over.items()))
+    return use
+
+
+# --------------------------------------------------------------------------------------
+# Moves, quintic references, input shapers
+# --------------------------------------------------------------------------------------
+
+
+@dataclasses.dataclass(frozen=True)
+class Move:
+    """A point-to-point move from rest to rest.
+
+    - `theta_0`, `theta_1`: antenna angle at the start and the end, rad.
+    - `dp`: platform displacement, m.
+    - `duration`: T, s; the move starts at t = 0 and its reference ends at T.
+    - `settle`: the window after T over which the residual vibration is measured, s.
+    """
+
+    theta_0: float = 0.0
+    theta_1: float = 0.0
+    dp: float = 0.0
+    duration: float = 1.0
+    settle: float = 2.0
+
+    def __post_init__(self):
+        if not self.duration > 0 or not self.settle > 0:
+            raise ShapingError(f"a move needs a positive duration and settle window, got T = {self.duration} s, settle = {self.settle} s")
+        if self.theta_0 == self.theta_1 and self.dp == 0:
+            raise ShapingError("the move moves nothing: give theta_0 != theta_1 and/or dp != 0")
+
+    def arrays(self):
+        return jnp.asarray([self.theta_0, self.theta_1, self.dp, self.duration], dtype=jnp.float64)
+
+
+def _s5(tau):
+    tau = jnp.clip(tau, 0.0, 1.0)
+    return tau**3 * (10.0 - 15.0 * tau + 6.0 * tau**2)
+
+
+def _reference(params: Params, t, p_b, theta_a) -> Reference:
+    return Reference(t=jnp.asarray(t), p_b=p_b, theta_w=wheel_angle_from_position(params, p_b), theta_a=theta_a)
+
+
+def horizon_ticks(params: Params, horizon: float) -> np.ndarray:
+    return tick_times(params, horizon)
+
+
+def quintic_move(params: Params, move: Move, horizon: float | None = None) -> Reference:
+    """The presets' quintic move: x(t) = x_0 + (x_1 - x_0) s(t / T), s = 10 tau^3 - 15 tau^4 + 6 tau^5,
+    on the ticks of [0, `horizon`] (default T + settle)."""
+    t = jnp.asarray(tick_times(params, horizon or move.duration + move.settle))
+    s = _s5(t / move.duration)
+    return _reference(params, t, move.dp * s, move.theta_0 + (move.theta_1 - move.theta_0) * s)
+
+
+@dataclasses.dataclass(frozen=True)
+class InputShaper:
+    """A sequence of impulses: amplitudes A_i (summing to 1) at times t_i (s, t_0 = 0)."""
+
+    amplitudes: tuple
+    times: tuple
+    name: str = "shaper"
+
+    @property
+    def length(self) -> float:
+        return float(self.times[-1])
+
+
+def zv_shaper(omega: float, zeta: float = 0.0) -> InputShaper:
+    """Zero-vibration shaper of a mode of natural frequency `omega` (rad/s) and damping `zeta`:
+    A = [1, K] / (1 + K), t = [0, pi / omega_d], K = exp(-zeta pi / sqrt(1 - zeta^2)),
+    omega_d = omega sqrt(1 - zeta^2)."""
+    K, wd = _shaper_constants(omega, zeta)
+    return InputShaper((1 / (1 + K), K / (1 + K)), (0.0, math.pi / wd), "ZV")
+
+
+def zvd_shaper(omega: float, zeta: float = 0.0) -> InputShaper:
+    """Zero-vibration-derivative shaper: A = [1, 2K, K^2] / (1 + K)^2, t = [0, pi, 2 pi] / omega_d."""
+    K, wd = _shaper_constants(omega, zeta)
+    n = (1 + K) ** 2
+    return InputShaper((1 / n, 2 * K / n, K * K / n), (0.0, math.pi / wd, 2 * math.pi / wd), "ZVD")
+
+
+def _shaper_constants(omega, zeta):
+    if not omega > 0 or not 0 <= zeta < 1:
+        raise ShapingError(f"a shaper needs omega > 0 and 0 <= zeta < 1, got {omega}, {zeta}")
+    return math.exp(-zeta * math.pi / math.sqrt(1 - zeta * zeta)), omega * math.sqrt(1 - zeta * zeta)
+
+
+def first_mode(params: Params) -> tuple[float, float]:
+    """The rod's first natural frequency omega_1 (rad/s, clamped-free, eq. (21)) and damping ratio."""
+    m = modes(params)
+    return float(m.omega[0]), float(jnp.atleast_1d(m.zeta)[0])
+
+
+def first_mode_shaper(params: Params, kind=zvd_shaper) -> InputShaper:
+    """`kind` (:func:`zv_shaper` or :func:`zvd_shaper`) on the model's first mode."""
+    return kind(*first_mode(params))
+
+
+def shaped_quintic(params: Params, move: Move, shaper: InputShaper, horizon: float | None = None) -> Reference:
+    """The quintic of duration T - (shaper length) convolved with the shaper's impulses:
+    x(t) = sum_i A_i q(t - t_i), so that the shaped move also ends at T."""
+    T0 = move.duration - shaper.length
+    if not T0 > 0:
+        raise ShapingError(f"the {shaper.name} shaper lasts {shaper.length:.3f} s, not shorter than the move's {move.duration} s")
+    t = jnp.asarray(tick_times(params, horizon or move.duration + move.settle))
+    s = sum(a * _s5((t - ti) / T0) for a, ti in zip(shaper.amplitudes, shaper.times))
+    return _reference(params, t, move.dp * s, move.theta_0 + (move.theta_1 - move.theta_0) * s)
+
+
+# --------------------------------------------------------------------------------------
+# Residual vibration and the shaped move
+# --------------------------------------------------------------------------------------
+
+
+def _window_rms(t, x, T, settle):
+    mask = ((t >= T - 1e-9) & (t < T + settle - 1e-9)).astype(x.dtype)
+    n = jnp.sum(mask)
+    mean = jnp.sum(x * mask) / n
+    return jnp.sqrt(jnp.sum(((x - mean) * mask) ** 2) / n)
+
+
+def residual_vibration(params: Params, ref: Reference, move: Move, *, friction: str = "exact", quantization: bool = True, **sim_kw) -> dict:
+    """RMS of w(L, t) (m) and of Gamma_c (N m, moment balance) over [T, T + settle], each about
+    its mean there, for the closed loop run on `ref`. Also returns the simulation (``"run"``)."""
+    run = simulate(params, ref, friction=friction, quantization=quantization, **sim_kw)
+    T = move.duration
+    return {"w_tip_rms": float(_window_rms(run.t, run.w_tip, T, move.settle)),
+            "gamma_c_rms": float(_window_rms(run.t, run.gamma_c_balance, T, move.settle)), "run": run}
+
+
+class ShapedMoveBasis(eqx.Module):
+    """The correction added to the quintic, per moving channel (antenna, platform):
+    delta x(t) = a W(tau) sum_j tau^j (c_j,cos cos(omega t) + c_j,sin sin(omega t)),
+    tau = t / T, W = sin^3(pi tau) (x, x' and x'' vanish at both ends, so the end points
+    are kept), omega the rod's first modal frequency, a the channel's amplitude (theta_1 -
+    theta_0 or dp); `n_envelope` powers j = 0..n-1, 2 n coefficients per moving channel.
+    """
+
+    n_envelope: int = eqx.field(static=True, default=3)
+
+    def n_coefficients(self, move: Move) -> int:
+        return 2 * self.n_envelope * ((move.theta_1 != move.theta_0) + (move.dp != 0))
+
+    def signals(self, t, arrs, omega, c_a, c_p):
+        th0, th1, dp, T = arrs[0], arrs[1], arrs[2], arrs[3]
+        tau = jnp.clip(t / T, 0.0, 1.0)
+        W = jnp.sin(jnp.pi * tau) ** 3
+        pw = jnp.stack([tau**j for j in range(self.n_envelope)])
+        cs = jnp.stack([jnp.cos(omega * t), jnp.sin(omega * t)])
+        basis = (pw[:, None, :] * cs[None, :, :] * W).reshape(-1, t.shape[0])  # (2n, K)
+        s = _s5(tau)
+        theta = th0 + (th1 - th0) * (s + c_a @ basis)
+        p = dp * (s + c_p @ basis)
+        return p, theta
+
+
+@dataclasses.dataclass
+class ShapedMove:
+    """The result of :func:`shape_move`: the optimised `reference` (:class:`Reference`), its
+    `coefficients`, the objective `history` (|r|^2 per Levenberg-Marquardt step, 2 = the quintic),
+    and the residual vibration of the quintic (`before`) and of the result (`after`) with the
+    smooth friction of the optimisation (dicts as :func:`residual_vibration` without the run)."""
+
+    move: Move
+    reference: Reference
+    coefficients: np.ndarray
+    history: list
+    before: dict
+    after: dict
+    limits_usage: dict
+
+
+def _split(c, move, n):
+    ca = c[:n] if move.theta_1 != move.theta_0 else jnp.zeros(n)
+    cp = c[-n:] if move.dp != 0 else jnp.zeros(n)
+    return ca, cp
+
+
+def shaped_reference(params: Params, move: Move, coefficients, basis: ShapedMoveBasis = ShapedMoveBasis(),
+                     horizon: float | None = None) -> Reference:
+    """The reference of :class:`ShapedMoveBasis` with `coefficients` (antenna's first, then the platform's)."""
+    t = jnp.asarray(tick_times(params, horizon or move.duration + move.settle))
+    n = 2 * basis.n_envelope
+    ca, cp = _split(jnp.asarray(coefficients, dtype=jnp.float64), move, n)
+    p, th = basis.signals(t, move.arrays(), first_mode(params)[0], ca, cp)
+    return _reference(params, t, p, th)
+
+
+def shape_move(params: Params, move: Move, *, limits: MotionLimits = MotionLimits(), basis: ShapedMoveBasis = ShapedMoveBasis(),
+               steps: int = 8, penalty_weight: float = 100.0, horizon: float | None = None, smoothing=(5.0, 100.0),
+               progress=None) -> ShapedMove:
+    """Optimise a vibration-free reference for `move` by gradients through the closed loop.
+
+    The residual vector r(c) holds, over the window [T, T + settle], the tip deflection and
+    the base moment about their window means, each divided by the quintic's RMS and by
+    sqrt(samples), so that |r|^2 = rms_w^2 / rms_w,q^2 + rms_Gamma^2 / rms_Gamma,q^2 (the
+    quintic scores 2), and sqrt(`penalty_weight` times :meth:`MotionLimits.penalty`). It is
+    simulated with smooth friction (`smoothing`) and unquantised encoders; its Jacobian
+    d r / d c comes from forward-mode derivatives through the closed loop (one tangent per
+    coefficient, ``diffrax.ForwardMode``), and Levenberg-Marquardt steps minimise |r|^2 from
+    c = 0 (the quintic), `steps` Jacobians at most, the best iterate kept.
+
+    **Arguments:** `params` (its ``n_modes`` is the model optimised; the first mode dominates
+    the ring, so 2 modes suffice); `move`; `limits`; `basis`; `horizon`: simulated span, s
+    (default T + settle; give one value to several moves to share one compiled program).
+
+    **Returns:** a :class:`ShapedMove`.
+    """
+    import diffrax
+
+    horizon = horizon or move.duration + move.settle
+    if horizon < move.duration + move.settle - 1e-9:
+        raise ShapingError(f"horizon {horizon} s shorter than the move and its settle window ({move.duration + move.settle} s)")
+    t = jnp.asarray(tick_times(params, horizon))
+    n = 2 * basis.n_envelope
+    omega = first_mode(params)[0]
+    kw = dict(friction="smooth", quantization=False, smoothing=smoothing, check=False, adjoint=diffrax.ForwardMode())
+    arrs = move.arrays()
+    settle = jnp.asarray(move.settle)
+    masks = jnp.asarray([float(move.theta_1 != move.theta_0), float(move.dp != 0)])
+    bounds = limits.bounds(params)
+
+    def signals(c, arrs, settle, masks):
+        ca, cp = c[:n] * masks[0], c[n:] * masks[1]
+        p, th = basis.signals(t, arrs, omega, ca, cp)
+        ref = _reference(params, t, p, th)
+        run = simulate(params, ref, **kw)
+        T = arrs[3]
+        mask = ((t >= T - 1e-9) & (t < T + settle - 1e-9)).astype(t.dtype)
+        nw = jnp.sum(mask)
+        dev = lambda x: (x - jnp.sum(x * mask) / nw) * mask / jnp.sqrt(nw)  # noqa: E731
+        pen = jnp.sqrt(penalty_weight * limits.penalty(params, ref, bounds) + 1e-30)
+        return dev(run.w_tip), dev(run.gamma_c_balance), pen
+
+    def resid(c, arrs, settle, masks, scale):
+        w, g, pen = signals(c, arrs, settle, masks)
+        return jnp.concatenate([w / scale[0], g / scale[1], pen[None]])
+
+    sig = eqx.filter_jit(signals)
+    res = eqx.filter_jit(resid)
+    jac = eqx.filter_jit(lambda c, *a: jax.jacfwd(resid)(c, *a))
+    c = jnp.zeros(2 * n)
+    w0, g0, _ = sig(c, arrs, settle, masks)
+    scale = jnp.stack([jnp.linalg.norm(w0), jnp.linalg.norm(g0)])
+    r = res(c, arrs, settle, masks, scale)
+    cost = float(r @ r)
+    history = [cost]
+    lam = 1e-3
+    active = np.concatenate([np.full(n, move.theta_1 != move.theta_0), np.full(n, move.dp != 0)])
+    for k in range(steps):
+        J = np.asarray(jac(c, arrs, settle, masks, scale))[:, active]
+        rn = np.asarray(r)
+        JtJ, g = J.T @ J, J.T @ rn
+        for _ in range(8):  # Marquardt's scaled damping; a rejected step raises it
+            step = -np.linalg.solve(JtJ + lam * np.diag(np.diag(JtJ) + 1e-12), g)
+            trial = np.zeros(2 * n)
+            trial[active] = step
+            c_try = c + jnp.asarray(trial)
+            r_try = res(c_try, arrs, settle, masks, scale)
+            cost_try = float(r_try @ r_try)
+            if np.isfinite(cost_try) and cost_try < cost:
+                c, r, cost, lam = c_try, r_try, cost_try, max(lam / 3.0, 1e-7)
+                break
+            lam *= 4.0
+        history.append(cost)
+        if progress is not None:
+            print(f"  step {k:2d}  |r|^2 {cost:.5g} (quintic 2)  damping {lam:.2g}", file=progress, flush=True)
+        if len(history) > 2 and history[-2] - history[-1] < 1e-4 * history[-1]:
+            break
+    w1, g1, _ = sig(c, arrs, settle, masks)
+    coeffs = np.asarray(c)[active]
+    ref = shaped_reference(params, move, coeffs, basis, horizon)
+    usage = {k: float(v) for k, v in limits.usage(params, ref).items()}
+    return ShapedMove(move=move, reference=ref, coefficients=coeffs, history=history,
+                      before={"w_tip_rms": float(jnp.linalg.norm(w0)), "gamma_c_rms": float(jnp.linalg.norm(g0))},
+                      after={"w_tip_rms": float(jnp.linalg.norm(w1)), "gamma_c_rms": float(jnp.linalg.norm(g1))}, limits_usage=usage)
