@@ -13,6 +13,16 @@
   replay with exact stick-slip, the static friction levels by :func:`profile_scan`.
 """
 
+from ._design import DESIGN_FREE as DESIGN_FREE
+from ._design import ClosedLoop as ClosedLoop
+from ._design import DesignResult as DesignResult
+from ._design import MultisineExcitation as MultisineExcitation
+from ._design import Replay as Replay
+from ._design import design_experiment as design_experiment
+from ._design import design_objective as design_objective
+from ._design import fisher_information as fisher_information
+from ._design import paper_like_reference as paper_like_reference
+from ._design import predicted_stderr as predicted_stderr
 from ._fit import DEFAULT_FREE as DEFAULT_FREE
 from ._fit import FitError as FitError
 from ._fit import FitOptions as FitOptions

@@ -2,7 +2,7 @@
 
 Subcommands, one module per family: ``params``, ``modes``, ``simulate`` (:mod:`._model`);
 ``synth``, ``fit`` (:mod:`._ident`); ``sweep``, ``sensitivity``, ``montecarlo``
-(:mod:`._batch`). The libraries never import this package.
+(:mod:`._batch`); ``design``, ``shape`` (:mod:`._design`). The libraries never import this package.
 
 Errors: anything the user can mend derives from :class:`mrhs_jax.MRHSError` (a parameter
 file, a reference, a log, a unit, an option, a failed simulation or fit) and is reported
@@ -18,7 +18,7 @@ import traceback
 
 from mrhs_jax import MRHSError
 
-from . import _batch, _ident, _model
+from . import _batch, _design, _ident, _model
 from ._common import UsageError as UsageError
 
 EXIT_USER_ERROR = 2
@@ -30,7 +30,7 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--no-cache", action="store_true",
                     help="do not keep compiled programs on disk (default: kept in ~/.cache/mrhs-jax/jax, or $MRHS_JAX_CACHE; MRHS_JAX_CACHE=off also turns it off)")
     sub = ap.add_subparsers(dest="cmd", required=True)
-    for family in (_model, _ident, _batch):
+    for family in (_model, _ident, _batch, _design):
         family.add_commands(sub)
     return ap
 

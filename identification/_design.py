@@ -1,0 +1,284 @@
+"""Optimal experiment design: the excitation that determines the parameters best.
+
+The references of an experiment (platform p_b*(t), antenna theta_a*(t)) are a windowed
+multisine (:class:`MultisineExcitation`, a dozen amplitudes), squashed into the motion
+limits (:class:`mrhs_jax.MotionLimits`: speeds, accelerations, travel) so that every
+coefficient vector is a feasible experiment, followed by a rest period in which the rod
+rings down. The objective is D-optimality,
+
+    log det F,   F = sum_c w_c J_c^T J_c / sigma_c^2,   J_c = d y_c / d log theta,
+
+the Fisher information of the scaled parameters for the measured channels c (the fit's
+default channels: FT sensor with its offset free, motion capture p_b, h_b, p_t, h_t),
+sigma_c the sensor noise (:func:`identification.default_sigma`), w_c the samples per
+control period of channel c. J comes from forward-mode derivatives of the simulated
+measurements (smooth friction, unquantised encoders) in the loop given by a small object:
+:class:`Replay` (default: the closed loop's voltages replayed, which is what the fit's
+estimates and standard errors come from) or :class:`ClosedLoop`. The gradient of log det F
+in the coefficients is forward mode too (a dozen coefficients); Adam (optax) from several
+starts.
+
+The static friction levels V_f^S have no smooth information (a motor breaks away on the
+tick where the push first exceeds V_f^S): they are reported with the experiment that bounds
+them, the ``breakaway`` preset, not designed for.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import diffrax
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+import mrhs_jax as mj
+from mrhs_jax._params import get_value, resolve_name, set_value
+
+from ._fit import default_sigma
+
+DESIGN_FREE = ("antenna.EI", "antenna.rho", "wheel_motor.A", "wheel_motor.B", "wheel_motor.VfK", "antenna_motor.A", "antenna_motor.B")
+DESIGN_CHANNELS = ("gamma_c", "p_b", "h_b", "p_t", "h_t")
+# parameters a smooth design cannot see, and the experiment that bounds each
+BOUNDED_ELSEWHERE = {
+    "wheel_motor.VfS": "breakaway preset (mrhs synth --preset breakaway; fitted in the exact stage, profile scan)",
+    "antenna_motor.VfS": "exact stage of the fit (profile scan): the antenna breaks away at every reversal of a sweep",
+}
+
+
+class ClosedLoop(eqx.Module):
+    """Information of the closed-loop measurements (the controllers run with the parameters)."""
+
+
+class Replay(eqx.Module):
+    """Information of the replay of the applied voltages (the closed loop's at the nominal
+    parameters): what :func:`identification.fit` estimates from and its covariance measures."""
+
+
+class MultisineExcitation(eqx.Module):
+    """References x(t) = s W(t) sum_k c_k sin(2 pi f_k t) per channel, then rest.
+
+    - `duration`: of the experiment, s; `rest`: at the end, s (the ring-down).
+    - `ramp`: W rises as the quintic smoothstep over [0, ramp] and falls over the last
+      `ramp` seconds of the motion [0, duration - rest], so position, velocity and
+      acceleration start and end at zero.
+    - `platform_hz`, `antenna_hz`: the frequencies (Hz); coefficients ordered platform then
+      antenna, ``(len(platform_hz) + len(antenna_hz),)``.
+    - s = 1 / (1 + u^q)^(1/q) with u a q-norm over ticks of |signal| / bound for every limit
+      of the channel (q = `sharpness`): u >= its largest ratio, so the experiment keeps
+      every limit for any c (a squashing parametrisation), smoothly.
+    """
+
+    duration: float = eqx.field(static=True, default=10.0)
+    rest: float = eqx.field(static=True, default=3.0)
+    ramp: float = eqx.field(static=True, default=0.5)
+    platform_hz: tuple = eqx.field(static=True, default=(0.15, 0.4, 0.8, 1.5, 2.5))
+    antenna_hz: tuple = eqx.field(static=True, default=(0.4, 1.0, 2.0, 3.0, 4.5, 6.0, 8.0))
+    sharpness: float = eqx.field(static=True, default=16.0)
+
+    @property
+    def n_coefficients(self) -> int:
+        return len(self.platform_hz) + len(self.antenna_hz)
+
+    def initial(self, key) -> jax.Array:
+        """A random start: amplitudes N(0, 1)."""
+        return jax.random.normal(key, (self.n_coefficients,), dtype=jnp.float64)
+
+    def reference(self, params, coefficients, limits: mj.MotionLimits = mj.MotionLimits(), bounds: dict | None = None) -> mj.Reference:
+        """The :class:`mrhs_jax.Reference` of `coefficients` (traceable with `bounds` from
+        ``limits.bounds(params)`` given, computed outside the trace)."""
+        b = limits.bounds(params) if bounds is None else bounds
+        t = jnp.asarray(mj._reference.tick_times(params, self.duration))
+        Tm = self.duration - self.rest
+        W = _s5(t / self.ramp) - _s5((t - Tm + self.ramp) / self.ramp)
+        c = jnp.asarray(coefficients, dtype=jnp.float64)
+        npf = len(self.platform_hz)
+        sines = lambda fs: jnp.stack([jnp.sin(2 * jnp.pi * f * t) for f in fs]) * W  # noqa: E731
+        Ts = params.Ts
+        d = lambda x: jnp.diff(x) / Ts  # noqa: E731
+        R, e = float(params.platform.R), float(params.platform.e)
+
+        def squash(x, ratios):
+            q = self.sharpness
+            u = sum(jnp.sum(r**q) for r in ratios) ** (1.0 / q)
+            return x / (1.0 + u**q) ** (1.0 / q)
+
+        p = c[:npf] @ sines(self.platform_hz)
+        # |dp_b/dtheta_w| >= R - e: the wheel's speed bound is kept by the platform's at (R - e)
+        p = squash(p, [jnp.abs(p) / b["p_b"], jnp.abs(d(p)) / (b["theta_w_d"] * (R - e)), jnp.abs(d(d(p))) / b["p_b_dd"]])
+        th = c[npf:] @ sines(self.antenna_hz)
+        th = squash(th, [jnp.abs(th) / b["theta_a"], jnp.abs(d(th)) / b["theta_a_d"], jnp.abs(d(d(th))) / b["theta_a_dd"]])
+        return mj.Reference(t=t, p_b=p, theta_w=mj.wheel_angle_from_position(params, p), theta_a=th)
+
+
+def _s5(tau):
+    tau = jnp.clip(tau, 0.0, 1.0)
+    return tau**3 * (10.0 - 15.0 * tau + 6.0 * tau**2)
+
+
+def _channel_weights(params, channels, sigma, sensors):
+    """w_c / sigma_c^2 per channel: samples per control period (rate, dropped fraction) over the noise variance."""
+    sigma = {**default_sigma(params), **(sigma or {})}
+    per_tick = {"gamma_c": 1.0 - sensors.ft_drop}
+    for c in ("p_b", "h_b", "p_t", "h_t"):
+        per_tick[c] = sensors.mocap_rate * params.Ts * (1.0 - sensors.mocap_drop)
+    return {c: per_tick[c] / sigma[c] ** 2 for c in channels}
+
+
+def _information(params, reference, names, loop, weights, smoothing=(5.0, 100.0)):
+    """F (P, P) of the scaled parameters, traceable (forward-mode J inside)."""
+    theta0 = jnp.stack([jnp.asarray(get_value(params, n), dtype=jnp.float64) for n in names])
+    kw = dict(friction="smooth", quantization=False, smoothing=smoothing, adjoint=diffrax.ForwardMode(), check=False)
+    V = None
+    if isinstance(loop, Replay):
+        run = mj.simulate(params, reference, **kw)
+        V = (run.V_w, run.V_a)
+
+    def outputs(z):
+        p = params
+        for j, n in enumerate(names):
+            p = set_value(p, n, theta0[j] * jnp.exp(z[j]))
+        r = mj.simulate(p, reference, voltages=V, **kw)
+        return {c: getattr(r, "gamma_c_balance" if c == "gamma_c" else c) for c in weights}
+
+    J = jax.jacfwd(outputs)(jnp.zeros(len(names)))
+    F = 0.0
+    for c, w in weights.items():
+        Jc = J[c]
+        if c == "gamma_c":  # the FT offset is free in the fit: only deviations from the mean inform
+            Jc = Jc - jnp.mean(Jc, axis=0)
+        F = F + w * Jc.T @ Jc
+    return F
+
+
+def fisher_information(params, reference, names=DESIGN_FREE, *, loop=Replay(), channels=DESIGN_CHANNELS, sigma=None,
+                       sensors=None, smoothing=(5.0, 100.0)) -> np.ndarray:
+    """The Fisher information F of d log theta for an experiment, ``(P, P)`` (dimensionless).
+
+    **Arguments:** `params`; `reference` (:class:`mrhs_jax.Reference`); `names` of the
+    parameters; `loop`: :class:`Replay` or :class:`ClosedLoop`; `channels` measured;
+    `sigma`: noise per channel (SI; default :func:`identification.default_sigma`);
+    `sensors`: the :class:`identification.SensorModel` (rates, dropped fractions).
+
+    **Returns:** F; its inverse is the Cramer-Rao covariance of log theta, so
+    sqrt(diag F^-1) are the predicted relative standard errors.
+    """
+    from ._synth import SensorModel
+
+    names = [resolve_name(n) for n in names]
+    w = _channel_weights(params, channels, sigma, sensors or SensorModel())
+    return np.asarray(eqx.filter_jit(_information)(params, reference, names, loop, w, smoothing))
+
+
+def predicted_stderr(F, names) -> dict:
+    """Relative standard errors sqrt(diag F^-1) per name (inf where F is singular)."""
+    try:
+        C = np.linalg.inv(F)
+        se = np.sqrt(np.clip(np.diag(C), 0, None))
+    except np.linalg.LinAlgError:
+        se = np.full(len(names), np.inf)
+    return {n: float(s) for n, s in zip(names, se)}
+
+
+@dataclasses.dataclass
+class DesignResult:
+    """What :func:`design_experiment` found.
+
+    - `reference`: the designed :class:`mrhs_jax.Reference`; `coefficients` ``(D,)``.
+    - `log_det`: log det F of the design; `history`: per start, log det F per step.
+    - `stderr`: predicted relative standard errors of the design (name -> 1);
+      `information`: F ``(P, P)``; `names`.
+    - `limits_usage`: largest |signal| / bound per limit (<= 1).
+    - `bounded_elsewhere`: the parameters the design cannot see, with the experiment that bounds each.
+    """
+
+    reference: mj.Reference
+    coefficients: np.ndarray
+    log_det: float
+    history: list
+    stderr: dict
+    information: np.ndarray
+    names: list
+    limits_usage: dict
+    bounded_elsewhere: dict
+
+
+def _log_det(params, c, names, loop, weights, bounds, excitation, limits):
+    ref = excitation.reference(params, c, limits, bounds)
+    return jnp.linalg.slogdet(_information(params, ref, names, loop, weights))[1]
+
+
+@eqx.filter_jit
+def _value_and_gradient(params, c, names, loop, weights, bounds, excitation, limits):
+    """log det F and its gradient in the coefficients, both by forward mode (one compiled program)."""
+    f = lambda c: _log_det(params, c, names, loop, weights, bounds, excitation, limits)  # noqa: E731
+    return f(c), jax.jacfwd(f)(c)
+
+
+def design_objective(params, coefficients, names=DESIGN_FREE, *, excitation: MultisineExcitation = MultisineExcitation(),
+                     limits: mj.MotionLimits = mj.MotionLimits(), loop=Replay(), channels=DESIGN_CHANNELS, sigma=None, sensors=None,
+                     gradient: bool = False):
+    """log det F of the experiment of `coefficients`, and with `gradient` its gradient
+    ``(D,)`` in them (forward mode through the simulation)."""
+    from ._synth import SensorModel
+
+    names = tuple(resolve_name(n) for n in names)
+    w = _channel_weights(params, channels, sigma, sensors or SensorModel())
+    v, g = _value_and_gradient(params, jnp.asarray(coefficients, dtype=jnp.float64), names, loop, w, limits.bounds(params), excitation, limits)
+    return (float(v), np.asarray(g)) if gradient else float(v)
+
+
+def design_experiment(params, names=DESIGN_FREE, *, excitation: MultisineExcitation = MultisineExcitation(),
+                      limits: mj.MotionLimits = mj.MotionLimits(), loop=Replay(), starts: int = 3, steps: int = 30,
+                      learning_rate: float = 0.1, seed: int = 0, channels=DESIGN_CHANNELS, sigma=None, sensors=None,
+                      progress=None) -> DesignResult:
+    """Maximise log det F over the excitation's coefficients (Adam, optax; gradients by
+    forward mode through the simulation), from `starts` random starts of `steps` steps,
+    the best iterate kept.
+
+    `params` sets the model optimised (its ``n_modes``: the first mode carries the rod's
+    information, so 1-2 modes keep the cost down; evaluate the result with the full model by
+    :func:`fisher_information`).
+    """
+    import optax
+
+    from ._synth import SensorModel
+
+    names = tuple(resolve_name(n) for n in names)
+    w = _channel_weights(params, channels, sigma, sensors or SensorModel())
+    b = limits.bounds(params)
+    vg = lambda c: _value_and_gradient(params, c, names, loop, w, b, excitation, limits)  # noqa: E731
+    opt = optax.adam(learning_rate)
+    keys = jax.random.split(jax.random.PRNGKey(seed), starts)
+    best = (-np.inf, None)
+    history = []
+    for s in range(starts):
+        c = excitation.initial(keys[s])
+        state = opt.init(c)
+        hist = []
+        for k in range(steps):
+            v, g = vg(c)
+            v = float(v)
+            hist.append(v)
+            if np.isfinite(v) and v > best[0]:
+                best = (v, c)
+            if progress is not None:
+                print(f"  start {s} step {k:3d}  log det F {v:.4f}", file=progress, flush=True)
+            if not np.all(np.isfinite(np.asarray(g))):
+                break
+            upd, state = opt.update(-g, state, c)  # ascent
+            c = optax.apply_updates(c, upd)
+        history.append(hist)
+    c = best[1]
+    ref = excitation.reference(params, c, limits)
+    F = fisher_information(params, ref, names, loop=loop, channels=channels, sigma=sigma, sensors=sensors)
+    usage = {k: float(v) for k, v in limits.usage(params, ref).items()}
+    return DesignResult(reference=ref, coefficients=np.asarray(c), log_det=float(np.linalg.slogdet(F)[1]), history=history,
+                        stderr=predicted_stderr(F, names), information=F, names=list(names), limits_usage=usage,
+                        bounded_elsewhere={k: v for k, v in BOUNDED_ELSEWHERE.items()})
+
+
+def paper_like_reference(params, duration: float = 10.0) -> mj.Reference:
+    """The anchor: the paper-like preset of the same duration."""
+    return mj.reference_preset(params, "paper-like", duration)

@@ -1,0 +1,104 @@
+"""Optimal experiment design: the information against finite differences of the
+simulation, the objective's gradient against central differences, the squashing that
+keeps every limit, the design improving over its start, and the command lines."""
+
+import numpy as np
+import pytest
+
+import identification as idn
+import mrhs_jax as mj
+from mrhs_cli import main
+
+EXC = idn.MultisineExcitation(duration=1.0, rest=0.3, ramp=0.2, platform_hz=(0.8, 2.0), antenna_hz=(1.5, 3.0, 6.0))
+NAMES = ("antenna.EI", "antenna_motor.A", "antenna_motor.B", "wheel_motor.A")
+
+
+def test_squashing_keeps_every_limit(params1):
+    lim = mj.MotionLimits()
+    for scale in (0.01, 1.0, 1e3):
+        c = scale * np.asarray(EXC.initial(__import__("jax").random.PRNGKey(3)))
+        ref = EXC.reference(params1, c, lim)
+        use = {k: float(v) for k, v in lim.usage(params1, ref).items()}
+        assert max(use.values()) <= 1.0 + 1e-9
+        if scale == 1e3:
+            assert max(use.values()) > 0.8  # large coefficients reach a limit
+        t = np.asarray(ref.t)
+        rest = t >= EXC.duration - EXC.rest
+        assert np.all(np.asarray(ref.theta_a)[rest] == 0.0) and np.all(np.asarray(ref.p_b)[rest] == 0.0)
+        assert ref.theta_a[0] == 0.0 and ref.p_b[0] == 0.0
+
+
+def test_information_against_finite_differences(params1):
+    """F of the closed loop from a central-difference Jacobian of mj.simulate, assembled by hand."""
+    ref = EXC.reference(params1, np.array([0.3, -0.2, 0.5, 0.4, -0.3]))
+    names = ["antenna.EI", "antenna_motor.B"]
+    F = idn.fisher_information(params1, ref, names, loop=idn.ClosedLoop())
+    sig = idn.default_sigma(params1)
+    sens = idn.SensorModel()
+    w = {"gamma_c": (1 - sens.ft_drop) / sig["gamma_c"] ** 2}
+    for c in ("p_b", "h_b", "p_t", "h_t"):
+        w[c] = sens.mocap_rate * params1.Ts * (1 - sens.mocap_drop) / sig[c] ** 2
+
+    def y(p):
+        r = mj.simulate(p, ref, friction="smooth", quantization=False)
+        return {c: np.asarray(getattr(r, "gamma_c_balance" if c == "gamma_c" else c)) for c in w}
+
+    h = 1e-5
+    cols = []
+    for n in names:
+        v = float(mj.get_value(params1, n))
+        yp, ym = y(mj.set_value(params1, n, v * np.exp(h))), y(mj.set_value(params1, n, v * np.exp(-h)))
+        cols.append({c: (yp[c] - ym[c]) / (2 * h) for c in w})
+    F_fd = np.zeros((2, 2))
+    for c, wc in w.items():
+        Jc = np.stack([col[c] for col in cols], axis=1)
+        if c == "gamma_c":
+            Jc = Jc - Jc.mean(axis=0)
+        F_fd += wc * Jc.T @ Jc
+    np.testing.assert_allclose(F, F_fd, rtol=1e-4)
+    se = idn.predicted_stderr(F, names)
+    np.testing.assert_allclose([se[n] for n in names], np.sqrt(np.diag(np.linalg.inv(F_fd))), rtol=1e-4)
+
+
+def test_objective_gradient_against_central_differences(params1):
+    c = np.array([0.3, -0.2, 0.5, 0.4, -0.3])
+    v, g = idn.design_objective(params1, c, NAMES, excitation=EXC, gradient=True)
+    assert np.isfinite(v) and np.all(np.isfinite(g))
+    rng = np.random.default_rng(0)
+    h = 1e-4
+    for d in (np.eye(5)[2], rng.standard_normal(5)):
+        fp = idn.design_objective(params1, c + h * d, NAMES, excitation=EXC, gradient=True)[0]
+        fm = idn.design_objective(params1, c - h * d, NAMES, excitation=EXC, gradient=True)[0]
+        assert g @ d == pytest.approx((fp - fm) / (2 * h), rel=2e-4, abs=1e-6)
+
+
+def test_design_improves_its_objective(params1):
+    res = idn.design_experiment(params1, NAMES, excitation=EXC, starts=1, steps=4, learning_rate=0.2)
+    h = res.history[0]
+    assert max(h) > h[0] + 0.05
+    assert res.log_det == pytest.approx(max(h), abs=1e-6)  # the best iterate is the one returned
+    assert max(res.limits_usage.values()) <= 1.0 + 1e-9
+    assert set(res.stderr) == set(NAMES) and "wheel_motor.VfS" in res.bounded_elsewhere
+
+
+def test_cli_design_and_shape_write_readable_references(tmp_path, capsys):
+    ov = tmp_path / "ov.toml"
+    ov.write_text("[model]\nn_modes = 1\n")
+    out = tmp_path / "design.csv"
+    assert main(["--no-cache", "design", "--params", str(ov), "--duration", "1.0", "--rest", "0.3", "--starts", "1", "--steps", "1",
+                 "--free", "antenna.EI,antenna_motor.A", "--out", str(out), "--report", str(tmp_path / "rep")]) == 0
+    text = capsys.readouterr().out
+    assert "paper-like" in text and "wheel_motor.VfS" in text
+    assert [ln for ln in out.read_text().splitlines() if not ln.startswith("#")][0] == "t [s],p_b [m],theta_a [deg]"
+    p = mj.load_params(str(ov))
+    ref = mj.read_reference_csv(p, out)
+    assert ref.n_ticks == 101 and float(ref.t[-1]) == pytest.approx(1.0)
+    assert (tmp_path / "rep" / "design.json").exists() and (tmp_path / "rep" / "design.png").stat().st_size > 10_000
+    out2 = tmp_path / "shape.csv"
+    assert main(["--no-cache", "shape", "--params", str(ov), "--theta1", "10", "--duration", "0.5", "--settle", "0.5",
+                 "--design-modes", "1", "--steps", "2", "--out", str(out2), "--json", str(tmp_path / "shape.json")]) == 0
+    text = capsys.readouterr().out
+    assert "ZVD" in text and "shaped against quintic" in text
+    ref2 = mj.read_reference_csv(p, out2)
+    assert float(ref2.theta_a[-1]) == pytest.approx(np.radians(10), abs=1e-9) and float(ref2.t[-1]) == pytest.approx(1.0)
+    assert main(["--no-cache", "shape", "--duration", "0.5", "--out", str(out2)]) == 2  # a move that moves nothing

@@ -1,0 +1,64 @@
+"""Vibration-free moves: the ZV/ZVD shapers against their closed forms and the residual
+they must cancel, the limits, and a shaped move beating the quintic with exact friction."""
+
+import math
+
+import numpy as np
+import pytest
+
+import mrhs_jax as mj
+
+
+@pytest.mark.parametrize("zeta", [0.0, 0.05, 0.2])
+def test_zv_zvd_closed_forms_and_zero_residual(zeta):
+    w = 63.3
+    wd = w * math.sqrt(1 - zeta**2)
+    K = math.exp(-zeta * math.pi / math.sqrt(1 - zeta**2))
+    zv, zvd = mj.zv_shaper(w, zeta), mj.zvd_shaper(w, zeta)
+    np.testing.assert_allclose(zv.amplitudes, [1 / (1 + K), K / (1 + K)], rtol=1e-14)
+    np.testing.assert_allclose(zv.times, [0.0, math.pi / wd], rtol=1e-14)
+    np.testing.assert_allclose(zvd.amplitudes, np.array([1, 2 * K, K * K]) / (1 + K) ** 2, rtol=1e-14)
+    np.testing.assert_allclose(zvd.times, [0.0, math.pi / wd, 2 * math.pi / wd], rtol=1e-14)
+    for s in (zv, zvd):
+        assert sum(s.amplitudes) == pytest.approx(1.0, abs=1e-14)
+        # residual vibration of a damped mode after the impulses: sum A_i e^{zeta w t_i} e^{i wd t_i} = 0
+        z = sum(a * np.exp(zeta * w * t) * np.exp(1j * wd * t) for a, t in zip(s.amplitudes, s.times))
+        assert abs(z) < 1e-12
+    # ZVD also zeroes the derivative in the frequency (robustness to a wrong omega)
+    dz = sum(a * t * np.exp(zeta * w * t) * np.exp(1j * wd * t) for a, t in zip(zvd.amplitudes, zvd.times))
+    assert abs(dz) < 1e-14
+    dz_zv = sum(a * t * np.exp(zeta * w * t) * np.exp(1j * wd * t) for a, t in zip(zv.amplitudes, zv.times))
+    assert abs(dz_zv) > 1e-3
+
+
+def test_shaped_quintic_keeps_end_points_and_time(params1):
+    mv = mj.Move(theta_0=0.0, theta_1=math.radians(10), dp=0.02, duration=0.5, settle=0.5)
+    sh = mj.first_mode_shaper(params1, mj.zvd_shaper)
+    assert sh.length == pytest.approx(2 * math.pi / float(mj.modes(params1).omega[0]), rel=1e-12)
+    ref = mj.shaped_quintic(params1, mv, sh)
+    t, th, p = np.asarray(ref.t), np.asarray(ref.theta_a), np.asarray(ref.p_b)
+    assert th[0] == 0.0 and p[0] == 0.0
+    after = t >= mv.duration - 1e-12
+    np.testing.assert_allclose(th[after], math.radians(10), rtol=1e-13)
+    np.testing.assert_allclose(p[after], 0.02, rtol=1e-13)
+    assert np.all(np.abs(th[~after] - math.radians(10)) > 0)  # still moving just before T
+    # the quintic's peak speed 15/8 (x1 - x0) / T, by the limits' finite differences
+    q = mj.quintic_move(params1, mv)
+    use = mj.MotionLimits().usage(params1, q)
+    vmax = 15 / 8 * math.radians(10) / mv.duration
+    assert float(use["theta_a_d"]) * mj.MotionLimits().bounds(params1)["theta_a_d"] == pytest.approx(vmax, rel=2e-3)
+    with pytest.raises(mj.ShapingError):
+        mj.shaped_quintic(params1, mj.Move(theta_1=0.1, duration=0.05), sh)
+
+
+def test_shaped_move_beats_quintic_with_exact_friction(params1):
+    mv = mj.Move(theta_0=0.0, theta_1=math.radians(10), duration=0.5, settle=0.5)
+    sm = mj.shape_move(params1, mv, steps=4)
+    assert sm.history[-1] < 0.1 * sm.history[0]  # the optimised (smooth) objective
+    assert all(v <= 1.0 + 1e-9 for v in sm.limits_usage.values())
+    q = mj.residual_vibration(params1, mj.quintic_move(params1, mv), mv, friction="exact", quantization=True)
+    s = mj.residual_vibration(params1, sm.reference, mv, friction="exact", quantization=True)
+    assert s["w_tip_rms"] < 0.3 * q["w_tip_rms"]
+    assert s["gamma_c_rms"] < 0.5 * q["gamma_c_rms"]
+    th = np.asarray(sm.reference.theta_a)
+    assert th[0] == 0.0 and th[-1] == pytest.approx(math.radians(10), abs=1e-15)
