@@ -97,7 +97,6 @@ class MultisineExcitation(eqx.Module):
         sines = lambda fs: jnp.stack([jnp.sin(2 * jnp.pi * f * t) for f in fs]) * W  # noqa: E731
         Ts = params.Ts
         d = lambda x: jnp.diff(x) / Ts  # noqa: E731
-        R, e = float(params.platform.R), float(params.platform.e)
 
         def squash(x, ratios):
             q = self.sharpness
@@ -105,8 +104,7 @@ class MultisineExcitation(eqx.Module):
             return x / (1.0 + u**q) ** (1.0 / q)
 
         p = c[:npf] @ sines(self.platform_hz)
-        # |dp_b/dtheta_w| >= R - e: the wheel's speed bound is kept by the platform's at (R - e)
-        p = squash(p, [jnp.abs(p) / b["p_b"], jnp.abs(d(p)) / (b["theta_w_d"] * (R - e)), jnp.abs(d(d(p))) / b["p_b_dd"]])
+        p = squash(p, [jnp.abs(p) / b["p_b"], jnp.abs(d(p)) / b["p_b_d"], jnp.abs(d(d(p))) / b["p_b_dd"]])
         th = c[npf:] @ sines(self.antenna_hz)
         th = squash(th, [jnp.abs(th) / b["theta_a"], jnp.abs(d(th)) / b["theta_a_d"], jnp.abs(d(d(th))) / b["theta_a_dd"]])
         return mj.Reference(t=t, p_b=p, theta_w=mj.wheel_angle_from_position(params, p), theta_a=th)

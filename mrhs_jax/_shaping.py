@@ -68,9 +68,11 @@ class MotionLimits:
     antenna_range: float = math.radians(30.0)
 
     def bounds(self, params: Params) -> dict[str, float]:
-        """Each bound in SI units: theta_w_d and theta_a_d (rad/s), p_b_dd (m/s^2), theta_a_dd (rad/s^2), p_b (m), theta_a (rad)."""
+        """Each bound in SI units: theta_w_d and theta_a_d (rad/s), p_b_d (m/s, implied by theta_w_d), p_b_dd (m/s^2), theta_a_dd (rad/s^2), p_b (m), theta_a (rad)."""
         vw, va = top_speeds(params)
-        return {"theta_w_d": self.speed_fraction * vw, "theta_a_d": self.speed_fraction * va,
+        R, e = float(params.platform.R), float(params.platform.e)
+        # p_b_d: |dp_b/dtheta_w| >= R - e, so a platform at this speed keeps the wheel's bound
+        return {"theta_w_d": self.speed_fraction * vw, "theta_a_d": self.speed_fraction * va, "p_b_d": self.speed_fraction * vw * (R - e),
                 "p_b_dd": self.platform_acceleration, "theta_a_dd": self.antenna_acceleration,
                 "p_b": self.platform_travel, "theta_a": self.antenna_range}
 
@@ -80,7 +82,7 @@ class MotionLimits:
         sig = {"theta_w_d": d(ref.theta_w), "theta_a_d": d(ref.theta_a), "p_b_dd": d(d(ref.p_b)), "theta_a_dd": d(d(ref.theta_a)),
                "p_b": ref.p_b - ref.p_b[0], "theta_a": ref.theta_a}
         b = self.bounds(params) if bounds is None else bounds
-        return {k: jnp.abs(v) / b[k] for k, v in sig.items()}
+        return {k: jnp.abs(v) / b[k] for k, v in sig.items()}  # p_b_d is implied by theta_w_d
 
     def usage(self, params: Params, ref: Reference, bounds: dict | None = None) -> dict:
         """The largest |signal| / bound of each limit over the reference ((K,) ticks; finite

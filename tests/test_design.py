@@ -9,8 +9,12 @@ import identification as idn
 import mrhs_jax as mj
 from mrhs_cli import main
 
-EXC = idn.MultisineExcitation(duration=1.0, rest=0.3, ramp=0.2, platform_hz=(0.8, 2.0), antenna_hz=(1.5, 3.0, 6.0))
+# one compiled objective for the gradient, design and command-line tests: the closed loop
+# (one simulation; the replay adds a second), the defaults of `mrhs design` but 1 s long
+EXC = idn.MultisineExcitation(duration=1.0, rest=0.3)
 NAMES = ("antenna.EI", "antenna_motor.A", "antenna_motor.B", "wheel_motor.A")
+LOOP = idn.ClosedLoop()
+C0 = np.array([0.3, -0.2, 0.5, 0.4, -0.3, 0.2, 0.6, -0.4, 0.3, 0.5, -0.2, 0.4])
 
 
 def test_squashing_keeps_every_limit(params1):
@@ -30,7 +34,7 @@ def test_squashing_keeps_every_limit(params1):
 
 def test_information_against_finite_differences(params1):
     """F of the closed loop from a central-difference Jacobian of mj.simulate, assembled by hand."""
-    ref = EXC.reference(params1, np.array([0.3, -0.2, 0.5, 0.4, -0.3]))
+    ref = EXC.reference(params1, C0)
     names = ["antenna.EI", "antenna_motor.B"]
     F = idn.fisher_information(params1, ref, names, loop=idn.ClosedLoop())
     sig = idn.default_sigma(params1)
@@ -61,19 +65,19 @@ def test_information_against_finite_differences(params1):
 
 
 def test_objective_gradient_against_central_differences(params1):
-    c = np.array([0.3, -0.2, 0.5, 0.4, -0.3])
-    v, g = idn.design_objective(params1, c, NAMES, excitation=EXC, gradient=True)
+    c = C0
+    v, g = idn.design_objective(params1, c, NAMES, excitation=EXC, loop=LOOP, gradient=True)
     assert np.isfinite(v) and np.all(np.isfinite(g))
     rng = np.random.default_rng(0)
     h = 1e-4
-    for d in (np.eye(5)[2], rng.standard_normal(5)):
-        fp = idn.design_objective(params1, c + h * d, NAMES, excitation=EXC, gradient=True)[0]
-        fm = idn.design_objective(params1, c - h * d, NAMES, excitation=EXC, gradient=True)[0]
+    for d in (np.eye(12)[7], rng.standard_normal(12)):
+        fp = idn.design_objective(params1, c + h * d, NAMES, excitation=EXC, loop=LOOP, gradient=True)[0]
+        fm = idn.design_objective(params1, c - h * d, NAMES, excitation=EXC, loop=LOOP, gradient=True)[0]
         assert g @ d == pytest.approx((fp - fm) / (2 * h), rel=2e-4, abs=1e-6)
 
 
 def test_design_improves_its_objective(params1):
-    res = idn.design_experiment(params1, NAMES, excitation=EXC, starts=1, steps=4, learning_rate=0.2)
+    res = idn.design_experiment(params1, NAMES, excitation=EXC, loop=LOOP, starts=1, steps=4, learning_rate=0.2)
     h = res.history[0]
     assert max(h) > h[0] + 0.05
     assert res.log_det == pytest.approx(max(h), abs=1e-6)  # the best iterate is the one returned
@@ -86,7 +90,7 @@ def test_cli_design_and_shape_write_readable_references(tmp_path, capsys):
     ov.write_text("[model]\nn_modes = 1\n")
     out = tmp_path / "design.csv"
     assert main(["--no-cache", "design", "--params", str(ov), "--duration", "1.0", "--rest", "0.3", "--starts", "1", "--steps", "1",
-                 "--free", "antenna.EI,antenna_motor.A", "--out", str(out), "--report", str(tmp_path / "rep")]) == 0
+                 "--free", ",".join(NAMES), "--loop", "closed-loop", "--out", str(out), "--report", str(tmp_path / "rep")]) == 0
     text = capsys.readouterr().out
     assert "paper-like" in text and "wheel_motor.VfS" in text
     assert [ln for ln in out.read_text().splitlines() if not ln.startswith("#")][0] == "t [s],p_b [m],theta_a [deg]"
