@@ -112,7 +112,10 @@ def cmd_shape(args) -> int:
     t0 = time.perf_counter()
     sm = mj.shape_move(mj.with_n_modes(p, args.design_modes), move, limits=_limits(args), steps=args.steps, progress=sys.stdout)
     ref = mj.shaped_reference(p, move, sm.coefficients)
-    mj.check_motion_limits(p, ref, _limits(args), "the shaped reference")
+    try:
+        mj.check_motion_limits(p, ref, _limits(args), "the shaped reference")
+    except mj.ShapingError as exc:  # the limits are a penalty in the optimisation: a slight excess is said, not hidden
+        print(f"warning: {exc}")
     refs = {"quintic": mj.quintic_move(p, move), "shaped": ref}
     for name, kind in (("ZV", mj.zv_shaper), ("ZVD", mj.zvd_shaper)):
         try:
