@@ -85,9 +85,10 @@ class MultisineExcitation(eqx.Module):
         """A random start: amplitudes N(0, 1)."""
         return jax.random.normal(key, (self.n_coefficients,), dtype=jnp.float64)
 
-    def reference(self, params, coefficients, limits: mj.MotionLimits = mj.MotionLimits(), bounds: dict | None = None) -> mj.Reference:
+    def reference(self, params, coefficients, limits: mj.MotionLimits = None, bounds: dict | None = None) -> mj.Reference:
         """The :class:`mrhs_jax.Reference` of `coefficients` (traceable with `bounds` from
         ``limits.bounds(params)`` given, computed outside the trace)."""
+        limits = mj.MotionLimits() if limits is None else limits
         b = limits.bounds(params) if bounds is None else bounds
         t = jnp.asarray(mj._reference.tick_times(params, self.duration))
         Tm = self.duration - self.rest
@@ -108,6 +109,11 @@ class MultisineExcitation(eqx.Module):
         th = c[npf:] @ sines(self.antenna_hz)
         th = squash(th, [jnp.abs(th) / b["theta_a"], jnp.abs(d(th)) / b["theta_a_d"], jnp.abs(d(d(th))) / b["theta_a_dd"]])
         return mj.Reference(t=t, p_b=p, theta_w=mj.wheel_angle_from_position(params, p), theta_a=th)
+
+
+DEFAULT_LIMITS = mj.MotionLimits()
+DEFAULT_EXCITATION = MultisineExcitation()
+REPLAY = Replay()
 
 
 def _s5(tau):
@@ -150,7 +156,7 @@ def _information(params, reference, names, loop, weights, smoothing=(5.0, 100.0)
     return F
 
 
-def fisher_information(params, reference, names=DESIGN_FREE, *, loop=Replay(), channels=DESIGN_CHANNELS, sigma=None,
+def fisher_information(params, reference, names=DESIGN_FREE, *, loop=REPLAY, channels=DESIGN_CHANNELS, sigma=None,
                        sensors=None, smoothing=(5.0, 100.0)) -> np.ndarray:
     """The Fisher information F of d log theta for an experiment, ``(P, P)`` (dimensionless).
 
@@ -214,8 +220,8 @@ def _value_and_gradient(params, c, names, loop, weights, bounds, excitation, lim
     return f(c), jax.jacfwd(f)(c)
 
 
-def design_objective(params, coefficients, names=DESIGN_FREE, *, excitation: MultisineExcitation = MultisineExcitation(),
-                     limits: mj.MotionLimits = mj.MotionLimits(), loop=Replay(), channels=DESIGN_CHANNELS, sigma=None, sensors=None,
+def design_objective(params, coefficients, names=DESIGN_FREE, *, excitation: MultisineExcitation = DEFAULT_EXCITATION,
+                     limits: mj.MotionLimits = DEFAULT_LIMITS, loop=REPLAY, channels=DESIGN_CHANNELS, sigma=None, sensors=None,
                      gradient: bool = False):
     """log det F of the experiment of `coefficients`, and with `gradient` its gradient
     ``(D,)`` in them (forward mode through the simulation)."""
@@ -227,8 +233,8 @@ def design_objective(params, coefficients, names=DESIGN_FREE, *, excitation: Mul
     return (float(v), np.asarray(g)) if gradient else float(v)
 
 
-def design_experiment(params, names=DESIGN_FREE, *, excitation: MultisineExcitation = MultisineExcitation(),
-                      limits: mj.MotionLimits = mj.MotionLimits(), loop=Replay(), starts: int = 3, steps: int = 30,
+def design_experiment(params, names=DESIGN_FREE, *, excitation: MultisineExcitation = DEFAULT_EXCITATION,
+                      limits: mj.MotionLimits = DEFAULT_LIMITS, loop=REPLAY, starts: int = 3, steps: int = 30,
                       learning_rate: float = 0.1, seed: int = 0, channels=DESIGN_CHANNELS, sigma=None, sensors=None,
                       progress=None) -> DesignResult:
     """Maximise log det F over the excitation's coefficients (Adam, optax; gradients by

@@ -260,6 +260,9 @@ class ShapedMoveBasis(eqx.Module):
         return p, theta
 
 
+DEFAULT_BASIS = ShapedMoveBasis()
+
+
 @dataclasses.dataclass
 class ShapedMove:
     """The result of :func:`shape_move`: the optimised `reference` (:class:`Reference`), its
@@ -282,7 +285,7 @@ def _split(c, move, n):
     return ca, cp
 
 
-def shaped_reference(params: Params, move: Move, coefficients, basis: ShapedMoveBasis = ShapedMoveBasis(),
+def shaped_reference(params: Params, move: Move, coefficients, basis: ShapedMoveBasis = DEFAULT_BASIS,
                      horizon: float | None = None) -> Reference:
     """The reference of :class:`ShapedMoveBasis` with `coefficients` (antenna's first, then the platform's)."""
     t = jnp.asarray(tick_times(params, horizon or move.duration + move.settle))
@@ -292,7 +295,7 @@ def shaped_reference(params: Params, move: Move, coefficients, basis: ShapedMove
     return _reference(params, t, p, th)
 
 
-def shape_move(params: Params, move: Move, *, limits: MotionLimits = MotionLimits(), basis: ShapedMoveBasis = ShapedMoveBasis(),
+def shape_move(params: Params, move: Move, *, limits: MotionLimits = MotionLimits(), basis: ShapedMoveBasis = DEFAULT_BASIS,
                steps: int = 8, penalty_weight: float = 100.0, horizon: float | None = None, smoothing=(5.0, 100.0),
                progress=None) -> ShapedMove:
     """Optimise a vibration-free reference for `move` by gradients through the closed loop.
