@@ -24,6 +24,16 @@ from ._data import default_channels as default_channels
 from ._data import default_sigma as default_sigma
 from ._data import exact_only_log as exact_only_log
 from ._dataframe import log_from_dataframe as log_from_dataframe
+from ._design import DESIGN_FREE as DESIGN_FREE
+from ._design import ClosedLoop as ClosedLoop
+from ._design import DesignResult as DesignResult
+from ._design import MultisineExcitation as MultisineExcitation
+from ._design import Replay as Replay
+from ._design import design_experiment as design_experiment
+from ._design import design_objective as design_objective
+from ._design import fisher_information as fisher_information
+from ._design import paper_like_reference as paper_like_reference
+from ._design import predicted_stderr as predicted_stderr
 from ._errors import FitError as FitError
 from ._exact import exact_polish as exact_polish
 from ._fit import Strategy as Strategy
