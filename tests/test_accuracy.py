@@ -28,6 +28,8 @@ from numpy_model import NumpyMRHS
 
 import mrhs_jax as mj
 
+pytestmark = pytest.mark.slow  # minutes of compilation and simulation: CI runs it; `-m "not slow"` skips it
+
 GAMMA_C_RMS = 0.02e-3  # N m
 POSITION_MAX = 0.01e-3  # m
 THETA_A_MAX = math.radians(0.001)  # rad

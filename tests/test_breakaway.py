@@ -19,6 +19,8 @@ import mrhs_jax as mj
 from identification import SimOptions, profile_scan
 from identification._data import prepare
 
+pytestmark = pytest.mark.slow  # minutes of compilation and simulation: CI runs it; `-m "not slow"` skips it
+
 QUIET = idn.SensorModel(ft_noise=0.0, ft_offset=3e-4, ft_drop=0.0, mocap_noise=0.0, mocap_drop=0.0)
 
 

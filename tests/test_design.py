@@ -9,6 +9,8 @@ import identification as idn
 import mrhs_jax as mj
 from mrhs_cli import main
 
+pytestmark = pytest.mark.slow  # minutes of compilation and simulation: CI runs it; `-m "not slow"` skips it
+
 # one compiled objective for the gradient, design and command-line tests: the closed loop
 # (one simulation; the replay adds a second), the defaults of `mrhs design` but 1 s long
 EXC = idn.MultisineExcitation(duration=1.0, rest=0.3)

@@ -19,6 +19,8 @@ from independent_log import independent_log
 import identification as idn
 import mrhs_jax as mj
 
+pytestmark = pytest.mark.slow  # minutes of compilation and simulation: CI runs it; `-m "not slow"` skips it
+
 # the truth: Tables II-III moved 5-10%, mixed signs (values in no parameter file)
 TRUTH = {
     "antenna.EI": 0.08671 * 1.062, "antenna.rho": 5.3e-3 * 0.947,

@@ -13,6 +13,9 @@ import sys
 from pathlib import Path
 
 import numpy as np
+import pytest
+
+pytestmark = pytest.mark.slow  # minutes of compilation and simulation: CI runs it; `-m "not slow"` skips it
 
 WORKER = Path(__file__).parent / "multihost_worker.py"
 ROOT = Path(__file__).parent.parent

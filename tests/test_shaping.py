@@ -8,6 +8,8 @@ import pytest
 
 import mrhs_jax as mj
 
+pytestmark = pytest.mark.slow  # minutes of compilation and simulation: CI runs it; `-m "not slow"` skips it
+
 
 @pytest.mark.parametrize("zeta", [0.0, 0.05, 0.2])
 def test_zv_zvd_closed_forms_and_zero_residual(zeta):
