@@ -69,6 +69,7 @@ from ._simulate import SimulationError as SimulationError
 from ._simulate import SimulationResult as SimulationResult
 from ._simulate import default_substeps as default_substeps
 from ._simulate import simulate as simulate
+from ._exponential import ModalRK4 as ModalRK4
 from ._solver import RK4 as RK4
 
 __version__ = "0.1.0"

@@ -48,28 +48,33 @@ from ._modal import (
 from ._params import Params
 from ._reference import Reference
 from ._solver import RK4
+from ._exponential import ModalRK4
 
 STATUS = {0: "ok", 1: "non-finite state", 2: "too many stick-slip events in one control period"}
-
-# Nominal highest modal frequency (Table III) per number of modes, for the default step.
-_NOMINAL_OMEGA_MAX = {1: 63.3, 2: 396.7, 3: 1110.7, 4: 2176.6}
-
 
 class SimulationError(RuntimeError):
     """A simulation failed: the message says what happened and when."""
 
 
-def default_substeps(n_modes: int, Ts: float = 0.01) -> int:
-    """Solver steps per control period: omega_max h <= 1 for the nominal rod, at least 16.
+def default_substeps(n_modes: int, Ts: float = 0.01, solver: diffrax.AbstractSolver | None = None, friction: str = EXACT) -> int:
+    """Solver steps per control period for `solver` (default :class:`ModalRK4`), from its own rule.
 
-    RK4 is stable to omega h = 2.83; 1 keeps the phase error of the highest mode
-    moderate. The floor of 16 is for the motors with smooth friction (its slope at rest
-    is steep): with n = 1 mode, 8 steps per period were measured 1.2 mm off in the tip
-    height and 1.4 mN m off in Gamma_c after 2 s of the paper-like run (16 steps: 6e-7 m;
-    tests/test_simulate.py).
+    A solver with a ``default_substeps(n_modes, Ts, friction)`` method sets its own
+    (:class:`ModalRK4`: 4 per 10 ms with exact friction, 16 with smooth, any n;
+    :class:`mrhs_jax.RK4`: omega_max h <= 1, at least 16); any other diffrax solver gets
+    RK4's rule.
     """
-    w = _NOMINAL_OMEGA_MAX.get(n_modes, 63.3 * (((n_modes - 0.5) / 0.5968) ** 2))
-    return max(16, int(math.ceil(Ts * w / 1.0)))
+    solver = ModalRK4() if solver is None else solver
+    rule = getattr(solver, "default_substeps", None)
+    if rule is None:
+        rule = RK4().default_substeps
+    return int(rule(n_modes, Ts, friction))
+
+
+def _bind(solver, params, m):
+    """The solver given the plant's modes, for solvers that use them (:meth:`ModalRK4.for_plant`)."""
+    bind = getattr(solver, "for_plant", None)
+    return solver if bind is None else bind(params, m)
 
 
 class SimulationResult(eqx.Module):
@@ -189,6 +194,26 @@ def _update_modes(params: Params, m, y, V, mode, triggered=(False, False)):
     return y, mode
 
 
+def _fixed_steps(term, solver, y, args, h, n):
+    """n steps of `solver` over [0, h] in a ``lax.scan`` (no events, no adaptivity).
+
+    The same steps as ``diffeqsolve`` with a constant step, without its bounded while loop:
+    reverse mode differentiates the scan directly (no checkpointed while loop), forward
+    mode and vmap as usual (docs/performance.md, "Reverse-mode gradient").
+    """
+    dt = h / n
+    state = solver.init(term, 0.0, dt, y, args)
+
+    def one(c, i):
+        y, state = c
+        t0 = i * dt
+        y1, _, _, state1, _ = solver.step(term, t0, t0 + dt, y, args, state, False)
+        return (y1, state1), None
+
+    (y, _), _ = jax.lax.scan(one, (y, state), jnp.arange(n, dtype=y.dtype))
+    return y
+
+
 def _integrate(params: Params, m, cfg: _Config, smoothing, y, V, mode, h):
     """Integrate the plant over [0, h] under the held voltages V."""
 
@@ -200,12 +225,11 @@ def _integrate(params: Params, m, cfg: _Config, smoothing, y, V, mode, h):
         return jnp.concatenate([qd, qdd])
 
     term = diffrax.ODETerm(field)
+    solver = _bind(cfg.solver, params, m)
     n = cfg.substeps if cfg.output_substeps == 1 else max(2, math.ceil(cfg.substeps / cfg.output_substeps))
     dt = h / n
     if cfg.friction == SMOOTH:
-        sol = diffrax.diffeqsolve(term, cfg.solver, 0.0, h, dt, y, args=(V, mode), saveat=diffrax.SaveAt(t1=True),
-                                  stepsize_controller=diffrax.ConstantStepSize(), max_steps=n + 1, adjoint=cfg.adjoint)
-        return sol.ys[-1], mode, jnp.array(False)
+        return _fixed_steps(term, solver, y, (V, mode), h, n), mode, jnp.array(False)
 
     VfS = jnp.stack([params.wheel_motor.VfS, params.antenna_motor.VfS])
     VfK = jnp.stack([params.wheel_motor.VfK, params.antenna_motor.VfK])
@@ -228,7 +252,7 @@ def _integrate(params: Params, m, cfg: _Config, smoothing, y, V, mode, h):
 
     def seg_body(c):
         t, y, mode, nseg = c
-        sol = diffrax.diffeqsolve(term, cfg.solver, t, h, dt, y, args=(V, mode), saveat=diffrax.SaveAt(t1=True),
+        sol = diffrax.diffeqsolve(term, solver, t, h, dt, y, args=(V, mode), saveat=diffrax.SaveAt(t1=True),
                                   stepsize_controller=diffrax.ConstantStepSize(), max_steps=n + 2, event=event,
                                   adjoint=cfg.adjoint, throw=False)
         y1 = sol.ys[-1]
@@ -350,13 +374,15 @@ def simulate(
     - `friction`: ``"exact"`` stick-slip (default; simulation fidelity) or ``"smooth"``
       (for gradients). The result records which ran (``result.friction``).
     - `smoothing`: smoothing scales v_s (u/s) of the smooth friction, (wheel, antenna).
-    - `substeps`: fixed solver steps per period (default :func:`default_substeps`).
+    - `substeps`: fixed solver steps per period (default :func:`default_substeps` of the solver).
     - `output_substeps`: also record the state this many times per period (``result.fine``).
     - `compensator`: replace the control laws, a pair (wheel, antenna) of
       :class:`AbstractCompensator`.
-    - `solver`: a diffrax solver (default :class:`RK4`, fixed step); `adjoint`: a diffrax adjoint for
-      the smooth path (default ``RecursiveCheckpointAdjoint()``; use ``ForwardMode()``
-      for forward-mode sensitivities).
+    - `solver`: a diffrax solver, fixed step (default :class:`ModalRK4`, the modes propagated
+      exactly; :class:`RK4` is the classical alternative); `adjoint`: a diffrax adjoint for
+      the exact-friction path's event-located solves (default ``RecursiveCheckpointAdjoint()``;
+      ``ForwardMode()`` for forward-mode sensitivities). The smooth path steps the solver
+      in a ``lax.scan``, which every JAX transformation differentiates directly.
     - `max_events`: stick-slip switches allowed per period before failing.
     - `quantization`: read the encoders to the nearest count (default). ``False`` feeds
       the exact angles back (for accuracy and gradient studies without count flips).
@@ -381,11 +407,11 @@ def simulate(
         raise ValueError("output_substeps must be >= 1")
     cfg = _Config(
         friction=friction,
-        substeps=int(substeps or default_substeps(params.n_modes, params.Ts)),
+        substeps=int(substeps or default_substeps(params.n_modes, params.Ts, solver, friction)),
         output_substeps=int(output_substeps),
         max_events=int(max_events),
         quantization=bool(quantization),
-        solver=solver if solver is not None else RK4(),
+        solver=solver if solver is not None else ModalRK4(),
         adjoint=adjoint if adjoint is not None else diffrax.RecursiveCheckpointAdjoint(),
         compensators=tuple(compensator) if compensator is not None else (DeadbandCompensator(), DeadbandCompensator()),
     )

@@ -1,8 +1,9 @@
-"""The default fixed-step integrator: classical fourth-order Runge-Kutta as a diffrax solver.
+"""Classical fourth-order Runge-Kutta as a diffrax solver (``solver=RK4()``; the default is
+:class:`mrhs_jax.ModalRK4`).
 
 Two implementations of one method, tested equal (tests/test_solver.py):
 
-- :class:`RK4` (the default): the four stages written out, with the last evaluation
+- :class:`RK4`: the four stages written out, with the last evaluation
   f(y1) carried to the next step (first-same-as-last, so 4 evaluations per step).
 - :class:`RK4Tableau`: the same method as a diffrax ``AbstractERK`` Butcher tableau.
 
@@ -20,6 +21,7 @@ polynomial through y0, y1, f(y0), f(y1): both slopes are stages already computed
 
 from __future__ import annotations
 
+import math
 from typing import ClassVar
 
 import jax
@@ -30,6 +32,9 @@ from diffrax._local_interpolation import ThirdOrderHermitePolynomialInterpolatio
 
 _tmap = jax.tree_util.tree_map
 
+# Nominal highest modal frequency (Table III) per number of modes, for the default step.
+_NOMINAL_OMEGA_MAX = {1: 63.3, 2: 396.7, 3: 1110.7, 4: 2176.6}
+
 
 class RK4(AbstractSolver):
     """Classical RK4, stages written out (4 evaluations per step with FSAL); stable for |omega h| < 2.83.
@@ -39,6 +44,19 @@ class RK4(AbstractSolver):
 
     term_structure: ClassVar = ODETerm
     interpolation_cls: ClassVar = ThirdOrderHermitePolynomialInterpolation.from_k
+
+    def default_substeps(self, n_modes: int, Ts: float = 0.01, friction: str = "exact") -> int:
+        """Steps per control period: omega_max h <= 1 for the nominal rod, at least 16.
+
+        RK4 is stable to omega h = 2.83; 1 keeps the phase error of the highest mode
+        moderate (22 steps per 10 ms for n = 4). The floor of 16 is for the motors with
+        smooth friction (its slope at rest is steep): with n = 1 mode, 8 steps per period
+        were measured 1.2 mm off in the tip height and 1.4 mN m off in Gamma_c after 2 s of
+        the paper-like run (16 steps: 6e-7 m; tests/test_simulate.py).
+        """
+        del friction
+        w = _NOMINAL_OMEGA_MAX.get(n_modes, 63.3 * (((n_modes - 0.5) / 0.5968) ** 2))
+        return max(16, int(math.ceil(Ts * w / 1.0)))
 
     def order(self, terms):
         del terms

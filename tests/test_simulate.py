@@ -241,7 +241,7 @@ def test_exact_friction_vmaps(params1):
 def test_failures_say_what_and_when(params):
     ref = mj.reference_preset(params, "paper-like", duration=1.0)
     with pytest.raises(mj.SimulationError, match=r"non-finite state at t = [0-9.]+ s"):
-        mj.simulate(params, ref, friction="smooth", substeps=4)
+        mj.simulate(params, ref, friction="smooth", substeps=4, solver=mj.RK4())  # omega_4 h = 5.4: unstable
     t = np.array([0.0, 0.1])
     with pytest.raises(mj.ReferenceError, match="top speed"):
         mj.reference_from_arrays(params, t, p_b=np.array([0.0, 0.2]), theta_a=np.zeros(2))
@@ -261,7 +261,7 @@ def test_default_step_is_accurate_with_one_mode(params1):
     ref = mj.reference_preset(params1, "paper-like", duration=2.0)
     fine = mj.simulate(params1, ref, friction="smooth", substeps=64, quantization=False)
     r = mj.simulate(params1, ref, friction="smooth", quantization=False)
-    assert mj.default_substeps(1) >= 16
+    assert mj.default_substeps(1, friction="smooth") >= 16
     assert float(np.max(np.abs(np.asarray(r.h_t) - np.asarray(fine.h_t)))) < 1e-5  # m; sensor noise is 2e-4
     assert float(np.max(np.abs(np.asarray(r.gamma_c_balance) - np.asarray(fine.gamma_c_balance)))) < 1e-5  # N m; noise 1e-4
 

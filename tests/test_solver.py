@@ -1,4 +1,5 @@
-"""The RK4 solver written out (mrhs_jax.RK4) against its Butcher tableau and known answers."""
+"""The RK4 solver written out (mrhs_jax.RK4) against its Butcher tableau and known answers;
+its own default step (solver=RK4())."""
 
 import diffrax
 import jax
@@ -60,7 +61,7 @@ def test_rk4_dense_output_locates_an_event_like_the_tableau():
 @pytest.mark.parametrize("friction", ["smooth", "exact"])
 def test_simulator_with_either_rk4_agrees(params1, friction):
     ref = mj.reference_preset(params1, "paper-like", duration=1.0)
-    a = mj.simulate(params1, ref, friction=friction, quantization=False)
+    a = mj.simulate(params1, ref, friction=friction, quantization=False, solver=RK4())
     b = mj.simulate(params1, ref, friction=friction, quantization=False, solver=RK4Tableau())
     for ch in ("theta_w", "theta_a", "w_tip", "gamma_c_balance"):
         x, y = np.asarray(getattr(a, ch)), np.asarray(getattr(b, ch))
@@ -76,3 +77,9 @@ def test_rk4_gradients_equal_the_tableau():
     g1 = jax.grad(loss)(5.0, RK4())
     g2 = jax.grad(loss)(5.0, RK4Tableau())
     assert float(g1) == pytest.approx(float(g2), rel=1e-12)
+
+
+def test_rk4_default_substeps_bound_the_highest_mode():
+    assert RK4().default_substeps(4) == 22 and RK4().default_substeps(1) == 16
+    assert mj.default_substeps(4, solver=RK4()) == 22
+    assert mj.default_substeps(4, solver=diffrax.Tsit5()) == 22  # any other solver: RK4's rule
