@@ -1,7 +1,7 @@
 """Benchmark: batch throughput of 10 s paper-like runs, vmap against a loop and SciPy.
 
 Run:  python3 benchmarks/bench_batch.py [--sizes 1,16,256,1024,4096] [--duration 10]
-          [--friction exact|smooth] [--cpu-devices N]
+          [--friction exact|smooth] [--cpu-devices N] [--solver modal|rk4]
 
 With ``--cpu-devices 0`` the batch is sharded over one XLA host device per core
 (:func:`mrhs_jax.use_cpu_cores`); the loop is the single jitted run on one device, as a
@@ -44,6 +44,7 @@ def main(argv=None):
     ap.add_argument("--json", default=None)
     ap.add_argument("--cpu-devices", type=int, default=1,
                     help="CPU host devices for the batch (0: one per core); the loop always runs on the first")
+    ap.add_argument("--solver", choices=("modal", "rk4"), default="modal", help="ModalRK4 (the default) or RK4, each at its default step")
     ap.add_argument("--loop-only", action="store_true", help="measure the loop only and print its rate as JSON")
     args = ap.parse_args(argv)
     import mrhs_jax as mj
@@ -54,14 +55,16 @@ def main(argv=None):
     from mrhs_jax._batch import batch_params, batch_simulate
 
     p = mj.default_params()
-    print(f"devices: {len(jax.devices())} ({jax.devices()[0].platform}); friction {args.friction}")
+    kw = dict(friction=args.friction, solver=mj.RK4() if args.solver == "rk4" else mj.ModalRK4())
+    print(f"devices: {len(jax.devices())} ({jax.devices()[0].platform}); friction {args.friction}; solver {args.solver}, "
+          f"{mj.default_substeps(p.n_modes, p.Ts, kw['solver'], args.friction)} steps per period")
     ref = mj.reference_preset(p, "paper-like", duration=args.duration)
-    out = {"duration_s": args.duration, "friction": args.friction, "devices": [str(d) for d in jax.devices()], "batch": {}}
+    out = {"duration_s": args.duration, "friction": args.friction, "solver": args.solver, "devices": [str(d) for d in jax.devices()], "batch": {}}
     # loop over the single jitted run
-    mj.simulate(p, ref, friction=args.friction)
+    mj.simulate(p, ref, **kw)
     t0 = time.perf_counter()
     for i in range(args.loop_runs):
-        r = mj.simulate(p.replace(EI=0.08671 * (1 + 0.01 * i)), ref, friction=args.friction)
+        r = mj.simulate(p.replace(EI=0.08671 * (1 + 0.01 * i)), ref, **kw)
         jax.block_until_ready(r.theta_w)
     loop_rate = args.loop_runs / (time.perf_counter() - t0)
     if args.loop_only:
@@ -73,7 +76,7 @@ def main(argv=None):
         # the loop as a user runs it: a process with XLA's default single CPU device
         env = {k: v for k, v in os.environ.items() if k != "XLA_FLAGS"}
         cmd = [sys.executable, __file__, "--loop-only", "--duration", str(args.duration), "--friction", args.friction,
-               "--loop-runs", str(args.loop_runs)]
+               "--solver", args.solver, "--loop-runs", str(args.loop_runs)]
         one = json.loads(subprocess.run(cmd, env=env, capture_output=True, text=True, check=True).stdout.strip().splitlines()[-1])
         print(f"loop in a one-device process: {one['loop_runs_per_s']:.2f} runs/s")
         out["loop_runs_per_s_one_device_process"] = one["loop_runs_per_s"]
@@ -91,9 +94,9 @@ def main(argv=None):
     rng = np.random.default_rng(0)
     for B in [int(s) for s in args.sizes.split(",")]:
         pb = batch_params(p, {"EI": 0.08671 * (1 + 0.1 * rng.uniform(-1, 1, B)), "rho": 5.3e-3 * (1 + 0.1 * rng.uniform(-1, 1, B))})
-        batch_simulate(pb, ref, friction=args.friction)  # compile
+        batch_simulate(pb, ref, **kw)  # compile
         t0 = time.perf_counter()
-        res = batch_simulate(pb, ref, friction=args.friction)
+        res = batch_simulate(pb, ref, **kw)
         jax.block_until_ready(res.theta_w)
         dt = time.perf_counter() - t0
         out["batch"][B] = {"s": dt, "runs_per_s": B / dt, "vs_loop": B / dt / loop_rate, "vs_scipy": B / dt / scipy_rate, "peak_rss_MiB": rss()}

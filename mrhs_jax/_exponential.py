@@ -159,15 +159,19 @@ class ModalRK4(AbstractSolver):
         return ModalRK4(omega=m.omega, zeta=m.zeta)
 
     def default_substeps(self, n_modes: int, Ts: float = 0.01, friction: str = "exact") -> int:
-        """Steps per control period: 4 for exact friction, 16 for smooth, independent of n_modes.
+        """Steps per control period: 8 with exact friction, 16 with smooth, independent of n_modes.
 
         Chosen by the convergence study in docs/performance.md ("Step of the default
-        solver"): with exact friction the motors and the coupling set the step (n = 4 and
-        n = 8 meet the accuracy goals at 4); smooth friction's slope at rest (the
-        wheel's, about 20 times its viscous term B/A at v_s = 5 u/s) needs 16.
+        solver"): with exact friction the step is set by the stick-slip decisions of the
+        antenna motor under the ringing rod (events are detected at the step ends): at 8
+        steps the stick-slip timeline of the ring run matched a 400-step RK4 reference tick
+        for tick for EI from 0.7 to 1.2 times Table III, at 4 and 6 it did not for some EI.
+        With smooth friction the motor rows (classical RK4 here) need 16, as with RK4: the
+        smooth law's slope at rest is about 20 times the wheel's viscous term B/A at
+        v_s = 5 u/s.
         """
         del n_modes, Ts
-        return 16 if friction == "smooth" else 4
+        return 16 if friction == "smooth" else 8
 
     def order(self, terms):
         del terms

@@ -60,7 +60,7 @@ def default_substeps(n_modes: int, Ts: float = 0.01, solver: diffrax.AbstractSol
     """Solver steps per control period for `solver` (default :class:`ModalRK4`), from its own rule.
 
     A solver with a ``default_substeps(n_modes, Ts, friction)`` method sets its own
-    (:class:`ModalRK4`: 4 per 10 ms with exact friction, 16 with smooth, any n;
+    (:class:`ModalRK4`: 8 per 10 ms with exact friction, 16 with smooth, any n;
     :class:`mrhs_jax.RK4`: omega_max h <= 1, at least 16); any other diffrax solver gets
     RK4's rule.
     """
@@ -283,6 +283,7 @@ def _record(params: Params, m, cfg: _Config, smoothing, y, V, mode):
     )
 
 
+CHECKPOINT_TICKS = [True]  # rematerialise each control tick in reverse mode (docs/performance.md)
 TRACE_COUNT = [0]  # incremented each time the closed loop is traced (tests check no retrace)
 
 
@@ -338,6 +339,8 @@ def _run(params: Params, ref: Reference, cfg: _Config, smoothing, y_init, voltag
 
     V_seq = jnp.zeros((ref.t.shape[0], 2)) if voltages is None else voltages
     meas_seq = jnp.zeros((ref.t.shape[0], 2)) if feedback is None else feedback[0]
+    if cfg.friction == SMOOTH and CHECKPOINT_TICKS[0]:
+        tick = jax.checkpoint(tick)  # reverse mode stores one carry per tick and recomputes the tick
     _, outs = jax.lax.scan(tick, (y0, buf_w, buf_a, mode0, jnp.array(False)), (ref.theta_w, ref.theta_a, V_seq, meas_seq))
     outs = jax.tree_util.tree_map(lambda a: a.reshape((-1,) + a.shape[2:]), outs)
     finite = jnp.all(jnp.isfinite(outs["theta_w"])[:, None] & jnp.isfinite(outs["phi"]), axis=1) & jnp.isfinite(outs["theta_a"])

@@ -116,9 +116,9 @@ def _assert_goals(e):
 
 
 def test_default_step_meets_the_accuracy_goals_n4_exact(params, ring_reference):
-    """10 degree step and free ring, n = 4, exact stick-slip, at the default (4 steps per 10 ms)
+    """10 degree step and free ring, n = 4, exact stick-slip, at the default (8 steps per 10 ms)
     against RK4 at 400 steps per period (unquantised: no count flips)."""
-    assert mj.default_substeps(4) == 4 and mj.default_substeps(8) == 4
+    assert mj.default_substeps(4) == 8 and mj.default_substeps(8) == 8
     r = mj.simulate(params, ring_reference, quantization=False)
     fine = mj.simulate(params, ring_reference, quantization=False, solver=mj.RK4(), substeps=400)
     assert np.ptp(np.asarray(fine.gamma_c_balance)) > 5e-3  # the rod really rings (N m)
