@@ -181,19 +181,19 @@ class ModalRK4(AbstractSolver):
         del terms, t0, t1, y0, args
         return None
 
-    def step(self, terms, t0, t1, y0, args, solver_state, made_jump):
-        del solver_state, made_jump
+    def _coefficients_for(self, h):
         if self.omega is None:
             raise ValueError("ModalRK4 needs the modes: use ModalRK4().for_plant(params, modes(params))")
+        return _coefficients(self.omega, self.zeta, 0.5 * h, 2), _coefficients(self.omega, self.zeta, h, 3)
+
+    def _step(self, coefs, terms, t0, h, y0, args):
         om, ze = self.omega, self.zeta
         n = om.shape[0]
-        h = t1 - t0
+        half, full = coefs
 
         def N(t, y):
             return terms.vf(t, y, args) - _linear(om, ze, y)
 
-        half = _coefficients(om, ze, 0.5 * h, 2)
-        full = _coefficients(om, ze, h, 3)
         hf = lambda i: (half[i], om, ze, 1.0 / math.factorial(i))  # noqa: E731
         ff = lambda i: (full[i], om, ze, 1.0 / math.factorial(i))  # noqa: E731
         th = t0 + 0.5 * h
@@ -205,10 +205,21 @@ class ModalRK4(AbstractSolver):
         N3 = N(th, u2)
         e_full = _apply(ff(0), n, 1.0, y0)
         u3 = e_full + _apply(ff(1), n, h, N1) + _apply(ff(2), n, 2.0 * h, N3 - N1)
-        N4 = N(t1, u3)
+        N4 = N(t0 + h, u3)
         a = jnp.stack([N1, -3.0 * N1 + 2.0 * (N2 + N3) - N4, 2.0 * (N1 - N2 - N3 + N4)])
         y1 = e_full + _apply(ff(1), n, h, a[0]) + _apply(ff(2), n, h, a[1]) + _apply(ff(3), n, 2.0 * h, a[2])
-        dense = dict(y0=y0, a=a, omega=om, zeta=ze)
+        return y1, a
+
+    def constant_stepper(self, terms, h, args):
+        """``step(t0, y0) -> y1`` for steps of the fixed length `h` (s): phi_k(hL) computed once."""
+        coefs = self._coefficients_for(h)
+        return lambda t0, y0: self._step(coefs, terms, t0, h, y0, args)[0]
+
+    def step(self, terms, t0, t1, y0, args, solver_state, made_jump):
+        del solver_state, made_jump
+        h = t1 - t0
+        y1, a = self._step(self._coefficients_for(h), terms, t0, h, y0, args)
+        dense = dict(y0=y0, a=a, omega=self.omega, zeta=self.zeta)
         return y1, None, dense, None, RESULTS.successful
 
     def func(self, terms, t0, y0, args):

@@ -202,6 +202,10 @@ def _fixed_steps(term, solver, y, args, h, n):
     mode and vmap as usual (docs/performance.md, "Reverse-mode gradient").
     """
     dt = h / n
+    if hasattr(solver, "constant_stepper"):  # ModalRK4: phi_k(hL) once per period, not per step
+        step = solver.constant_stepper(term, dt, args)
+        y, _ = jax.lax.scan(lambda y, i: (step(i * dt, y), None), y, jnp.arange(n, dtype=y.dtype))
+        return y
     state = solver.init(term, 0.0, dt, y, args)
 
     def one(c, i):

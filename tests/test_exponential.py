@@ -89,7 +89,7 @@ def test_dense_output_locates_an_event_inside_a_long_step():
     phi0 = 1e-3  # phi(t) = c / w^2 + (phi0 - c / w^2) cos(w t): first zero at t* below
     a = c / w**2
     t_star = math.acos(-a / (phi0 - a)) / w
-    ev = diffrax.Event(lambda t, y, args, **kw: y[1], root_finder=optx.Newton(rtol=1e-13, atol=1e-15))
+    ev = diffrax.Event(lambda t, y, args, **kw: y[1], root_finder=optx.Bisection(rtol=1e-13, atol=1e-15))
     y0 = jnp.array([0.0, phi0, 0.0, 0.0])
     h = 0.0017  # omega h = 3.7: 0.6 periods per step, the zero at 0.32 h
     sol = diffrax.diffeqsolve(diffrax.ODETerm(field), ModalRK4(jnp.array([w]), jnp.array([0.0])), 0.0, 2 * h, h, y0,
