@@ -210,11 +210,6 @@ class ModalRK4(AbstractSolver):
         y1 = e_full + _apply(ff(1), n, h, a[0]) + _apply(ff(2), n, h, a[1]) + _apply(ff(3), n, 2.0 * h, a[2])
         return y1, a
 
-    def constant_stepper(self, terms, h, args):
-        """``step(t0, y0) -> y1`` for steps of the fixed length `h` (s): phi_k(hL) computed once."""
-        coefs = self._coefficients_for(h)
-        return lambda t0, y0: self._step(coefs, terms, t0, h, y0, args)[0]
-
     def step(self, terms, t0, t1, y0, args, solver_state, made_jump):
         del solver_state, made_jump
         h = t1 - t0

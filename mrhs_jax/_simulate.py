@@ -194,30 +194,6 @@ def _update_modes(params: Params, m, y, V, mode, triggered=(False, False)):
     return y, mode
 
 
-def _fixed_steps(term, solver, y, args, h, n):
-    """n steps of `solver` over [0, h] in a ``lax.scan`` (no events, no adaptivity).
-
-    The same steps as ``diffeqsolve`` with a constant step, without its bounded while loop:
-    reverse mode differentiates the scan directly (no checkpointed while loop), forward
-    mode and vmap as usual (docs/performance.md, "Reverse-mode gradient").
-    """
-    dt = h / n
-    if hasattr(solver, "constant_stepper"):  # ModalRK4: phi_k(hL) once per period, not per step
-        step = solver.constant_stepper(term, dt, args)
-        y, _ = jax.lax.scan(lambda y, i: (step(i * dt, y), None), y, jnp.arange(n, dtype=y.dtype))
-        return y
-    state = solver.init(term, 0.0, dt, y, args)
-
-    def one(c, i):
-        y, state = c
-        t0 = i * dt
-        y1, _, _, state1, _ = solver.step(term, t0, t0 + dt, y, args, state, False)
-        return (y1, state1), None
-
-    (y, _), _ = jax.lax.scan(one, (y, state), jnp.arange(n, dtype=y.dtype))
-    return y
-
-
 def _integrate(params: Params, m, cfg: _Config, smoothing, y, V, mode, h):
     """Integrate the plant over [0, h] under the held voltages V."""
 
@@ -233,7 +209,9 @@ def _integrate(params: Params, m, cfg: _Config, smoothing, y, V, mode, h):
     n = cfg.substeps if cfg.output_substeps == 1 else max(2, math.ceil(cfg.substeps / cfg.output_substeps))
     dt = h / n
     if cfg.friction == SMOOTH:
-        return _fixed_steps(term, solver, y, (V, mode), h, n), mode, jnp.array(False)
+        sol = diffrax.diffeqsolve(term, solver, 0.0, h, dt, y, args=(V, mode), saveat=diffrax.SaveAt(t1=True),
+                                  stepsize_controller=diffrax.ConstantStepSize(), max_steps=n + 1, adjoint=cfg.adjoint)
+        return sol.ys[-1], mode, jnp.array(False)
 
     VfS = jnp.stack([params.wheel_motor.VfS, params.antenna_motor.VfS])
     VfK = jnp.stack([params.wheel_motor.VfK, params.antenna_motor.VfK])
@@ -287,7 +265,6 @@ def _record(params: Params, m, cfg: _Config, smoothing, y, V, mode):
     )
 
 
-CHECKPOINT_TICKS = [True]  # rematerialise each control tick in reverse mode (docs/performance.md)
 TRACE_COUNT = [0]  # incremented each time the closed loop is traced (tests check no retrace)
 
 
@@ -343,8 +320,6 @@ def _run(params: Params, ref: Reference, cfg: _Config, smoothing, y_init, voltag
 
     V_seq = jnp.zeros((ref.t.shape[0], 2)) if voltages is None else voltages
     meas_seq = jnp.zeros((ref.t.shape[0], 2)) if feedback is None else feedback[0]
-    if cfg.friction == SMOOTH and CHECKPOINT_TICKS[0]:
-        tick = jax.checkpoint(tick)  # reverse mode stores one carry per tick and recomputes the tick
     _, outs = jax.lax.scan(tick, (y0, buf_w, buf_a, mode0, jnp.array(False)), (ref.theta_w, ref.theta_a, V_seq, meas_seq))
     outs = jax.tree_util.tree_map(lambda a: a.reshape((-1,) + a.shape[2:]), outs)
     finite = jnp.all(jnp.isfinite(outs["theta_w"])[:, None] & jnp.isfinite(outs["phi"]), axis=1) & jnp.isfinite(outs["theta_a"])
@@ -386,10 +361,9 @@ def simulate(
     - `compensator`: replace the control laws, a pair (wheel, antenna) of
       :class:`AbstractCompensator`.
     - `solver`: a diffrax solver, fixed step (default :class:`ModalRK4`, the modes propagated
-      exactly; :class:`RK4` is the classical alternative); `adjoint`: a diffrax adjoint for
-      the exact-friction path's event-located solves (default ``RecursiveCheckpointAdjoint()``;
-      ``ForwardMode()`` for forward-mode sensitivities). The smooth path steps the solver
-      in a ``lax.scan``, which every JAX transformation differentiates directly.
+      exactly; :class:`RK4` is the classical alternative); `adjoint`: a diffrax adjoint
+      (default ``RecursiveCheckpointAdjoint()``; use ``ForwardMode()`` for forward-mode
+      sensitivities).
     - `max_events`: stick-slip switches allowed per period before failing.
     - `quantization`: read the encoders to the nearest count (default). ``False`` feeds
       the exact angles back (for accuracy and gradient studies without count flips).
