@@ -180,14 +180,14 @@ def test_order_on_the_closed_loop(params):
 def test_gradient_equals_finite_differences_and_forward_mode(params):
     ref = mj.reference_preset(params, "ring", duration=0.3)
 
-    def loss(x):
+    def loss(x, adjoint=None):
         p = params.replace(EI=x[0], **{"antenna_motor.A": x[1]})
-        r = mj.simulate(p, ref, friction="smooth", quantization=False)
+        r = mj.simulate(p, ref, friction="smooth", quantization=False, adjoint=adjoint)
         return jnp.mean(r.gamma_c_balance**2) * 1e4 + jnp.mean((r.theta_a - r.theta_a_ref) ** 2) * 1e3
 
     x0 = jnp.array([0.08671, 11956.0])
     g = np.asarray(jax.grad(loss)(x0))
-    fwd = np.asarray(jax.jacfwd(loss)(x0))
+    fwd = np.asarray(jax.jacfwd(lambda x: loss(x, diffrax.ForwardMode()))(x0))
     np.testing.assert_allclose(g, fwd, rtol=1e-9)
     fd = []
     for i in range(2):
@@ -199,8 +199,7 @@ def test_gradient_equals_finite_differences_and_forward_mode(params):
 
 
 def test_vmap_matches_loop_exact_friction(params, ring_reference):
-    ref = mj.reference_preset(params, "ring", duration=0.5)
-    run = lambda EI: mj.simulate(params.replace(EI=EI), ref, quantization=False).gamma_c_balance  # noqa: E731
+    run = lambda EI: mj.simulate(params.replace(EI=EI), ring_reference, quantization=False).gamma_c_balance  # noqa: E731
     EIs = jnp.array([0.08, 0.095])
     batch = jax.vmap(run)(EIs)
     np.testing.assert_allclose(batch, jnp.stack([run(e) for e in EIs]), rtol=1e-11, atol=1e-16)
