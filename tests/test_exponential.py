@@ -166,7 +166,7 @@ def test_energy_is_conserved_at_a_coarse_step(params):
 
 def test_order_on_the_closed_loop(params):
     """Unquantised smooth-friction run, n = 4: error in Gamma_c and theta_a vs the step, slope ~4."""
-    ref = mj.reference_preset(params, "ring", duration=0.5)
+    ref = mj.reference_preset(params, "ring", duration=1.0)  # the step comes at 0.5 s
     fine = mj.simulate(params, ref, friction="smooth", quantization=False, solver=mj.RK4(), substeps=400)
     errs = []
     for k in (16, 32, 64):
@@ -178,7 +178,7 @@ def test_order_on_the_closed_loop(params):
 
 
 def test_gradient_equals_finite_differences_and_forward_mode(params):
-    ref = mj.reference_preset(params, "ring", duration=0.3)
+    ref = mj.reference_preset(params, "ring", duration=1.0)  # the step comes at 0.5 s
 
     def loss(x, adjoint=None):
         p = params.replace(EI=x[0], **{"antenna_motor.A": x[1]})
