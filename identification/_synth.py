@@ -100,7 +100,8 @@ def synthesize(params, reference, *, seed: int, sensors: SensorModel = SensorMod
         "seed": str(seed),
         "Ts_s": f"{Ts:g}",
         "simulation": json.dumps({"friction": friction, **({"smoothing_u_per_s": list(map(float, smoothing))} if friction == "smooth" else {}),
-                                  "output_substeps": 4, "substeps": mj.default_substeps(params.n_modes, Ts)}),
+                                  "output_substeps": 4, "solver": "ModalRK4",
+                                  "substeps": mj.default_substeps(params.n_modes, Ts, friction=friction)}),
         "sensors": json.dumps(dataclasses.asdict(sensors)),
         "params": json.dumps(params_record(params)),
         # the controller constants of the experiment (read back by the fit: known, not fitted)
