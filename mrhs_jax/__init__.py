@@ -25,6 +25,7 @@ from ._devices import use_cpu_cores as use_cpu_cores
 from ._dynamics import accelerations as accelerations
 from ._dynamics import mechanical_energy as mechanical_energy
 from ._errors import MRHSError as MRHSError
+from ._exponential import ModalRK4 as ModalRK4
 from ._friction import smooth_friction as smooth_friction
 from ._kinematics import axle_position as axle_position
 from ._kinematics import platform_derivatives as platform_derivatives
@@ -86,7 +87,6 @@ from ._simulate import SimulationError as SimulationError
 from ._simulate import SimulationResult as SimulationResult
 from ._simulate import default_substeps as default_substeps
 from ._simulate import simulate as simulate
-from ._exponential import ModalRK4 as ModalRK4
 from ._solver import RK4 as RK4
 
 __version__ = "0.1.0"

@@ -37,6 +37,7 @@ from ._controller import AbstractCompensator, DeadbandCompensator, control_comma
 from ._devices import check_memory_maps
 from ._dynamics import accelerations, motor_velocities, split_state
 from ._errors import MRHSError
+from ._exponential import ModalRK4
 from ._friction import EXACT, SMOOTH, hump_height, kinetic_friction, smooth_friction
 from ._kinematics import platform_derivatives, platform_position, tip_position
 from ._modal import (
@@ -49,7 +50,6 @@ from ._modal import (
 from ._params import Params
 from ._reference import Reference
 from ._solver import RK4
-from ._exponential import ModalRK4
 
 STATUS = {0: "ok", 1: "non-finite state", 2: "too many stick-slip events in one control period"}
 
