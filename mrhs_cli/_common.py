@@ -148,18 +148,10 @@ def write_json(path: str | Path, obj) -> None:
     NumPy/JAX values become plain numbers; infinities and NaN are written as JSON's
     ``Infinity``/``NaN`` tokens, which Python's ``json`` reads back.
     """
-    text = json.dumps(_to_plain(obj), indent=2)
+    from identification._result import plain
+
+    text = json.dumps(plain(obj), indent=2)
     _atomic_write(Path(path), lambda fh: fh.write(text))
-
-
-def _to_plain(x):
-    if isinstance(x, dict):
-        return {str(k): _to_plain(v) for k, v in x.items()}
-    if isinstance(x, (list, tuple)):
-        return [_to_plain(v) for v in x]
-    if isinstance(x, (np.ndarray, np.generic)) or type(x).__module__.startswith("jax"):
-        return _to_plain(np.asarray(x).tolist())
-    return x
 
 
 def write_csv(path: str | Path, cols: dict, meta: list[str] | None = None) -> None:
