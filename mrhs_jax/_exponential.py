@@ -149,6 +149,8 @@ class ModalRK4(AbstractSolver):
 
     omega: jax.Array | None = None
     zeta: jax.Array | None = None
+    h_nominal: jax.Array | None = None
+    table: tuple | None = None  # _coefficients_for(h_nominal), computed once by with_step
 
     term_structure: ClassVar = ODETerm
     interpolation_cls: ClassVar = _ModalInterpolation
@@ -157,6 +159,18 @@ class ModalRK4(AbstractSolver):
         """This solver with the modes of the plant (`m`: :class:`mrhs_jax.Modes`)."""
         del params
         return ModalRK4(omega=m.omega, zeta=m.zeta)
+
+    def with_step(self, h):
+        """This solver with the phi-functions of the nominal step `h` (s) computed once.
+
+        A step of that length (to 1e-10 relative) reuses them instead of evaluating the
+        complex exponentials and series again; any other step (the last of a segment cut
+        by a stick-slip event) computes its own. The result is the same to rounding.
+        """
+        if self.omega is None:
+            raise ValueError("ModalRK4 needs the modes: use ModalRK4().for_plant(params, modes(params))")
+        h = jnp.asarray(h)
+        return ModalRK4(omega=self.omega, zeta=self.zeta, h_nominal=h, table=self._coefficients_for(h))
 
     def default_substeps(self, n_modes: int, Ts: float = 0.01, friction: str = "exact") -> int:
         """Steps per control period: 8 with exact friction, 16 with smooth, independent of n_modes.
@@ -213,7 +227,12 @@ class ModalRK4(AbstractSolver):
     def step(self, terms, t0, t1, y0, args, solver_state, made_jump):
         del solver_state, made_jump
         h = t1 - t0
-        y1, a = self._step(self._coefficients_for(h), terms, t0, h, y0, args)
+        if self.table is None:
+            coefs = self._coefficients_for(h)
+        else:
+            nominal = jnp.abs(h - self.h_nominal) <= 1e-10 * self.h_nominal
+            coefs = jax.lax.cond(nominal, lambda: self.table, lambda: self._coefficients_for(h))
+        y1, a = self._step(coefs, terms, t0, h, y0, args)
         dense = dict(y0=y0, a=a, omega=self.omega, zeta=self.zeta)
         return y1, None, dense, None, RESULTS.successful
 

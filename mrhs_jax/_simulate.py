@@ -78,6 +78,12 @@ def _bind(solver, params, m):
     return solver if bind is None else bind(params, m)
 
 
+def _bind_step(solver, dt):
+    """The solver with its nominal step `dt` precomputed, for solvers that can (:meth:`ModalRK4.with_step`)."""
+    bind = getattr(solver, "with_step", None)
+    return solver if bind is None else bind(dt)
+
+
 class SimulationResult(eqx.Module):
     """Every signal of a closed-loop run, SI units, shape ``(K,)`` unless stated.
 
@@ -195,8 +201,13 @@ def _update_modes(params: Params, m, y, V, mode, triggered=(False, False)):
     return y, mode
 
 
-def _integrate(params: Params, m, cfg: _Config, smoothing, y, V, mode, h):
-    """Integrate the plant over [0, h] under the held voltages V."""
+def _steps_per_interval(cfg: _Config) -> int:
+    """Fixed solver steps per integration interval (a period, or a part of it with output_substeps)."""
+    return cfg.substeps if cfg.output_substeps == 1 else max(2, math.ceil(cfg.substeps / cfg.output_substeps))
+
+
+def _integrate(params: Params, m, cfg: _Config, solver, smoothing, y, V, mode, h):
+    """Integrate the plant over [0, h] under the held voltages V (`solver` bound to the plant and its step)."""
 
     def field(t, y, args):
         V, mode = args
@@ -206,8 +217,7 @@ def _integrate(params: Params, m, cfg: _Config, smoothing, y, V, mode, h):
         return jnp.concatenate([qd, qdd])
 
     term = diffrax.ODETerm(field)
-    solver = _bind(cfg.solver, params, m)
-    n = cfg.substeps if cfg.output_substeps == 1 else max(2, math.ceil(cfg.substeps / cfg.output_substeps))
+    n = _steps_per_interval(cfg)
     dt = h / n
     if cfg.friction == SMOOTH:
         sol = diffrax.diffeqsolve(term, solver, 0.0, h, dt, y, args=(V, mode), saveat=diffrax.SaveAt(t1=True),
@@ -286,6 +296,8 @@ def _run(params: Params, ref: Reference, cfg: _Config, smoothing, y_init, voltag
     # motors at rest start stuck; a motor given an initial velocity starts slipping that way
     mode0 = jnp.sign(motor_velocities(params, y0[params.n_modes + 2 :])).astype(jnp.int32)
     h = params.Ts / cfg.output_substeps
+    # the solver bound once per run: the modes, and the nominal step's propagators (ModalRK4)
+    solver = _bind_step(_bind(cfg.solver, params, m), h / _steps_per_interval(cfg))
 
     def tick(carry, r):
         y, buf_w, buf_a, mode, bad = carry
@@ -310,7 +322,7 @@ def _run(params: Params, ref: Reference, cfg: _Config, smoothing, y_init, voltag
         def sub(c, _):
             y, mode, bad = c
             out = _record(params, m, cfg, smoothing, y, V, mode)
-            y, mode, overflow = _integrate(params, m, cfg, smoothing, y, V, mode, h)
+            y, mode, overflow = _integrate(params, m, cfg, solver, smoothing, y, V, mode, h)
             out["overflow"] = overflow
             return (y, mode, bad | overflow), out
 

@@ -4,6 +4,7 @@ energy, dense output and events, accuracy of the closed loop at the default step
 import math
 
 import diffrax
+import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -77,6 +78,25 @@ def test_fourth_order_on_a_coupled_problem():
     orders = np.log2(np.array(errs[:-1]) / np.array(errs[1:]))
     # omega_2 h = 43.5 .. 10.9: the step is far past RK4's stability edge (2.83)
     assert np.all((orders > 3.6) & (orders < 4.6)), (orders, errs)
+
+
+def test_precomputed_nominal_step_is_the_same_method():
+    """with_step(h) reuses the nominal step's propagators; a step of another length (cut by an
+    event, or the last of an interval that h does not divide) computes its own: same result."""
+    y0 = jnp.array([0.4, 1e-3, -1e-4, 0.0, 0.02, 0.05])
+    plain = ModalRK4(OM, ZE)
+
+    def solve(solver, t1):  # steps of 0.01 s, the last one cut at t1
+        return np.asarray(diffrax.diffeqsolve(diffrax.ODETerm(_coupled), solver, 0.0, t1, 0.01, y0, saveat=diffrax.SaveAt(t1=True),
+                                              stepsize_controller=diffrax.ConstantStepSize(), max_steps=200).ys[-1])
+
+    for t1 in (1.0, 1.0037):
+        np.testing.assert_allclose(solve(plain.with_step(0.01), t1), solve(plain, t1), rtol=1e-11, atol=1e-16)
+    # the table holds the nominal step's coefficients, and they are used (a wrong table shows)
+    wrong = eqx.tree_at(lambda s: s.h_nominal, plain.with_step(0.02), jnp.asarray(0.01))
+    assert np.abs(np.asarray(_solve(_coupled, wrong, y0, 1.0, 100).ys[-1]) - _solve(_coupled, plain, y0, 1.0, 100).ys[-1]).max() > 1e-6
+    with pytest.raises(ValueError, match="needs the modes"):
+        ModalRK4().with_step(0.01)
 
 
 def test_dense_output_locates_an_event_inside_a_long_step():
