@@ -164,8 +164,10 @@ class ModalRK4(AbstractSolver):
         """This solver with the phi-functions of the nominal step `h` (s) computed once.
 
         A step of that length (to 1e-10 relative) reuses them instead of evaluating the
-        complex exponentials and series again; any other step (the last of a segment cut
-        by a stick-slip event) computes its own. The result is the same to rounding.
+        complex exponentials and series again; any other step (after a stick-slip event
+        the rest of the period is divided into equal, shorter steps) computes its own. The
+        result is the same to rounding; a 10 s paper-like run costs about 1.5x less
+        (docs/performance.md).
         """
         if self.omega is None:
             raise ValueError("ModalRK4 needs the modes: use ModalRK4().for_plant(params, modes(params))")

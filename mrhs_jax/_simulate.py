@@ -49,9 +49,9 @@ from ._modal import (
 )
 from ._params import Params
 from ._reference import Reference
-from ._solver import RK4
+from ._solver import RK4, FixedStep
 
-STATUS = {0: "ok", 1: "non-finite state", 2: "too many stick-slip events in one control period"}
+STATUS = {0: "ok", 1: "non-finite state", 2: "too many stick-slip events in one control period", 3: "the integrator failed in a control period"}
 
 class SimulationError(MRHSError, RuntimeError):
     """A simulation failed: the message says what happened and when."""
@@ -220,9 +220,11 @@ def _integrate(params: Params, m, cfg: _Config, solver, smoothing, y, V, mode, h
     n = _steps_per_interval(cfg)
     dt = h / n
     if cfg.friction == SMOOTH:
-        sol = diffrax.diffeqsolve(term, solver, 0.0, h, dt, y, args=(V, mode), saveat=diffrax.SaveAt(t1=True),
-                                  stepsize_controller=diffrax.ConstantStepSize(), max_steps=n + 1, adjoint=cfg.adjoint)
-        return sol.ys[-1], mode, jnp.array(False)
+        # throw=False: a failed solve is reported through the status (an error check would be a
+        # host callback, which keeps the program out of the persistent compilation cache)
+        sol = diffrax.diffeqsolve(term, solver, 0.0, h, None, y, args=(V, mode), saveat=diffrax.SaveAt(t1=True),
+                                  stepsize_controller=FixedStep(dt), max_steps=n + 1, adjoint=cfg.adjoint, throw=False)
+        return sol.ys[-1], mode, jnp.where(sol.result == diffrax.RESULTS.successful, 0, 3)
 
     VfS = jnp.stack([params.wheel_motor.VfS, params.antenna_motor.VfS])
     VfK = jnp.stack([params.wheel_motor.VfK, params.antenna_motor.VfK])
@@ -245,8 +247,8 @@ def _integrate(params: Params, m, cfg: _Config, solver, smoothing, y, V, mode, h
 
     def seg_body(c):
         t, y, mode, nseg = c
-        sol = diffrax.diffeqsolve(term, solver, t, h, dt, y, args=(V, mode), saveat=diffrax.SaveAt(t1=True),
-                                  stepsize_controller=diffrax.ConstantStepSize(), max_steps=n + 2, event=event,
+        sol = diffrax.diffeqsolve(term, solver, t, h, None, y, args=(V, mode), saveat=diffrax.SaveAt(t1=True),
+                                  stepsize_controller=FixedStep(dt), max_steps=n + 2, event=event,
                                   adjoint=cfg.adjoint, throw=False)
         y1 = sol.ys[-1]
         fired = sol.event_mask if sol.event_mask is not None else [False, False]
@@ -254,7 +256,7 @@ def _integrate(params: Params, m, cfg: _Config, solver, smoothing, y, V, mode, h
         return sol.ts[-1], y1, mode1, nseg + 1
 
     t, y, mode, nseg = jax.lax.while_loop(seg_cond, seg_body, (jnp.asarray(0.0, y.dtype), y, mode, jnp.asarray(0)))
-    return y, mode, h - t > 1e-12 * h
+    return y, mode, jnp.where(h - t > 1e-12 * h, 2, 0)
 
 
 def _record(params: Params, m, cfg: _Config, smoothing, y, V, mode):
@@ -322,9 +324,9 @@ def _run(params: Params, ref: Reference, cfg: _Config, smoothing, y_init, voltag
         def sub(c, _):
             y, mode, bad = c
             out = _record(params, m, cfg, smoothing, y, V, mode)
-            y, mode, overflow = _integrate(params, m, cfg, solver, smoothing, y, V, mode, h)
-            out["overflow"] = overflow
-            return (y, mode, bad | overflow), out
+            y, mode, fail = _integrate(params, m, cfg, solver, smoothing, y, V, mode, h)
+            out["fail"] = fail  # 0, or the STATUS code of the failure
+            return (y, mode, bad | (fail > 0)), out
 
         (y, mode, bad), outs = jax.lax.scan(sub, (y, mode, bad), None, length=cfg.output_substeps)
         outs["enc_w"] = jnp.broadcast_to(enc_w, (cfg.output_substeps,))
@@ -336,8 +338,8 @@ def _run(params: Params, ref: Reference, cfg: _Config, smoothing, y_init, voltag
     _, outs = jax.lax.scan(tick, (y0, buf_w, buf_a, mode0, jnp.array(False)), (ref.theta_w, ref.theta_a, V_seq, meas_seq))
     outs = jax.tree_util.tree_map(lambda a: a.reshape((-1,) + a.shape[2:]), outs)
     finite = jnp.all(jnp.isfinite(outs["theta_w"])[:, None] & jnp.isfinite(outs["phi"]), axis=1) & jnp.isfinite(outs["theta_a"])
-    bad = (~finite) | outs["overflow"]
-    status = jnp.where(jnp.any(~finite), 1, jnp.where(jnp.any(outs["overflow"]), 2, 0))
+    bad = (~finite) | (outs["fail"] > 0)
+    status = jnp.where(jnp.any(~finite), 1, jnp.max(outs["fail"]))
     fail_index = jnp.where(jnp.any(bad), jnp.argmax(bad), -1)
     return outs, status, fail_index
 
@@ -440,7 +442,7 @@ def simulate(
         outs = eqx.error_if(outs, status != 0, "simulation failed: non-finite state or too many stick-slip events")
 
     def build(sel, t):
-        o = {kk: v[sel] for kk, v in outs.items() if kk != "overflow"}
+        o = {kk: v[sel] for kk, v in outs.items() if kk != "fail"}
         enc = dict(enc_w=o.pop("enc_w"), enc_a=o.pop("enc_a"))
         rep = lambda a: jnp.repeat(a, k)[sel]  # noqa: E731
         return SimulationResult(

@@ -27,7 +27,7 @@ from typing import ClassVar
 import jax
 import jax.numpy as jnp
 import numpy as np
-from diffrax import RESULTS, AbstractERK, AbstractSolver, ButcherTableau, ODETerm
+from diffrax import RESULTS, AbstractERK, AbstractSolver, ButcherTableau, ConstantStepSize, ODETerm
 from diffrax._local_interpolation import ThirdOrderHermitePolynomialInterpolation
 
 _tmap = jax.tree_util.tree_map
@@ -108,3 +108,21 @@ class RK4Tableau(AbstractERK):
     def order(self, terms):
         del terms
         return 4
+
+
+class FixedStep(ConstantStepSize):
+    """diffrax's ``ConstantStepSize`` with the step held by the controller (``dt0=None``).
+
+    ``diffeqsolve(..., dt0=h)`` with a traced `h` adds a run-time check that
+    (t1 - t0) dt0 >= 0, and a run-time check is a host callback: JAX's persistent
+    compilation cache refuses to store a program with one, so every closed loop would be
+    compiled again in every process. Here the step is data of the controller and no such
+    check is built; the steps are those of ``ConstantStepSize`` (the interval divided
+    into ceil((t1 - t0) / dt) equal steps).
+    """
+
+    dt: jax.Array
+
+    def init(self, terms, t0, t1, y0, dt0, args, func, error_order):
+        del dt0
+        return super().init(terms, t0, t1, y0, self.dt, args, func, error_order)

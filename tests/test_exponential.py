@@ -81,12 +81,13 @@ def test_fourth_order_on_a_coupled_problem():
 
 
 def test_precomputed_nominal_step_is_the_same_method():
-    """with_step(h) reuses the nominal step's propagators; a step of another length (cut by an
-    event, or the last of an interval that h does not divide) computes its own: same result."""
+    """with_step(h) reuses the nominal step's propagators; a step of another length (after a
+    stick-slip event diffrax divides the rest of the period into equal shorter steps)
+    computes its own: the same result to rounding."""
     y0 = jnp.array([0.4, 1e-3, -1e-4, 0.0, 0.02, 0.05])
     plain = ModalRK4(OM, ZE)
 
-    def solve(solver, t1):  # steps of 0.01 s, the last one cut at t1
+    def solve(solver, t1):  # dt 0.01 s: 100 nominal steps to 1.0; 101 equal shorter ones to 1.0037 (diffrax spreads them)
         return np.asarray(diffrax.diffeqsolve(diffrax.ODETerm(_coupled), solver, 0.0, t1, 0.01, y0, saveat=diffrax.SaveAt(t1=True),
                                               stepsize_controller=diffrax.ConstantStepSize(), max_steps=200).ys[-1])
 
