@@ -63,7 +63,7 @@ jax.config.update("jax_enable_x64", True)
 import mrhs_jax as mj
 print(mj.enable_compilation_cache())
 p = mj.default_params(n_modes=1)
-mj.simulate(p, mj.reference_preset(p, "paper-like", duration=0.2))
+mj.simulate(p, mj.reference_preset(p, "paper-like", duration=0.2), friction="smooth")  # the lighter program: the test is of the cache
 """
 
 
