@@ -72,16 +72,13 @@ def default_substeps(n_modes: int, Ts: float = 0.01, solver: diffrax.AbstractSol
     return int(rule(n_modes, Ts, friction))
 
 
-def _bind(solver, params, m):
-    """The solver given the plant's modes, for solvers that use them (:meth:`ModalRK4.for_plant`)."""
-    bind = getattr(solver, "for_plant", None)
-    return solver if bind is None else bind(params, m)
-
-
-def _bind_step(solver, dt):
-    """The solver with its nominal step `dt` precomputed, for solvers that can (:meth:`ModalRK4.with_step`)."""
-    bind = getattr(solver, "with_step", None)
-    return solver if bind is None else bind(dt)
+def _bind(solver, params, m, dt):
+    """The solver given the plant's modes and its nominal step `dt`, for solvers that use
+    them (:meth:`ModalRK4.for_plant`, :meth:`ModalRK4.with_step`)."""
+    for_plant = getattr(solver, "for_plant", None)
+    solver = solver if for_plant is None else for_plant(params, m)
+    with_step = getattr(solver, "with_step", None)
+    return solver if with_step is None else with_step(dt)
 
 
 class SimulationResult(eqx.Module):
@@ -299,7 +296,7 @@ def _run(params: Params, ref: Reference, cfg: _Config, smoothing, y_init, voltag
     mode0 = jnp.sign(motor_velocities(params, y0[params.n_modes + 2 :])).astype(jnp.int32)
     h = params.Ts / cfg.output_substeps
     # the solver bound once per run: the modes, and the nominal step's propagators (ModalRK4)
-    solver = _bind_step(_bind(cfg.solver, params, m), h / _steps_per_interval(cfg))
+    solver = _bind(cfg.solver, params, m, h / _steps_per_interval(cfg))
 
     def tick(carry, r):
         y, buf_w, buf_a, mode, bad = carry
@@ -439,7 +436,7 @@ def simulate(
         i = int(fail_index)
         raise SimulationError(f"simulation failed: {STATUS[int(status)]} at t = {float(t_fine[i]):.4f} s (sample {i}); no result returned")
     if check and traced:
-        outs = eqx.error_if(outs, status != 0, "simulation failed: non-finite state or too many stick-slip events")
+        outs = eqx.error_if(outs, status != 0, "simulation failed: non-finite state, too many stick-slip events or a failed solve")
 
     def build(sel, t):
         o = {kk: v[sel] for kk, v in outs.items() if kk != "fail"}
