@@ -140,6 +140,16 @@ def accelerations(params: Params, m: Modes, q, qd, V, Vf, stuck):
     """
     if params.antenna_kinetics != "first_order":
         return accelerations_generic(params, m, q, qd, V, Vf, stuck)
+    return _accelerations_first_order(params, m, q, qd, V, Vf, stuck)
+
+
+# Jitted on its own so that it is traced once per argument structure, not at each of its
+# dozens of call sites in a closed loop (the solver's stages, the event conditions, the
+# event root finder's Jacobian, the mode updates): the nested program is inlined by XLA, so
+# the compiled closed loop and its results are unchanged, but tracing an exact-friction
+# closed loop takes about half as long (docs/performance.md, "Tracing").
+@jax.jit
+def _accelerations_first_order(params: Params, m: Modes, q, qd, V, Vf, stuck):
     pl, an = params.platform, params.antenna
     wm, am = params.wheel_motor, params.antenna_motor
     c_w, c_a = params.motor_unit_per_rad(wm), params.motor_unit_per_rad(am)

@@ -47,6 +47,7 @@ def test_sharded_over_two_host_devices_equals_unsharded():
         import jax, numpy as np, jax.numpy as jnp
         import mrhs_jax as mj
         from mrhs_jax._batch import batch_params, batch_simulate
+        mj.enable_compilation_cache()  # as the suite's own process does (tests/conftest.py)
         assert len(jax.devices()) == 2, jax.devices()
         p = mj.default_params(n_modes=1)
         ref = mj.reference_preset(p, "paper-like", duration=0.5)
