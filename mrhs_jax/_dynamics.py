@@ -145,7 +145,7 @@ def accelerations(params: Params, m: Modes, q, qd, V, Vf, stuck):
 
 # Jitted on its own so that it is traced once per argument structure, not at each of its
 # dozens of call sites in a closed loop (the solver's stages, the event conditions, the
-# event root finder's Jacobian, the mode updates): the nested program is inlined by XLA, so
+# event location's Newton iterations, the mode updates): the nested program is inlined by XLA, so
 # the compiled closed loop and its results are unchanged, but tracing an exact-friction
 # closed loop takes about half as long (docs/performance.md, "Tracing").
 @jax.jit

@@ -9,9 +9,11 @@ period's input.
 Friction (``friction=``):
 
 - ``"exact"``: stick-slip with a mode per motor (stuck, or slipping +-). The period is
-  integrated in segments; a diffrax ``Event`` with a Newton root finder stops a segment
-  where a slipping motor's velocity reaches zero or a stuck motor's holding voltage
-  reaches V_f^S, the mode is switched there, and integration resumes. More than
+  integrated in segments; a diffrax ``Event`` stops a segment at the end of the step in
+  which a slipping motor's velocity reaches zero or a stuck motor's holding voltage
+  reaches V_f^S, :func:`_locate_event` finds the time inside that step (Newton's method on
+  the solver's dense output, the derivative by the implicit function theorem), the mode
+  is switched there, and integration resumes. More than
   ``max_events`` switches in one period is reported as a failure, not smeared.
 - ``"smooth"``: :func:`mrhs_jax._friction.smooth_friction` with scale ``smoothing``
   (u/s, per motor); one solve per period; differentiable (use it for gradients).
@@ -28,10 +30,10 @@ import math
 
 import diffrax
 import equinox as eqx
+import equinox.internal as eqxi
 import jax
 import jax.numpy as jnp
 import numpy as np
-import optimistix as optx
 
 from ._controller import AbstractCompensator, DeadbandCompensator, control_command, encoder_counts, push_delay
 from ._devices import check_memory_maps
@@ -198,6 +200,65 @@ def _update_modes(params: Params, m, y, V, mode, triggered=(False, False)):
     return y, mode
 
 
+EVENT_RTOL, EVENT_ATOL = 1e-10, 1e-12  # event time tolerances (relative, s)
+EVENT_MAX_ITERATIONS = 60
+
+
+def _locate_event(conds, plant, interp, t_end, y_end, fired, args):
+    """The time and state of the earliest event inside the step that ended at `t_end`.
+
+    ``conds(plant)`` gives the event conditions g_j(t, y, args) of the plant `plant` (a
+    pytree of the parameters they depend on; positive before, zero at the event),
+    `interp` the solve's dense output, `fired` which of them changed sign over the last
+    step [t_prev, t_end]. Each fired g_j(t, y(t)) is solved on that step by Newton's
+    method on the dense output, safeguarded by bisection (tolerances EVENT_RTOL and
+    EVENT_ATOL), on values held out of differentiation; the root then gets its
+    derivative from the implicit function theorem, dt/dp = -(dg/dp) / (dg/dt), by one
+    Newton correction whose value is zero: tau + (g - sg(g)) / -sg(g'). The derivative
+    is that of diffrax's own event root finder, but with no linear solve and so no run-time
+    error check (a host callback, which keeps a program out of the persistent compilation
+    cache). Returns ``(t_event, y_event, triggered)``; with no event, ``(t_end, y_end,
+    fired)``.
+    """
+    def sg(tree):
+        return jax.tree_util.tree_map(lambda x: jax.lax.stop_gradient(x) if eqx.is_array(x) else x, tree)
+
+    interp_sg, args_sg = sg(interp), sg(args)
+    held, full = conds(sg(plant)), conds(plant)
+    t_prev = interp.ts[interp.ts_size - 2]
+    a0, b0 = sg(t_prev), sg(t_end)
+    taus = []
+    for j, (g_held, g) in enumerate(zip(held, full)):
+        def value(tau, g=g_held):
+            return g(tau, interp_sg.evaluate(tau), args_sg)
+
+        def body(c, value=value):
+            a, b, tau, k, _ = c
+            val, der = jax.jvp(value, (tau,), (jnp.ones_like(tau),))
+            a, b = jnp.where(val > 0, tau, a), jnp.where(val > 0, b, tau)  # keep g(a) > 0 >= g(b)
+            new = tau - val / der
+            new = jnp.where(jnp.isfinite(new) & (new >= a) & (new <= b), new, 0.5 * (a + b))
+            done = (jnp.abs(new - tau) <= EVENT_ATOL + EVENT_RTOL * jnp.abs(tau)) | (val == 0)
+            return a, b, jnp.where(val == 0, tau, new), k + 1, done
+
+        def more(c):
+            return (~c[4]) & (c[3] < EVENT_MAX_ITERATIONS)
+
+        init = (a0, b0, b0, jnp.asarray(0), ~sg(fired[j]))
+        tau = jax.lax.while_loop(more, body, init)[2]
+        der = jax.grad(value)(tau)
+        # the implicit derivative, added with a zero value
+        g_full = g(tau, interp.evaluate(tau), args)
+        tau = tau - (g_full - sg(g_full)) / jnp.where(der == 0, 1.0, der)
+        taus.append(jnp.where(fired[j], tau, jnp.inf))
+    t_ev = jnp.minimum(taus[0], taus[1])
+    any_fired = fired[0] | fired[1]
+    t1 = jnp.where(any_fired, t_ev, t_end)
+    y1 = jnp.where(any_fired, interp.evaluate(jnp.where(any_fired, t_ev, t_end)), y_end)
+    triggered = [fired[j] & (taus[j] <= t_ev) for j in range(2)]
+    return t1, y1, triggered
+
+
 def _steps_per_interval(cfg: _Config) -> int:
     """Fixed solver steps per integration interval (a period, or a part of it with output_substeps)."""
     return cfg.substeps if cfg.output_substeps == 1 else max(2, math.ceil(cfg.substeps / cfg.output_substeps))
@@ -226,17 +287,26 @@ def _integrate(params: Params, m, cfg: _Config, solver, smoothing, y, V, mode, h
     VfS = jnp.stack([params.wheel_motor.VfS, params.antenna_motor.VfS])
     VfK = jnp.stack([params.wheel_motor.VfK, params.antenna_motor.VfK])
 
-    def make_cond(j):
-        def cond(t, y, args, **kwargs):
-            V, mode = args
-            q, qd = split_state(params, y)
-            vel = motor_velocities(params, qd)[j]
-            _, loads = accelerations(params, m, q, qd, V, VfK * mode, mode == 0)
-            return jnp.where(mode[j] != 0, mode[j] * vel, VfS[j] - jnp.abs(loads.v_required[j]))
+    def conds(plant):
+        """The event conditions of the plant `plant` = (params, modes, V_f^S, V_f^K)."""
+        p, mm, vfs, vfk = plant
 
-        return cond
+        def make(j):
+            def cond(t, y, args, **kwargs):
+                V, mode = args
+                q, qd = split_state(p, y)
+                vel = motor_velocities(p, qd)[j]
+                _, loads = accelerations(p, mm, q, qd, V, vfk * mode, mode == 0)
+                return jnp.where(mode[j] != 0, mode[j] * vel, vfs[j] - jnp.abs(loads.v_required[j]))
 
-    event = diffrax.Event([make_cond(0), make_cond(1)], root_finder=optx.Newton(rtol=1e-10, atol=1e-12), direction=[False, False])
+            return cond
+
+        return [make(0), make(1)]
+
+    plant = (params, m, VfS, VfK)
+    # diffrax detects the sign changes at the step ends and stops there (no root finder);
+    # _locate_event finds the time inside the step
+    event = diffrax.Event(conds(plant), root_finder=None, direction=[False, False])
 
     def seg_cond(c):
         t, y, mode, nseg = c
@@ -244,13 +314,18 @@ def _integrate(params: Params, m, cfg: _Config, solver, smoothing, y, V, mode, h
 
     def seg_body(c):
         t, y, mode, nseg = c
-        sol = diffrax.diffeqsolve(term, solver, t, h, None, y, args=(V, mode), saveat=diffrax.SaveAt(t1=True),
+        sol = diffrax.diffeqsolve(term, solver, t, h, None, y, args=(V, mode), saveat=diffrax.SaveAt(t1=True, dense=True),
                                   stepsize_controller=FixedStep(dt), max_steps=n + 2, event=event,
                                   adjoint=cfg.adjoint, throw=False)
-        y1 = sol.ys[-1]
-        fired = sol.event_mask if sol.event_mask is not None else [False, False]
+        fired = sol.event_mask if sol.event_mask is not None else [jnp.asarray(False), jnp.asarray(False)]
+        fired = [jnp.asarray(f) for f in fired]
+        # most segments end with no event: the dense output (phi-functions at each time tried)
+        # is evaluated only when one fired (in any member of a batch)
+        t1, y1, fired = jax.lax.cond(eqxi.unvmap_any(fired[0] | fired[1]),
+                                     lambda: _locate_event(conds, plant, sol.interpolation, sol.ts[-1], sol.ys[-1], fired, (V, mode)),
+                                     lambda: (sol.ts[-1], sol.ys[-1], fired))
         y1, mode1 = _update_modes(params, m, y1, V, mode, (fired[0], fired[1]))
-        return sol.ts[-1], y1, mode1, nseg + 1
+        return t1, y1, mode1, nseg + 1
 
     t, y, mode, nseg = jax.lax.while_loop(seg_cond, seg_body, (jnp.asarray(0.0, y.dtype), y, mode, jnp.asarray(0)))
     return y, mode, jnp.where(h - t > 1e-12 * h, 2, 0)

@@ -3,8 +3,9 @@
 JAX refuses to store a compiled program that holds a host callback, and a run-time check
 (``equinox.error_if``, inside diffrax) is one: the closed loop integrates with the step
 held by its controller (``mrhs_jax._solver.FixedStep``) and ``throw=False``, reporting a
-failed solve through its status, so that the closed loop and the smooth replay's
-Jacobian are compiled once per machine, not once per process. Checked on
+failed solve through its status, and the exact replay's event times get their
+derivative without a linear solve, so that the closed loop and the replays'
+Jacobians are compiled once per machine, not once per process. Checked on
 the lowered programs (no ``python_cpu_callback`` custom call), on the cache folder of a
 fresh process (the programs are written, then read back), and on the cache switches.
 """
@@ -46,14 +47,15 @@ def test_the_closed_loop_has_no_host_callback(params1, friction, monkeypatch):
     assert seen == [False]
 
 
-def test_the_smooth_replays_jacobian_has_no_host_callback(params1):
-    # (the exact replay's still has one: the linear solve of the event time's implicit
-    # derivative inside optimistix raises through a callback, docs/performance.md)
+@pytest.mark.parametrize("friction", ["exact", "smooth"])
+def test_the_replays_jacobian_has_no_host_callback(params1, friction):
+    # the exact replay's event times get their derivative without a linear solve
+    # (mrhs_jax._simulate._locate_event), so its Jacobian is cacheable too
     ref = mj.reference_preset(params1, "paper-like", duration=0.3)
     log = idn.synthesize(params1, ref, seed=1, friction="exact")
     fs = FreeSet.build(params1, ["antenna_motor.A", "antenna.EI"])
     data = prepare_all([log], params1, loop="replay")
-    args = (fs, params1, data, idn.SimOptions(friction="smooth", loop="replay"), diffrax.ForwardMode())
+    args = (fs, params1, data, idn.SimOptions(friction=friction, loop="replay"), diffrax.ForwardMode())
     assert not _has_callback(_RJ.lower(jnp.zeros(2), args))
 
 
