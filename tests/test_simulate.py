@@ -283,3 +283,33 @@ def test_replay_with_voltage_feedback(params1):
     assert err(held) < 0.5 * err(drift)
     with pytest.raises(ValueError, match="needs voltages"):
         mj.simulate(params1, ref, voltage_feedback=(log.theta_w, log.theta_a, k))
+
+
+def test_exact_friction_event_times_differentiate_like_finite_differences(params1):
+    """The stops and breakaways of the exact law move with the parameters; their times get
+    their derivative from the implicit function theorem (_simulate._locate_event). On a
+    replay of held voltages (no feedback, so no count flips) the trajectory is smooth in
+    the parameters while the sequence of events stays the same: forward mode (the fit's
+    Jacobians; the event segments are a while loop, so exact friction has no reverse
+    mode) and central differences agree (without the implicit derivative a third of the
+    outputs were off by up to 7e-6, ten times the tolerance)."""
+    import diffrax
+
+    ref = _sweep(params1, amp_deg=3.0, f=1.0, duration=0.6)
+    r0 = mj.simulate(params1, ref, quantization=False)
+    V = (np.asarray(r0.V_w), np.asarray(r0.V_a))
+    assert np.any(np.diff(np.asarray(r0.stuck)[:, 1].astype(int)) != 0)  # the antenna sticks and slips
+
+    def out(x, adjoint=None):
+        p = params1.replace(**{"antenna_motor.B": x[0], "antenna_motor.VfK": x[1], "antenna_motor.VfS": x[2]})
+        r = mj.simulate(p, ref, voltages=V, quantization=False, adjoint=adjoint, check=adjoint is None)
+        return jnp.concatenate([r.theta_a[::5], 10.0 * r.gamma_c_balance[::5]])  # rad, N m x 10
+
+    x0 = jnp.array([200.0, 7.0, 18.0])  # (the held voltages jump at the ticks: V_f^S decides breakaways there, not by events)
+    J = np.asarray(jax.jacfwd(lambda x: out(x, diffrax.ForwardMode()))(x0))
+    for i in range(3):
+        h = 1e-6 * float(x0[i])
+        e = jnp.zeros(3).at[i].set(h)
+        fd = (np.asarray(out(x0 + e)) - np.asarray(out(x0 - e))) / (2 * h)
+        np.testing.assert_allclose(J[:, i], fd, rtol=1e-4, atol=1e-6 * np.abs(fd).max())
+    assert np.abs(J[:, 0]).max() > 0 and np.abs(J[:, 1]).max() > 0
