@@ -98,8 +98,20 @@ def exact_polish(logs, params, *, free=DEFAULT_FREE, options: SimOptions = DEFAU
             prof = scan_at(p, n, Q, extend=True)
             profiles[n] = prof
             say(prof, "start scan")
-            if None not in prof["interval"]:  # a flat one is left alone (and scanned again below)
-                p = set_value(p, n, prof["value"])
+            if None in prof["interval"]:  # a flat one is left alone (and scanned again below)
+                continue
+            cur = float(get_value(p, n))
+            if abs(prof["value"] / cur - 1) <= 1e-9:
+                continue
+            # far from the optimum the linearised profile can prefer a wrong plateau (measured:
+            # the antenna's V_f^S put at half its truth after 8 smooth observer steps): the
+            # move is tried for real, a short refit of the others at each value, and the
+            # lower loss kept
+            r_cur, r_new = refit_at(p, n, cur), refit_at(p, n, prof["value"])
+            keep = r_new if r_new.loss < r_cur.loss else r_cur
+            prog.line(f"  start {n}: {float(get_value(keep.params, n)):.4g} {unit_of(n)} (refit losses {r_new.loss:.6g} at the scan's "
+                      f"{prof['value']:.4g}, {r_cur.loss:.6g} at {cur:.4g})")
+            p = keep.params
     if cont:
         prog.doing(f"  Levenberg-Marquardt on the {len(cont)} parameters other than V_f^S")
         r = fit_stage(logs, p, free=names, fixed=scan, options=ex, progress=prog, max_steps=steps, round_steps=POLISH_ROUND,
