@@ -200,7 +200,7 @@ def _update_modes(params: Params, m, y, V, mode, triggered=(False, False)):
     return y, mode
 
 
-EVENT_RTOL, EVENT_ATOL = 1e-10, 1e-12  # event time tolerances (relative, s)
+EVENT_RTOL, EVENT_ATOL = 1e-10, 1e-12  # event time tolerances: relative, and absolute (s)
 EVENT_MAX_ITERATIONS = 60
 
 
