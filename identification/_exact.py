@@ -16,7 +16,7 @@ import numpy as np
 from mrhs_jax._params import get_value, resolve_name, set_value, unit_of
 
 from ._data import MEASURED, n_samples, prepare, prepare_all
-from ._freeset import DEFAULT_FREE
+from ._freeset import DEFAULT_FREE, value_of
 from ._least_squares import fit_stage
 from ._profile import POLISH_ROUND, SCAN_FINAL, SCAN_ROUND, _iv, candidates, profile_scan, projection_basis
 from ._progress import as_progress
@@ -244,7 +244,7 @@ def exact_polish(logs, params, *, free=DEFAULT_FREE, options: SimOptions = DEFAU
         data_r = [prepare(lg, p, channels=list(MEASURED), sigma=sigma, loop="replay") for lg in logs]
         rmse = channel_rmse(p, data_r, logs, ex)
     return FitResult(
-        names=names, values=np.asarray(vals), initial=np.array([float(get_value(params, n)) for n in names]), stderr=np.asarray(errs),
+        names=names, values=np.asarray(vals), initial=np.array([float(value_of(params, n)) for n in names]), stderr=np.asarray(errs),
         correlation=corr, singular_values=r.singular_values, unidentifiable=unident, rmse=rmse, loss=r.loss, initial_loss=r.initial_loss,
         converged=r.converged, iterations=r.iterations, history=history, params=p, method="exact stick-slip replay" + (" (V_f^S by profile scans and candidate fits)" if profiles else ""),
         elapsed_s=time.perf_counter() - t0, n_residuals=n_res, reduced_chi2=s2f, warnings=misfit_warning(test), friction="exact", profiles=profiles,

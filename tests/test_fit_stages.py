@@ -123,3 +123,16 @@ def test_a_damped_rods_ratio_is_recovered(params1):
     assert res.misfit["passed"], res.misfit
     js = json.loads(json.dumps(res.to_json(truth)))
     assert js["parameters"]["antenna.zeta"]["reference"] == 0.01 and js["stages"][0]["stage"] == "SmoothReplay"
+
+
+def test_the_exact_stage_frees_the_damping_ratio(params1):
+    """ExactFrictionReplay with antenna.zeta free (one ratio for every mode) ends with a
+    result (it crashed converting the per-mode start to a number: the robustness trial's
+    damped log)."""
+    truth = mj.set_value(params1, "antenna.zeta", 0.01)
+    log = idn.synthesize(truth, mj.reference_preset(truth, "ring", duration=1.0), seed=9, friction="exact")
+    res = idn.fit([log], params1, free=["antenna.zeta", "EI"], strategy=idn.Strategy((idn.ExactFrictionReplay(rounds=1, steps=6),), closed_loop_rmse=False),
+                  max_steps=6)
+    i = res.names.index("antenna.zeta")
+    assert res.friction == "exact" and float(res.initial[i]) == 0.0
+    assert abs(float(res.values[i]) - 0.01) < 0.2 * 0.01, res.values
