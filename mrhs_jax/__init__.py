@@ -10,6 +10,7 @@ import jax as _jax
 
 _jax.config.update("jax_enable_x64", True)
 
+from ._adjoint import TickAdjoint as TickAdjoint
 from ._antenna import antenna_response as antenna_response
 from ._batch import batch_params as batch_params
 from ._batch import batch_simulate as batch_simulate

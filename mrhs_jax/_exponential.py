@@ -238,5 +238,10 @@ class ModalRK4(AbstractSolver):
         dense = dict(y0=y0, a=a, omega=self.omega, zeta=self.zeta)
         return y1, None, dense, None, RESULTS.successful
 
+    def nominal_step(self, terms, t0, y0, args):
+        """y at t0 + h_nominal: one step of the length given to :meth:`with_step`, its
+        propagators reused without the length check of :meth:`step` (fixed-step loops)."""
+        return self._step(self.table, terms, t0, self.h_nominal, y0, args)[0]
+
     def func(self, terms, t0, y0, args):
         return terms.vf(t0, y0, args)

@@ -16,7 +16,10 @@ Friction (``friction=``):
   is switched there, and integration resumes. More than
   ``max_events`` switches in one period is reported as a failure, not smeared.
 - ``"smooth"``: :func:`mrhs_jax._friction.smooth_friction` with scale ``smoothing``
-  (u/s, per motor); one solve per period; differentiable (use it for gradients).
+  (u/s, per motor); one solve per period; differentiable (use it for gradients). With
+  the default :class:`mrhs_jax.TickAdjoint` the period's fixed steps are a plain scan of
+  the solver's steps (the steps ``diffeqsolve`` takes at a constant step), and reverse
+  mode runs by per-tick Jacobians (:mod:`mrhs_jax._adjoint`).
 
 The quantiser has a straight-through gradient. Nothing fails silently: a non-finite
 state or too many events gives ``status != 0``; :func:`simulate` raises
@@ -35,6 +38,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from ._adjoint import TickAdjoint, tick_scan
 from ._controller import AbstractCompensator, DeadbandCompensator, control_command, encoder_counts, push_delay
 from ._devices import check_memory_maps
 from ._dynamics import accelerations, motor_velocities, split_state
@@ -151,7 +155,7 @@ class _Config(eqx.Module):
     max_events: int = eqx.field(static=True)
     quantization: bool = eqx.field(static=True)
     solver: diffrax.AbstractSolver
-    adjoint: diffrax.AbstractAdjoint
+    adjoint: diffrax.AbstractAdjoint | TickAdjoint
     compensators: tuple
 
 
@@ -264,6 +268,24 @@ def _steps_per_interval(cfg: _Config) -> int:
     return cfg.substeps if cfg.output_substeps == 1 else max(2, math.ceil(cfg.substeps / cfg.output_substeps))
 
 
+def _fixed_steps(solver, term, y, args, n, dt):
+    """`n` steps of length `dt` of `solver` from t = 0, as ``diffeqsolve`` with a constant step
+    takes them, in a plain ``lax.scan`` (forward and reverse mode both; :class:`TickAdjoint`)."""
+    state = solver.init(term, 0.0, dt, y, args)
+    nominal = getattr(solver, "nominal_step", None)
+
+    def body(c, i):
+        y, state = c
+        t0 = i * dt
+        if nominal is not None:  # every step has the bound solver's nominal length
+            return (nominal(term, t0, y, args), state), None
+        y1, _, _, state, _ = solver.step(term, t0, t0 + dt, y, args, state, False)
+        return (y1, state), None
+
+    (y, _), _ = jax.lax.scan(body, (y, state), jnp.arange(n, dtype=y.dtype))
+    return y
+
+
 def _integrate(params: Params, m, cfg: _Config, solver, smoothing, y, V, mode, h):
     """Integrate the plant over [0, h] under the held voltages V (`solver` bound to the plant and its step)."""
 
@@ -277,6 +299,8 @@ def _integrate(params: Params, m, cfg: _Config, solver, smoothing, y, V, mode, h
     term = diffrax.ODETerm(field)
     n = _steps_per_interval(cfg)
     dt = h / n
+    if cfg.friction == SMOOTH and isinstance(cfg.adjoint, TickAdjoint):
+        return _fixed_steps(solver, term, y, (V, mode), n, dt), mode, jnp.asarray(0)
     if cfg.friction == SMOOTH:
         # throw=False: a failed solve is reported through the status (an error check would be a
         # host callback, which keeps the program out of the persistent compilation cache)
@@ -407,7 +431,8 @@ def _run(params: Params, ref: Reference, cfg: _Config, smoothing, y_init, voltag
 
     V_seq = jnp.zeros((ref.t.shape[0], 2)) if voltages is None else voltages
     meas_seq = jnp.zeros((ref.t.shape[0], 2)) if feedback is None else feedback[0]
-    _, outs = jax.lax.scan(tick, (y0, buf_w, buf_a, mode0, jnp.array(False)), (ref.theta_w, ref.theta_a, V_seq, meas_seq))
+    scan = tick_scan if isinstance(cfg.adjoint, TickAdjoint) else jax.lax.scan
+    _, outs = scan(tick, (y0, buf_w, buf_a, mode0, jnp.array(False)), (ref.theta_w, ref.theta_a, V_seq, meas_seq))
     outs = jax.tree_util.tree_map(lambda a: a.reshape((-1,) + a.shape[2:]), outs)
     finite = jnp.all(jnp.isfinite(outs["theta_w"])[:, None] & jnp.isfinite(outs["phi"]), axis=1) & jnp.isfinite(outs["theta_a"])
     bad = (~finite) | (outs["fail"] > 0)
@@ -448,9 +473,13 @@ def simulate(
     - `compensator`: replace the control laws, a pair (wheel, antenna) of
       :class:`AbstractCompensator`.
     - `solver`: a diffrax solver, fixed step (default :class:`ModalRK4`, the modes propagated
-      exactly; :class:`RK4` is the classical alternative); `adjoint`: a diffrax adjoint
-      (default ``RecursiveCheckpointAdjoint()``; use ``ForwardMode()`` for forward-mode
-      sensitivities).
+      exactly; :class:`RK4` is the classical alternative).
+    - `adjoint`: how derivatives are taken through the run. Default with smooth friction
+      :class:`TickAdjoint` (reverse mode by per-tick Jacobians, several times cheaper than
+      JAX's reverse mode through every step); with exact friction diffrax's
+      ``RecursiveCheckpointAdjoint()``. ``diffrax.ForwardMode()`` for forward-mode
+      sensitivities (``jax.jvp``, ``jax.jacfwd``), with either friction law; any other
+      diffrax adjoint is passed to ``diffeqsolve``.
     - `max_events`: stick-slip switches allowed per period before failing.
     - `quantization`: read the encoders to the nearest count (default). ``False`` feeds
       the exact angles back (for accuracy and gradient studies without count flips).
@@ -473,6 +502,8 @@ def simulate(
         raise ValueError(f"friction must be 'exact' or 'smooth', got {friction!r}")
     if output_substeps < 1:
         raise ValueError("output_substeps must be >= 1")
+    if isinstance(adjoint, TickAdjoint) and friction != SMOOTH:
+        raise ValueError("TickAdjoint is for smooth friction (exact stick-slip has no reverse mode: use diffrax.ForwardMode())")
     cfg = _Config(
         friction=friction,
         substeps=int(substeps or default_substeps(params.n_modes, params.Ts, solver, friction)),
@@ -480,7 +511,7 @@ def simulate(
         max_events=int(max_events),
         quantization=bool(quantization),
         solver=solver if solver is not None else ModalRK4(),
-        adjoint=adjoint if adjoint is not None else diffrax.RecursiveCheckpointAdjoint(),
+        adjoint=adjoint if adjoint is not None else (TickAdjoint() if friction == SMOOTH else diffrax.RecursiveCheckpointAdjoint()),
         compensators=tuple(compensator) if compensator is not None else (DeadbandCompensator(), DeadbandCompensator()),
     )
     y_init = None
