@@ -1,12 +1,16 @@
-"""Benchmark: the reverse-mode gradient of a scalar loss over a closed-loop run, against the forward run.
+"""Benchmark: the gradient of a scalar loss over a closed-loop run, against the forward run.
 
 Run:  python3 benchmarks/bench_gradient.py [--duration 10] [--repeat 5] [--solver modal|rk4] [--json out.json]
 
 The loss is that of a fit of the FT sensor and the encoders: mean(Gamma_c^2) scaled plus
 the mean squared tracking error of theta_a, over a paper-like run with smooth friction and
-unquantised feedback, as a function of (EI, rho, A_a, B_a). Both sides of the ratio are
-jitted and measured in this run: compile time (first call minus a later call) and the
-run time after compilation (median and spread of `repeat` calls).
+unquantised feedback, as a function of (EI, rho, A_a, B_a). Measured in this run, each
+jitted: the forward run (the default path), the reverse-mode gradient by the default
+`TickAdjoint`, by diffrax's `RecursiveCheckpointAdjoint` (JAX's reverse mode through every
+step), and the forward-mode gradient (`jax.jacfwd`, `diffrax.ForwardMode`; its cost grows
+with the number of parameters, reverse mode's does not). For each: compile time (first
+call minus a later call, tracing included) and the run time after compilation (median and
+spread of `repeat` calls); the gradients are checked equal.
 """
 
 from __future__ import annotations
@@ -17,6 +21,7 @@ import sys
 import time
 from pathlib import Path
 
+import diffrax
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -35,16 +40,23 @@ def main(argv=None):
     ref = mj.reference_preset(p, "paper-like", duration=args.duration)
     solver = mj.ModalRK4() if args.solver == "modal" else mj.RK4()
 
-    def loss(x):
+    def loss(x, adjoint=None):
         q = p.replace(EI=x[0], rho=x[1], **{"antenna_motor.A": x[2], "antenna_motor.B": x[3]})
-        r = mj.simulate(q, ref, friction="smooth", quantization=False, solver=solver)
+        r = mj.simulate(q, ref, friction="smooth", quantization=False, solver=solver, adjoint=adjoint)
         return jnp.mean(r.gamma_c_balance**2) * 1e4 + jnp.mean((r.theta_a - r.theta_a_ref) ** 2) * 1e3
 
     x0 = jnp.array([0.08671, 5.3e-3, 11956.0, 200.0])
     res = {"duration_s": args.duration, "solver": args.solver, "substeps": mj.default_substeps(p.n_modes, p.Ts, solver, "smooth")}
-    for name, fn in (("forward", jax.jit(loss)), ("gradient", jax.jit(jax.grad(loss)))):
+    variants = (
+        ("forward", jax.jit(loss)),
+        ("gradient", jax.jit(jax.grad(loss))),  # the default: TickAdjoint
+        ("gradient_diffrax", jax.jit(jax.grad(lambda x: loss(x, diffrax.RecursiveCheckpointAdjoint())))),
+        ("gradient_forward_mode", jax.jit(jax.jacfwd(lambda x: loss(x, diffrax.ForwardMode())))),
+    )
+    values = {}
+    for name, fn in variants:
         t0 = time.perf_counter()
-        jax.block_until_ready(fn(x0))
+        values[name] = np.asarray(jax.block_until_ready(fn(x0)))
         first = time.perf_counter() - t0
         ts = []
         for _ in range(args.repeat):
@@ -52,15 +64,19 @@ def main(argv=None):
             jax.block_until_ready(fn(x0))
             ts.append(time.perf_counter() - t0)
         res[name] = {"compile_s": first - float(np.median(ts)), "run_s": ts}
-    fwd, grd = np.array(res["forward"]["run_s"]), np.array(res["gradient"]["run_s"])
-    res["ratio_median"] = float(np.median(grd) / np.median(fwd))
-    res["ratio_range"] = [float(grd.min() / fwd.max()), float(grd.max() / fwd.min())]
+    fwd = np.array(res["forward"]["run_s"])
     print(f"{args.duration:g} s paper-like run, smooth friction, unquantised, {args.solver}, {res['substeps']} steps per period")
-    for name in ("forward", "gradient"):
+    for name, _ in variants:
         r = res[name]
-        print(f"  {name:<9} run median {np.median(r['run_s']) * 1e3:7.1f} ms (min {min(r['run_s']) * 1e3:.1f}, max {max(r['run_s']) * 1e3:.1f})"
-              f"   compile {r['compile_s']:.1f} s")
-    print(f"gradient / forward: {res['ratio_median']:.2f}x (range {res['ratio_range'][0]:.2f}-{res['ratio_range'][1]:.2f})")
+        run = np.array(r["run_s"])
+        r["ratio_median"] = float(np.median(run) / np.median(fwd))
+        r["ratio_range"] = [float(run.min() / fwd.max()), float(run.max() / fwd.min())]
+        if name != "forward":
+            r["max_rel_diff_to_diffrax"] = float(np.max(np.abs(values[name] - values["gradient_diffrax"]) / np.abs(values["gradient_diffrax"])))
+        print(f"  {name:<22} run median {np.median(run) * 1e3:7.1f} ms (min {run.min() * 1e3:.1f}, max {run.max() * 1e3:.1f})"
+              f"   compile {r['compile_s']:.1f} s   x forward: {r['ratio_median']:.2f} (range {r['ratio_range'][0]:.2f}-{r['ratio_range'][1]:.2f})"
+              + (f"   rel. diff. to diffrax's {r['max_rel_diff_to_diffrax']:.1e}" if name != "forward" else ""))
+    res["ratio_median"] = res["gradient"]["ratio_median"]
     if args.json:
         Path(args.json).write_text(json.dumps(res, indent=2))
     return res

@@ -22,6 +22,7 @@ def main():
         ["bench_batch.py", "--json", str(out / "batch.json")] + (["--sizes", "1,16,256", "--duration", "4"] if a.quick else []),
         ["bench_batch.py", "--cpu-devices", "0", "--json", str(out / "batch_all_cores.json")]
         + (["--sizes", "1,16,256", "--duration", "4"] if a.quick else ["--sizes", "1,256,1024"]),
+        ["bench_gradient.py", "--repeat", "5", "--json", str(out / "gradient.json")] + (["--duration", "4"] if a.quick else []),
         ["bench_fit.py", "--json", str(out / "fit.json")],
         ["bench_fit.py", "--no-exact-stage", "--no-scipy", "--json", str(out / "fit_smooth_only.json")],
     ]

@@ -24,7 +24,7 @@ of them sequential and that one tiny:
 
 This is exact (the chain rule, nothing approximated): tests/test_adjoint.py compares it
 with JAX's own reverse mode, forward mode and finite differences. Memory: the carries, and
-the per-tick Jacobians (ticks x carry^2 floats; about 0.3 MB for 1000 ticks of the paper's
+the per-tick Jacobians (ticks x carry^2 floats; 1.8 MB for 1000 ticks of the paper's
 model). The tick must support forward mode as well as reverse mode, so the simulator
 integrates each period by a plain scan of its solver's steps when this adjoint is chosen
 (the steps of ``diffeqsolve`` with a constant step, without its loop).
