@@ -26,12 +26,18 @@ def _loss(params, ref, V_w, x, Va, q0, adjoint, quantization=True):
             + jnp.mean((r.p_b - r.p_b_ref) ** 2) * 1e4 + jnp.mean(r.enc_a) * 1e-3)
 
 
-def test_the_default_smooth_run_is_the_diffeqsolve_run(params, short_run):
-    ref, r0 = short_run
-    r1 = mj.simulate(params, ref, friction="smooth", quantization=False, adjoint=diffrax.RecursiveCheckpointAdjoint())
+@pytest.mark.parametrize("solver", ["modal", "rk4"])
+def test_the_default_smooth_run_is_the_diffeqsolve_run(params, short_run, solver):
+    """With TickAdjoint (the default) the period's fixed steps are a plain scan of the solver's
+    steps: the same run as diffeqsolve's (RK4 carries its first-same-as-last stage)."""
+    ref, _ = short_run
+    kw = dict(solver=mj.RK4(), output_substeps=2) if solver == "rk4" else {}
+    r0 = mj.simulate(params, ref, friction="smooth", quantization=False, **kw)
+    r1 = mj.simulate(params, ref, friction="smooth", quantization=False, adjoint=diffrax.RecursiveCheckpointAdjoint(), **kw)
     for ch in ("theta_w", "theta_a", "p_t", "gamma_c_balance"):
         a, b = np.asarray(getattr(r0, ch)), np.asarray(getattr(r1, ch))
         np.testing.assert_allclose(a, b, rtol=0, atol=1e-12 * np.abs(b).max())
+        assert np.abs(b).max() > 0
 
 
 def test_tick_adjoint_equals_diffrax_reverse_mode_and_forward_mode(params, short_run):
