@@ -43,6 +43,7 @@ from __future__ import annotations
 import math
 from typing import ClassVar
 
+import equinox.internal as eqxi
 import jax
 import jax.numpy as jnp
 from diffrax import RESULTS, AbstractSolver, ODETerm
@@ -233,7 +234,12 @@ class ModalRK4(AbstractSolver):
             coefs = self._coefficients_for(h)
         else:
             nominal = jnp.abs(h - self.h_nominal) <= 1e-10 * self.h_nominal
-            coefs = jax.lax.cond(nominal, lambda: self.table, lambda: self._coefficients_for(h))
+            # under vmap a cond on a batched predicate computes both branches for every
+            # member; the propagators of a shorter step are computed only when some member
+            # of the batch takes one (each member still gets its own: the table, or its own)
+            coefs = jax.lax.cond(eqxi.unvmap_any(~nominal),
+                                 lambda: jax.tree_util.tree_map(lambda a, b: jnp.where(nominal, a, b), self.table, self._coefficients_for(h)),
+                                 lambda: self.table)
         y1, a = self._step(coefs, terms, t0, h, y0, args)
         dense = dict(y0=y0, a=a, omega=self.omega, zeta=self.zeta)
         return y1, None, dense, None, RESULTS.successful
