@@ -7,7 +7,7 @@ every constant the tick reads (parameters, modes, the solver's propagators). Rev
 through that scan with JAX's own rule stores or recomputes each solver step and runs its
 transposed step sequentially; on a CPU that transposed step is several hundred small
 kernels (a scalar program fans out, and XLA does not fuse the fan-out), against a few
-dozen for the forward step, so the gradient costs 13-17 forward runs
+dozen for the forward step, so the gradient costs 13-22 forward runs
 (docs/performance.md, "Reverse-mode gradient").
 
 :class:`TickAdjoint` computes the same vector-Jacobian product in four passes, only one
@@ -23,7 +23,8 @@ of them sequential and that one tiny:
    (``vmap`` over the ticks), with the cotangent (lambda_{k+1}, o*_k), summed over ticks.
 
 This is exact (the chain rule, nothing approximated): tests/test_adjoint.py compares it
-with JAX's own reverse mode, forward mode and finite differences. Memory: the carries, and
+with JAX's own reverse mode and with forward mode; the gradient tests against finite
+differences (tests/test_simulate.py, tests/test_exponential.py) run through it. Memory: the carries, and
 the per-tick Jacobians (ticks x carry^2 floats; 1.8 MB for 1000 ticks of the paper's
 model). The tick must support forward mode as well as reverse mode, so the simulator
 integrates each period by a plain scan of its solver's steps when this adjoint is chosen
