@@ -79,9 +79,14 @@ QUIET = _Quiet()
 
 
 def as_progress(progress) -> Progress:
-    """`progress` as a :class:`Progress`: one already, a stream (a new one on it), or None (:data:`QUIET`)."""
-    if progress is None:
+    """`progress` as a :class:`Progress`: one already, a stream (a new one on it), True (one on
+    standard error), or None / False (:data:`QUIET`)."""
+    if progress is None or progress is False:
         return QUIET
     if isinstance(progress, Progress):
         return progress
+    if progress is True:
+        return Progress()
+    if not callable(getattr(progress, "write", None)):
+        raise TypeError(f"progress: expected a Progress, a stream with write(), True, False or None; got {type(progress).__name__}")
     return Progress(progress)

@@ -2,6 +2,7 @@
 driver's records, the shared damping ratio, and the JSON form of a result."""
 
 import json
+import sys
 
 import numpy as np
 import pytest
@@ -136,3 +137,17 @@ def test_the_exact_stage_frees_the_damping_ratio(params1):
     i = res.names.index("antenna.zeta")
     assert res.friction == "exact" and float(res.initial[i]) == 0.0
     assert abs(float(res.values[i]) - 0.01) < 0.2 * 0.01, res.values
+
+
+def test_progress_accepts_true_false_a_stream_and_refuses_anything_else(capsys):
+    import io
+
+    from identification._progress import Progress, as_progress
+
+    assert as_progress(None) is QUIET and as_progress(False) is QUIET
+    assert isinstance(as_progress(True), Progress) and as_progress(True).stream is sys.stderr
+    buf = io.StringIO()
+    as_progress(buf).line("hello")
+    assert buf.getvalue().endswith("hello\n")
+    with pytest.raises(TypeError, match="progress"):
+        as_progress(3)
