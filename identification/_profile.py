@@ -56,7 +56,8 @@ def profile_scan(logs, params, name, options: SimOptions, *, sigma=None, channel
 
     **Returns:** dict with ``value``, ``interval`` and ``interval_2sigma`` (lo, hi; None
     at a side where the scan's edge is within it: the data do not bound it there),
-    ``grid``, ``loss``. `free`: the free set whose compiled residuals evaluate the
+    ``grid``, ``loss``, ``replays`` (how many grid points were replayed: a point between
+    two neighbours with the same loss lies on their plateau and is not replayed). `free`: the free set whose compiled residuals evaluate the
     grid (at z = 0, `name` set in the base parameters; default `name` alone): the
     stage's own, so that a scan compiles nothing new. `extend`: when the sparse first
     points fall towards an edge of the window, move the window that way (by its own
@@ -78,14 +79,46 @@ def profile_scan(logs, params, name, options: SimOptions, *, sigma=None, channel
             rr -= float(np.sum((basis.T @ r) ** 2))
         return 0.5 * rr
 
-    cache = {}  # one replay per distinct factor (log rounded to 1e-9)
+    cache = {}  # one replay per distinct factor (log rounded to 1e-9): (factor, loss)
+    replays = [0]
 
     def loss_of(f):
         k = round(math.log(f), 9)
         if k not in cache:
-            prog.status(f"profile scan of {name}: {len(cache)} points, now {v0 * f:.5g} {unit_of(name)}")
+            prog.status(f"profile scan of {name}: {replays[0]} replays, now {v0 * f:.5g} {unit_of(name)}")
             cache[k] = (float(f), loss_at(f))
+            replays[0] += 1
         return cache[k]
+
+    def fill(factors):
+        """The losses at `factors`, replaying only where the plateau is not already known: a
+        point between two evaluated neighbours whose losses are equal (to 1e-12 relative:
+        the same replay) lies on their plateau (each breakaway and stop moves monotonically
+        with V_f^S, so equal replays at both ends are equal between) and takes their loss
+        unreplayed. The others are replayed in bisection order (the middle first), so that
+        one replay can settle a run of points on either side."""
+        todo = sorted({round(math.log(f), 9): float(f) for f in factors if round(math.log(f), 9) not in cache}.values())
+
+        def same(a, b):
+            return abs(a - b) <= 1e-12 * max(abs(a), abs(b), 1.0)
+
+        def run(lst):
+            if not lst:
+                return
+            known = sorted(cache.values())
+            below = [x for x in known if x[0] < lst[0]]
+            above = [x for x in known if x[0] > lst[-1]]
+            if below and above and same(below[-1][1], above[0][1]):
+                for f in lst:
+                    cache[round(math.log(f), 9)] = (f, below[-1][1])
+                return
+            mid = len(lst) // 2
+            loss_of(lst[mid])
+            run(lst[:mid])
+            run(lst[mid + 1:])
+
+        run(todo)
+        return [cache[round(math.log(f), 9)] for f in factors]
 
     lo, hi, n = coarse
     tol = 0.01 * s2  # "the same loss": far below the 1-sigma step of 0.5 s2
@@ -110,14 +143,15 @@ def profile_scan(logs, params, name, options: SimOptions, *, sigma=None, channel
             loss_of(centre * f)
     if centre != 1.0:
         full = sorted(set(centre * f for f in full) | {1.0})
-    pts = dict(cache) if flat else {round(math.log(f), 9): loss_of(f) for f in full}
+    pts = dict(cache) if flat else {round(math.log(f), 9): x for f, x in zip(full, fill(full))}
     # refine twice around the best point: +-fine, then +-fine/5 (11 points each); a
     # breakaway test's staircase has plateaus ~0.3% wide (five breakaways, each moving
     # by one tick per ~1% of V_f^S), which one refinement missed (measured: 384 above)
     for width in [] if flat else (fine, fine / 5):
         fb = min(pts.values(), key=lambda x: x[1])[0]
-        for f in np.geomspace(fb / (1 + width), fb * (1 + width), 11):
-            pts[round(math.log(f), 9)] = loss_of(f)
+        window = np.geomspace(fb / (1 + width), fb * (1 + width), 11).tolist()
+        for f, x in zip(window, fill(window)):
+            pts[round(math.log(f), 9)] = x
     grid = [f for f, _ in pts.values()]
     losses = [L for _, L in pts.values()]
     order = np.argsort(grid)
@@ -136,7 +170,7 @@ def profile_scan(logs, params, name, options: SimOptions, *, sigma=None, channel
         return (v0 * grid[a - 1] if a > 0 else None, v0 * grid[b + 1] if b < grid.size - 1 else None)
 
     return {"name": name, "value": value, "interval": interval_at(0.5 * s2), "interval_2sigma": interval_at(2.0 * s2),
-            "grid": (v0 * grid).tolist(), "loss": losses.tolist(), "at": v0,
+            "grid": (v0 * grid).tolist(), "loss": losses.tolist(), "at": v0, "replays": replays[0],
             "profiled_over": [] if basis is None else "the other free parameters (first order)"}
 
 
