@@ -38,3 +38,21 @@ def _release_compiled_programs():
 
     jax.clear_caches()
     gc.collect()
+
+
+# Seconds each module took in a warm run of the suite on the 2-core machine (2026-12-18,
+# `--durations=0`, summed per module). The two workers take whole modules (`--dist
+# loadfile`) in this order, heaviest first, so that no long module starts last while the
+# other worker idles (longest-processing-time-first; xdist's own order is by test count,
+# which put the 3-test, 2-minute independent-log fit near the end). Approximate on
+# purpose: only the order matters, and a module missing here runs after these.
+MODULE_SECONDS = {
+    "test_fit_independent.py": 139, "test_simulate.py": 133, "test_exponential.py": 92, "test_fit_exact.py": 85,
+    "test_fit.py": 77, "test_breakaway.py": 65, "test_batch.py": 54, "test_antenna.py": 53, "test_adjoint.py": 41,
+    "test_cache.py": 40, "test_design.py": 38, "test_accuracy.py": 35, "test_fit_stages.py": 34, "test_multihost.py": 25,
+    "test_cli.py": 20, "test_solver.py": 19, "test_shaping.py": 12, "test_bad_input.py": 11,
+}
+
+
+def pytest_collection_modifyitems(session, config, items):
+    items.sort(key=lambda item: -MODULE_SECONDS.get(item.path.name, 0))  # stable: each module's own order kept
