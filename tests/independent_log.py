@@ -14,6 +14,7 @@ from __future__ import annotations
 import json
 
 import numpy as np
+import reference_cache
 from numpy_model import NumpyMRHS
 
 import mrhs_jax as mj
@@ -44,14 +45,14 @@ def independent_log(params, reference, *, seed: int, sensors: SensorModel | None
     ticks = np.asarray(reference.t)
     args = (ticks, np.asarray(reference.theta_w), np.asarray(reference.theta_a))
     if friction == "exact":
-        out = nm.simulate_exact(*args, rtol=rtol, atol=rtol * 1e-3, dense=True)
+        out = reference_cache.run(nm, "simulate_exact", *args, rtol=rtol, atol=rtol * 1e-3, dense=True)
         starts = np.array([s[0] for s in out["dense"]])
 
         def state_at(t):
             k = int(np.clip(np.searchsorted(starts, t, side="right") - 1, 0, starts.size - 1))
             return out["dense"][k][2](t)
     else:
-        out = nm.simulate(*args, rtol=rtol, atol=rtol * 1e-3, dense=True)
+        out = reference_cache.run(nm, "simulate", *args, rtol=rtol, atol=rtol * 1e-3, dense=True)
 
         def state_at(t):
             k = int(np.clip(np.floor((t - ticks[0]) / params.Ts + 1e-9), 0, ticks.size - 1))

@@ -24,6 +24,7 @@ import math
 
 import numpy as np
 import pytest
+import reference_cache
 from numpy_model import NumpyMRHS
 
 import mrhs_jax as mj
@@ -61,7 +62,7 @@ def reference_run(name: str, rtol: float = REFERENCE_RTOL) -> dict:
     """The independent model's exact-friction closed loop of a scenario (cached)."""
     p, ref = scenario(name)
     nm = NumpyMRHS(p)
-    return nm.simulate_exact(np.asarray(ref.t), np.asarray(ref.theta_w), np.asarray(ref.theta_a), rtol=rtol, atol=rtol * 1e-3)
+    return reference_cache.run(nm, "simulate_exact", np.asarray(ref.t), np.asarray(ref.theta_w), np.asarray(ref.theta_a), rtol=rtol, atol=rtol * 1e-3)
 
 
 def errors(name: str, **simulate_kwargs) -> dict:

@@ -120,3 +120,29 @@ def test_block_elimination_equals_the_full_mass_matrix_solve(overrides):
             np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-11, atol=1e-13)
         if stuck[0]:
             assert nm.solve(y, V, Vf, stuck)[0][0] == 0.0
+
+
+def test_reference_cache_returns_the_models_own_run_and_keys_on_its_constants(tmp_path, monkeypatch):
+    import reference_cache
+
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path))
+    monkeypatch.delenv("MRHS_JAX_CACHE", raising=False)
+    p = mj.default_params(n_modes=1)
+    ref = mj.reference_preset(p, "ring", duration=0.6)
+    args = (np.asarray(ref.t), np.asarray(ref.theta_w), np.asarray(ref.theta_a))
+    direct = NumpyMRHS(p).simulate_exact(*args, rtol=1e-7, atol=1e-10)
+    nm = NumpyMRHS(p)
+    first = reference_cache.run(nm, "simulate_exact", *args, rtol=1e-7, atol=1e-10)
+    n1 = nm.nfev
+    assert n1 > 0 and len(list((tmp_path / "mrhs-jax" / "test-references").glob("*.pkl"))) == 1
+    again = reference_cache.run(nm, "simulate_exact", *args, rtol=1e-7, atol=1e-10)  # read back
+    assert nm.nfev == 2 * n1  # counted as if it had run
+    for k in ("enc_w", "enc_a", "gamma_c_balance", "V_a"):
+        np.testing.assert_array_equal(first[k], direct[k], err_msg=k)
+        np.testing.assert_array_equal(again[k], direct[k], err_msg=k)
+    # another constant of the model, or another tolerance, is another entry
+    other = NumpyMRHS(p.replace(EI=0.08671 * 1.01))
+    assert reference_cache.key(other, "simulate_exact", args, {"rtol": 1e-7, "atol": 1e-10}) != reference_cache.key(nm, "simulate_exact", args, {"rtol": 1e-7, "atol": 1e-10})
+    assert reference_cache.key(nm, "simulate_exact", args, {"rtol": 1e-8, "atol": 1e-10}) != reference_cache.key(nm, "simulate_exact", args, {"rtol": 1e-7, "atol": 1e-10})
+    monkeypatch.setenv("MRHS_JAX_CACHE", "off")
+    assert reference_cache.folder() is None
