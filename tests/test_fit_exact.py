@@ -13,6 +13,7 @@ import pytest
 import identification as idn
 import mrhs_jax as mj
 from identification import SimOptions, profile_scan
+from identification._residuals import replay_residuals
 
 QUIET = idn.SensorModel(ft_noise=0.0, ft_offset=3e-4, ft_drop=0.0, mocap_noise=0.0, mocap_drop=0.0)
 
@@ -39,6 +40,11 @@ def test_profile_scans_bound_the_static_friction_levels(params1, exact_log):
     # piecewise constant: many grid points share a loss exactly
     L = np.asarray(prof["loss"])
     assert np.sum(np.abs(np.diff(L)) < 1e-9 * L.max()) >= 3
+    # points inside a known plateau are not replayed, and take the loss a replay gives them
+    assert 0 < prof["replays"] < len(prof["grid"])
+    for v, loss in list(zip(prof["grid"], prof["loss"]))[::4]:
+        r = replay_residuals([exact_log], mj.set_value(antenna, "antenna_motor.VfS", v), ["antenna_motor.VfS"], opts)
+        assert 0.5 * float(r @ r) == pytest.approx(loss, rel=1e-12, abs=1e-12), v
 
 
 def test_exact_polish_recovers_the_antenna_motor(params1, exact_log):
