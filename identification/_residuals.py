@@ -76,18 +76,29 @@ def _simulate_log(p, d: LogData, opts: SimOptions, adjoint):
                        check=False).fine
 
 
-def log_residuals(p, d: LogData, opts: SimOptions, adjoint=None):
-    """Weighted residuals of one log, as a dict channel -> array (NaN-free, fixed shape)."""
-    sim = _simulate_log(p, d, opts, adjoint)
+def _weigh(sim, channels) -> dict:
+    """The weighted residuals of a simulation against a log's channels (the sensor model:
+    interpolation to the samples, the FT offset removed, divided by sigma)."""
     out = {}
-    for c, ch in d.channels.items():
+    for c, ch in channels.items():
         x = getattr(sim, "gamma_c_balance" if c == "gamma_c" else c)
         pred = (1 - ch.w) * x[ch.i0] + ch.w * x[ch.i0 + 1]
         r = (pred - ch.y) * ch.mask
         if ch.offset_free:
             r = r - jnp.sum(r) / jnp.sum(ch.mask) * ch.mask
         out[c] = r / ch.sigma
-    return out, sim
+    return out
+
+
+# for the reports (outside a compiled program): one small program per log's channel layout,
+# instead of one per operation and shape
+_weigh_jit = eqx.filter_jit(_weigh)
+
+
+def log_residuals(p, d: LogData, opts: SimOptions, adjoint=None):
+    """Weighted residuals of one log, as a dict channel -> array (NaN-free, fixed shape)."""
+    sim = _simulate_log(p, d, opts, adjoint)
+    return _weigh(sim, d.channels), sim
 
 
 def residual_vector(z, args):
@@ -145,7 +156,7 @@ def channel_rmse(p, data, logs, options: SimOptions) -> list[dict]:
     for d, lg in zip(data, logs):
         # eager around the simulator's own compiled run: the report's and the spectral
         # start's simulations of the same kind reuse it
-        r, _ = log_residuals(p, d, options)
+        r = _weigh_jit(_simulate_log(p, d, options, None), d.channels)
         row = {"log": lg.path}
         for c, rc in r.items():
             ch = d.channels[c]
