@@ -10,6 +10,8 @@ the plateaus the linearised scan cannot rank are tried for real (:func:`candidat
 from __future__ import annotations
 
 import math
+import os
+from concurrent.futures import ThreadPoolExecutor
 
 import diffrax
 import jax.numpy as jnp
@@ -33,6 +35,8 @@ SCAN_COARSE = (0.75, 1.3, 41)
 SCAN_FINE = 0.03  # then +- this factor around the coarse minimum, 11 points
 SCAN_FINAL = (0.94, 1.06, 25)  # the interval at the end
 SCAN_ROUND = (0.9, 1.1, 15)  # the scans after the start scan (the full window again where this one reaches its edge)
+# replays run at once by a scan (threads; each replay is one compiled program)
+SCAN_THREADS = max(1, min(4, os.cpu_count() or 1))
 POLISH_ROUND = 4  # LM steps of a candidate fit in stage 3 (from near its optimum: converges in 2-3)
 
 
@@ -82,43 +86,57 @@ def profile_scan(logs, params, name, options: SimOptions, *, sigma=None, channel
     cache = {}  # one replay per distinct factor (log rounded to 1e-9): (factor, loss)
     replays = [0]
 
-    def loss_of(f):
-        k = round(math.log(f), 9)
-        if k not in cache:
-            prog.status(f"profile scan of {name}: {replays[0]} replays, now {v0 * f:.5g} {unit_of(name)}")
-            cache[k] = (float(f), loss_at(f))
-            replays[0] += 1
-        return cache[k]
+    def key(f):
+        return round(math.log(f), 9)
+
+    def evaluate(factors):
+        """Replay the `factors` not yet known, several at once on the CPU's cores (the
+        replays are independent; each is one compiled program run, which releases Python's
+        lock: measured 1.4-1.9x on two cores, results bitwise equal)."""
+        new = list({key(f): float(f) for f in factors if key(f) not in cache}.values())
+        if not new:
+            return
+        prog.status(f"profile scan of {name}: {replays[0]} replays, now {v0 * new[0]:.5g} {unit_of(name)}")
+        if len(new) > 1 and SCAN_THREADS > 1:
+            with ThreadPoolExecutor(min(SCAN_THREADS, len(new))) as pool:
+                losses = list(pool.map(loss_at, new))
+        else:
+            losses = [loss_at(f) for f in new]
+        for f, L in zip(new, losses):
+            cache[key(f)] = (f, L)
+        replays[0] += len(new)
 
     def fill(factors):
         """The losses at `factors`, replaying only where the plateau is not already known: a
         point between two evaluated neighbours whose losses are equal (to 1e-12 relative:
         the same replay) lies on their plateau (each breakaway and stop moves monotonically
         with V_f^S, so equal replays at both ends are equal between) and takes their loss
-        unreplayed. The others are replayed in bisection order (the middle first), so that
-        one replay can settle a run of points on either side."""
-        todo = sorted({round(math.log(f), 9): float(f) for f in factors if round(math.log(f), 9) not in cache}.values())
+        unreplayed. The others are replayed by bisection (the middle of each unsettled run
+        first, all runs' middles at once), so that one replay can settle a run of points
+        on either side."""
 
         def same(a, b):
             return abs(a - b) <= 1e-12 * max(abs(a), abs(b), 1.0)
 
-        def run(lst):
-            if not lst:
-                return
+        runs = [sorted({key(f): float(f) for f in factors if key(f) not in cache}.values())]
+        while runs:
             known = sorted(cache.values())
-            below = [x for x in known if x[0] < lst[0]]
-            above = [x for x in known if x[0] > lst[-1]]
-            if below and above and same(below[-1][1], above[0][1]):
-                for f in lst:
-                    cache[round(math.log(f), 9)] = (f, below[-1][1])
-                return
-            mid = len(lst) // 2
-            loss_of(lst[mid])
-            run(lst[:mid])
-            run(lst[mid + 1:])
-
-        run(todo)
-        return [cache[round(math.log(f), 9)] for f in factors]
+            middles, nxt = [], []
+            for lst in runs:
+                if not lst:
+                    continue
+                below = [x for x in known if x[0] < lst[0]]
+                above = [x for x in known if x[0] > lst[-1]]
+                if below and above and same(below[-1][1], above[0][1]):
+                    for f in lst:
+                        cache[key(f)] = (f, below[-1][1])
+                    continue
+                m = len(lst) // 2
+                middles.append(lst[m])
+                nxt += [lst[:m], lst[m + 1:]]
+            evaluate(middles)
+            runs = nxt
+        return [cache[key(f)] for f in factors]
 
     lo, hi, n = coarse
     tol = 0.01 * s2  # "the same loss": far below the 1-sigma step of 0.5 s2
@@ -127,7 +145,8 @@ def profile_scan(logs, params, name, options: SimOptions, *, sigma=None, channel
     # same at both ends and between is the same throughout (a flat profile: the data do
     # not hold it) and the rest of the grid is not needed
     pre = full[::5] + ([full[-1]] if (len(full) - 1) % 5 else [])
-    pre_pts = [loss_of(f) for f in pre]
+    evaluate(pre)
+    pre_pts = [cache[key(f)] for f in pre]
     flat = max(L for _, L in pre_pts) - min(L for _, L in pre_pts) <= tol
     centre = 1.0
     while extend and not flat:
@@ -139,11 +158,10 @@ def profile_scan(logs, params, name, options: SimOptions, *, sigma=None, channel
         if not (0.25 <= centre * step <= 4.0):
             break
         centre *= step
-        for f in pre:
-            loss_of(centre * f)
+        evaluate([centre * f for f in pre])
     if centre != 1.0:
         full = sorted(set(centre * f for f in full) | {1.0})
-    pts = dict(cache) if flat else {round(math.log(f), 9): x for f, x in zip(full, fill(full))}
+    pts = dict(cache) if flat else {key(f): x for f, x in zip(full, fill(full))}
     # refine twice around the best point: +-fine, then +-fine/5 (11 points each); a
     # breakaway test's staircase has plateaus ~0.3% wide (five breakaways, each moving
     # by one tick per ~1% of V_f^S), which one refinement missed (measured: 384 above)
@@ -151,7 +169,7 @@ def profile_scan(logs, params, name, options: SimOptions, *, sigma=None, channel
         fb = min(pts.values(), key=lambda x: x[1])[0]
         window = np.geomspace(fb / (1 + width), fb * (1 + width), 11).tolist()
         for f, x in zip(window, fill(window)):
-            pts[round(math.log(f), 9)] = x
+            pts[key(f)] = x
     grid = [f for f, _ in pts.values()]
     losses = [L for _, L in pts.values()]
     order = np.argsort(grid)
