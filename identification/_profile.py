@@ -60,10 +60,11 @@ def profile_scan(logs, params, name, options: SimOptions, *, sigma=None, channel
 
     **Returns:** dict with ``value``, ``interval`` and ``interval_2sigma`` (lo, hi; None
     at a side where the scan's edge is within it: the data do not bound it there),
-    ``grid``, ``loss``, ``replays`` (how many grid points were replayed: a point between
-    two neighbours with the same loss lies on their plateau and is not replayed). `free`: the free set whose compiled residuals evaluate the
-    grid (at z = 0, `name` set in the base parameters; default `name` alone): the
-    stage's own, so that a scan compiles nothing new. `extend`: when the sparse first
+    ``grid``, ``loss``, ``replays`` (how many replays the scan ran: a grid point between
+    two neighbours with the same loss lies on their plateau and is not replayed). `free`:
+    the free set whose compiled residuals evaluate the grid (at z = 0, `name` set in the
+    base parameters; default `name` alone): the stage's own, so that a scan compiles
+    nothing new. `extend`: when the sparse first
     points fall towards an edge of the window, move the window that way (by its own
     width, up to a factor 4 from the current value) before the full grid: a start far from
     the plateau that the data prefer (measured: smooth stages on a log that does not hold
