@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import math
 import time
-from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 
@@ -19,20 +18,11 @@ from mrhs_jax._params import get_value, resolve_name, set_value, unit_of
 from ._data import MEASURED, n_samples, prepare, prepare_all
 from ._freeset import DEFAULT_FREE, value_of
 from ._least_squares import fit_stage
-from ._profile import POLISH_ROUND, SCAN_FINAL, SCAN_ROUND, SCAN_THREADS, _iv, candidates, profile_scan, projection_basis
+from ._profile import POLISH_ROUND, SCAN_FINAL, SCAN_ROUND, _iv, at_once, candidates, profile_scan, projection_basis
 from ._progress import as_progress
 from ._residuals import DEFAULT_SIM, SimOptions, channel_rmse, replay_residuals
 from ._result import FitResult
 from ._uncertainty import channel_chi2, misfit_test, misfit_warning
-
-
-def _at_once(thunks):
-    """Run independent computations at once on the CPU's cores (threads: each is a loop in
-    Python around compiled programs, which release its lock); their results in order."""
-    if len(thunks) < 2 or SCAN_THREADS < 2:
-        return [t() for t in thunks]
-    with ThreadPoolExecutor(min(SCAN_THREADS, len(thunks))) as pool:
-        return list(pool.map(lambda t: t(), thunks))
 
 
 def exact_polish(logs, params, *, free=DEFAULT_FREE, options: SimOptions = DEFAULT_SIM, rounds: int = 2, steps: int = 12, propagate: bool = True,
@@ -117,7 +107,7 @@ def exact_polish(logs, params, *, free=DEFAULT_FREE, options: SimOptions = DEFAU
             # the antenna's V_f^S put at half its truth after 8 smooth observer steps): the
             # move is tried for real, a short refit of the others at each value, and the
             # lower loss kept
-            r_cur, r_new = _at_once([lambda: refit_at(p, n, cur), lambda: refit_at(p, n, prof["value"])])
+            r_cur, r_new = at_once(lambda v: refit_at(p, n, v), [cur, prof["value"]])
             keep = r_new if r_new.loss < r_cur.loss else r_cur
             prog.line(f"  start {n}: {float(get_value(keep.params, n)):.4g} {unit_of(n)} (refit losses {r_new.loss:.6g} at the scan's "
                       f"{prof['value']:.4g}, {r_cur.loss:.6g} at {cur:.4g})")
@@ -227,8 +217,8 @@ def exact_polish(logs, params, *, free=DEFAULT_FREE, options: SimOptions = DEFAU
         extra = np.zeros(len(cont))
         bounded = [n for n in scan if np.isfinite(errs[names.index(n)]) and errs[names.index(n)] > 0]
         # the refits are independent of each other: all at once (threads)
-        ends = _at_once([(lambda n=n, sgn=sgn: refit_at(p, n, vals[names.index(n)] + sgn * errs[names.index(n)]))
-                         for n in bounded for sgn in (-1.0, 1.0)])
+        ends = at_once(lambda nv: refit_at(p, *nv),
+                       [(n, vals[names.index(n)] + sgn * errs[names.index(n)]) for n in bounded for sgn in (-1.0, 1.0)])
         for i, n in enumerate(bounded):
             lo_end, hi_end = (np.asarray(e.values, dtype=float) for e in ends[2 * i : 2 * i + 2])
             shift = 0.5 * (hi_end - lo_end)

@@ -40,6 +40,17 @@ SCAN_THREADS = max(1, min(4, os.cpu_count() or 1))
 POLISH_ROUND = 4  # LM steps of a candidate fit in stage 3 (from near its optimum: converges in 2-3)
 
 
+def at_once(fn, items) -> list:
+    """``[fn(x) for x in items]``, run at once on up to :data:`SCAN_THREADS` threads: for
+    independent computations that are loops in Python around compiled programs (which
+    release Python's lock while they run); the results in the order of `items`."""
+    items = list(items)
+    if len(items) < 2 or SCAN_THREADS < 2:
+        return [fn(x) for x in items]
+    with ThreadPoolExecutor(min(SCAN_THREADS, len(items))) as pool:
+        return list(pool.map(fn, items))
+
+
 def profile_scan(logs, params, name, options: SimOptions, *, sigma=None, channels=None, s2: float = 1.0, basis=None,
                  coarse=SCAN_COARSE, fine=SCAN_FINE, free=None, extend: bool = False, progress=None):
     """The profile of the exact stick-slip replay's loss in `name` (a V_f^S).
@@ -98,12 +109,7 @@ def profile_scan(logs, params, name, options: SimOptions, *, sigma=None, channel
         if not new:
             return
         prog.status(f"profile scan of {name}: {replays[0]} replays, now {v0 * new[0]:.5g} {unit_of(name)}")
-        if len(new) > 1 and SCAN_THREADS > 1:
-            with ThreadPoolExecutor(min(SCAN_THREADS, len(new))) as pool:
-                losses = list(pool.map(loss_at, new))
-        else:
-            losses = [loss_at(f) for f in new]
-        for f, L in zip(new, losses):
+        for f, L in zip(new, at_once(loss_at, new)):
             cache[key(f)] = (f, L)
         replays[0] += len(new)
 
