@@ -56,6 +56,7 @@ from ._residuals import simulate_log as simulate_log
 from ._result import FitResult as FitResult
 from ._rosbag import read_bag as read_bag
 from ._rosbag import read_mapping as read_mapping
+from ._spectral import motion_stiffness as motion_stiffness
 from ._spectral import ring_frequency as ring_frequency
 from ._spectral import spectral_stiffness as spectral_stiffness
 from ._stages import ClosedLoopFit as ClosedLoopFit

@@ -1,9 +1,11 @@
-"""The spectral start of the rod: EI from the first-mode line of a ring-down.
+"""The spectral start of the rod: EI from the FT sensor's spectrum.
 
 A time-domain fit of a ringing rod has a local minimum per slipped cycle of the ringing;
-the frequency of the first mode, read from the spectrum of the FT sensor's Gamma_c in a
-ring-down, puts EI on the right cycle before any time-domain step
-(:func:`spectral_stiffness`, the :class:`~identification.SpectralStart` stage).
+the frequency of the first mode, read from the spectrum of the FT sensor's Gamma_c, puts
+EI on the right cycle before any time-domain step (:func:`spectral_stiffness`, the
+:class:`~identification.SpectralStart` stage): from the first-mode line of a ring-down
+where the logs have one, else from the shape of the spectrum during the motion
+(:func:`motion_stiffness`), which does not depend on the phase of the ringing either.
 """
 
 from __future__ import annotations
@@ -20,26 +22,36 @@ from ._progress import as_progress
 from ._residuals import DEFAULT_SIM, SimOptions, simulate_log
 
 
-def ring_frequency(t, x, band=(3.0, 60.0)) -> float:
-    """The frequency (Hz) of the strongest spectral line of `x(t)` in `band`.
+def spectrum(t, x):
+    """``(f, |X(f)|)``: the magnitude spectrum of `x(t)` (Hz; uniform samples) without its slow part.
 
-    Uniform samples; NaNs filled by linear interpolation; the slow part (a 0.2 s moving
-    average) removed; Hann window, zero-padded FFT, parabolic interpolation of the log
-    magnitude around the peak bin.
+    NaNs filled by linear interpolation; the slow part (a 0.2 s moving average) removed;
+    Hann window; FFT zero-padded to 8 times the length. ``(None, None)`` for fewer than 16
+    finite samples.
     """
     t = np.asarray(t, float)
     x = np.asarray(x, float)
     ok = np.isfinite(x)
     if ok.sum() < 16:
-        return math.nan
+        return None, None
     x = np.interp(t, t[ok], x[ok])
     dt = float(np.median(np.diff(t)))
     k = max(1, int(round(0.2 / dt)))
     x = x - np.convolve(x, np.ones(k) / k, mode="same")
     x = x * np.hanning(x.size)
     nfft = 1 << int(math.ceil(math.log2(8 * x.size)))
-    X = np.abs(np.fft.rfft(x, nfft))
-    f = np.fft.rfftfreq(nfft, dt)
+    return np.fft.rfftfreq(nfft, dt), np.abs(np.fft.rfft(x, nfft))
+
+
+def ring_frequency(t, x, band=(3.0, 60.0)) -> float:
+    """The frequency (Hz) of the strongest spectral line of `x(t)` in `band`.
+
+    The spectrum of :func:`spectrum`; parabolic interpolation of the log magnitude around
+    the peak bin.
+    """
+    f, X = spectrum(t, x)
+    if f is None:
+        return math.nan
     sel = np.nonzero((f >= band[0]) & (f <= band[1]))[0]
     i = sel[np.argmax(X[sel])]
     if 0 < i < X.size - 1:
@@ -69,13 +81,100 @@ def ring_window(log, ticks, min_s: float = 0.6):
     return slice(best[0] + 1, best[1] + 1)
 
 
+MIN_MOTION_S = 2.0  # s of FT samples that the motion method needs (10 cycles of a 5 Hz first mode)
+COARSE_RATIOS = np.linspace(0.6, 1.4, 33)  # first-mode frequency / the start's, scanned by motion_stiffness
+FINE_POINTS = 11  # the second scan: this many ratios across two steps of the first around its best
+
+
+def ft_span(log) -> float:
+    """The time (s) from the first to the last finite sample of the log's ``gamma_c``."""
+    t, y = log.channel("gamma_c")
+    t = np.asarray(t)[np.isfinite(y)]
+    return float(t[-1] - t[0]) if t.size else 0.0
+
+
+def _band(params):
+    f1 = float(mj.modes(params).omega[0]) / (2 * math.pi)
+    return (0.6 * f1, 1.4 * f1)
+
+
+def _shape(f, X, band):
+    """The log magnitude in `band`, its mean removed (the spectrum's shape, not its level)."""
+    sel = (f >= band[0]) & (f <= band[1])
+    lx = np.log(X[sel] + 1e-300)
+    return lx - lx.mean()
+
+
+def motion_stiffness(logs, params, options: SimOptions = DEFAULT_SIM, progress=None, ratios=COARSE_RATIOS, fine_points: int = FINE_POINTS):
+    """Start EI from the shape of the FT spectrum during the motion (logs without a ring-down).
+
+    The rod rings while the platform and the antenna move too, but there the first-mode
+    line shares the band with the motion's own content, so the strongest line is not the
+    mode's (measured: a line that stays within 0.1% while the model's mode moves 1.3%). The
+    whole spectrum's shape is compared instead: for the first-mode frequency scaled by r
+    (EI by r^2, rho held), the model's closed-loop run on each log's samples gives its
+    Gamma_c spectrum, and the misfit is the mean squared difference of the log magnitudes
+    in (0.6, 1.4) times the start's first-mode frequency, the means removed (the level is
+    rho's and the sensor's, not the frequency's). r is scanned over `ratios`, then over
+    `fine_points` ratios across two steps around the best, and a parabola through the
+    best three of those gives r. The misfit of a magnitude spectrum does not depend on
+    the phase of the ringing, so it has no minimum per slipped cycle. Needs at least
+    MIN_MOTION_S of FT samples per log used.
+
+    **Returns:** ``(params, info)``; params unchanged when no log has enough FT samples.
+    """
+    logs = [lg for lg in logs if "gamma_c" in lg.data]
+    band = _band(params)
+    use = []
+    for lg in logs:
+        if ft_span(lg) < MIN_MOTION_S:
+            continue
+        ticks = lg.ticks(params.Ts)
+        t, y = lg.channel("gamma_c")
+        ok = np.isfinite(y)
+        f, X = spectrum(ticks, np.interp(ticks, t[ok], y[ok]))
+        use.append((lg, _shape(f, X, band)))
+    if not use:
+        return params, {"used": False, "why": f"no log with {MIN_MOTION_S:g} s of gamma_c samples"}
+    prog = as_progress(progress)
+    EI0 = float(get_value(params, "antenna.EI"))
+
+    def misfit(r):
+        p = set_value(params, "antenna.EI", EI0 * r * r)
+        total = 0.0
+        for lg, shape in use:
+            prog.doing(f"  spectrum: closed-loop run of the model at {r:.4f} times the first-mode frequency on {lg.path}")
+            sim, d = simulate_log(p, lg, options.with_(loop="closed"), channels=["gamma_c"])
+            f, X = spectrum(np.asarray(d.reference.t), np.asarray(sim.gamma_c_balance)[::K_FINE])
+            total += float(np.mean((_shape(f, X, band) - shape) ** 2))
+        return total / len(use)
+
+    coarse = [(float(r), misfit(float(r))) for r in ratios]
+    r0 = min(coarse, key=lambda z: z[1])[0]
+    step = float(np.max(np.diff(np.asarray(ratios)))) if len(ratios) > 1 else 0.05
+    prog.line(f"  spectrum: coarse scan of {len(coarse)} frequency ratios, best {r0:.4f} (misfit {min(z[1] for z in coarse):.4g})")
+    fine = [(float(r), misfit(float(r))) for r in np.linspace(r0 - step, r0 + step, fine_points)]
+    i = int(np.argmin([m for _, m in fine]))
+    r = fine[i][0]
+    if 0 < i < len(fine) - 1:
+        (a, fa), (b, fb), (c, fc) = fine[i - 1 : i + 2]
+        den = fa - 2 * fb + fc
+        if den > 0:
+            r = b + 0.5 * (b - a) * (fa - fc) / den
+    p = set_value(params, "antenna.EI", EI0 * r * r)
+    prog.line(f"  spectrum: first-mode frequency {r:.4f} times the start's: EI {EI0:.5g} -> {EI0 * r * r:.5g} N m^2")
+    return p, {"used": True, "method": "motion spectrum", "ratio": r, "coarse": coarse, "fine": fine}
+
+
 def spectral_stiffness(logs, params, options: SimOptions = DEFAULT_SIM, progress=None, iterations: int = 4, tol: float = 2e-3, min_rest_s: float = 0.6):
     """Start EI from the rod's ringing: match the model's FT-sensor spectral line to the logs'.
 
     A time-domain fit of a ringing rod has a local minimum per slipped cycle; the
     frequency of the first mode, read from the spectrum of Gamma_c, puts EI (for the
     current rho) where the phase is right before any time-domain step. The line is read on
-    a ring-down (:func:`ring_window`: references at rest after a motion). The model's line
+    a ring-down (:func:`ring_window`: references at rest after a motion); when no log has
+    one, :func:`motion_stiffness` matches the spectrum's shape during the motion instead
+    (``info["method"]`` says which ran). The model's line
     is read from its own closed-loop run on the same samples, so the coupling with the
     motor and the platform, and most of the estimator's bias, cancel. Fixed point
     EI <- EI (f_log / f_model)^2, searched in a band of +-40% around the model's first
@@ -83,7 +182,8 @@ def spectral_stiffness(logs, params, options: SimOptions = DEFAULT_SIM, progress
     times, until the relative change is below `tol`; the iterate whose model line is
     nearest the log's is kept.
 
-    **Returns:** ``(params, info)``; params unchanged when no log has an FT channel.
+    **Returns:** ``(params, info)``; params unchanged when no log has an FT channel (or,
+    without a ring-down, MIN_MOTION_S of its samples).
     """
     logs = [lg for lg in logs if "gamma_c" in lg.data]
     if not logs:
@@ -103,7 +203,8 @@ def spectral_stiffness(logs, params, options: SimOptions = DEFAULT_SIM, progress
         use.append(lg)
         windows.append(win)
     if not use:
-        return params, {"used": False, "why": f"no ring-down (references at rest for {min_rest_s:g} s after a motion) in the logs"}
+        # no ring-down: the shape of the spectrum during the motion
+        return motion_stiffness(logs, params, options, progress)
     logs = use
     f_log = float(np.nanmean(f_log))
     p = params
@@ -128,5 +229,5 @@ def spectral_stiffness(logs, params, options: SimOptions = DEFAULT_SIM, progress
         if abs(ratio - 1.0) < tol:
             break
         p = set_value(p, "antenna.EI", EI * ratio**2)
-    return best[1], {"used": True, "history": hist}
+    return best[1], {"used": True, "method": "ring-down line", "history": hist}
 

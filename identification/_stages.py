@@ -7,7 +7,7 @@ optional, when the driver skips it and records why), changes the parameters of a
 (:func:`identification.fit`) runs them in the order of a
 :class:`~identification.Strategy`.
 
-- :class:`SpectralStart`: EI from the first-mode line of a ring-down (no fit).
+- :class:`SpectralStart`: EI from the FT spectrum: a ring-down's first-mode line, or the spectrum's shape during motion (no fit).
 - :class:`ClosedLoopFit`: Levenberg-Marquardt on the closed loop from the references.
 - :class:`ObserverReplay`: the logged voltages plus the controllers' gain times the
   error to the logged encoder angles (an output-error observer that cannot drift).
@@ -34,7 +34,7 @@ from ._least_squares import fit_stage
 from ._progress import Progress
 from ._residuals import _RES, SimOptions
 from ._result import FitResult
-from ._spectral import ring_window, spectral_stiffness
+from ._spectral import MIN_MOTION_S, ft_span, ring_window, spectral_stiffness
 
 
 @dataclasses.dataclass
@@ -114,16 +114,18 @@ def _voltages(logs, Ts):
 
 @dataclasses.dataclass(frozen=True)
 class SpectralStart(Stage):
-    """EI from the rod's ringing (:func:`~identification.spectral_stiffness`).
+    """EI from the rod's ringing in the FT spectrum (:func:`~identification.spectral_stiffness`).
 
-    **Needs:** ``antenna.EI`` free, and in some log the FT channel ``gamma_c`` with a
-    ring-down: both references at rest for `min_rest_s` (s) after a motion.
+    **Needs:** ``antenna.EI`` free, and in some log the FT channel ``gamma_c``: with a
+    ring-down (both references at rest for `min_rest_s` (s) after a motion) the
+    first-mode line is matched; without one, the shape of the spectrum during the motion
+    (:func:`~identification.motion_stiffness`, at least MIN_MOTION_S of samples).
     **Changes:** ``antenna.EI`` (the start of the stages after it). **Returns:** the state
-    with the new start; fits nothing. Optional in the default strategy (a log without a
-    rest period starts from the given EI).
+    with the new start; fits nothing. Optional in the default strategy (a log too short
+    for either starts from the given EI).
     """
 
-    summary = "EI from the first-mode line of the ring-down"
+    summary = "EI from the FT spectrum: the ring-down's first-mode line, or the spectrum's shape during motion"
 
     iterations: int = 4
     tol: float = 2e-3
@@ -137,9 +139,12 @@ class SpectralStart(Stage):
         with_ft = [lg for lg in problem.logs if "gamma_c" in lg.data]
         if not with_ft:
             return [f"{lg.path}: no gamma_c column (the FT sensor)" for lg in problem.logs]
-        rings = [lg for lg in with_ft if ring_window(lg, lg.ticks(problem.Ts), self.min_rest_s) is not None]
-        if not rings:
-            return [f"{lg.path}: no ring-down (both references at rest for {self.min_rest_s:g} s after a motion)" for lg in with_ft]
+        if any(ring_window(lg, lg.ticks(problem.Ts), self.min_rest_s) is not None for lg in with_ft):
+            return []
+        long_enough = [lg for lg in with_ft if ft_span(lg) >= MIN_MOTION_S]
+        if not long_enough:
+            return [f"{lg.path}: no ring-down (both references at rest for {self.min_rest_s:g} s after a motion) "
+                    f"and under {MIN_MOTION_S:g} s of gamma_c samples for the spectrum during motion" for lg in with_ft]
         return []
 
     def run(self, problem, state, final):
@@ -150,7 +155,7 @@ class SpectralStart(Stage):
         return state
 
     def describe(self, state):
-        return "EI from the spectral line"
+        return "EI from the FT spectrum"
 
 
 @dataclasses.dataclass(frozen=True)

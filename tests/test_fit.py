@@ -151,10 +151,30 @@ def test_spectral_stiffness_puts_EI_where_the_ring_is(params1):
     assert info["used"] and len(info["history"]) >= 2
     # from 30% off to within the noise of reading one line (0.25% in frequency)
     assert float(mj.get_value(p, "EI")) == pytest.approx(0.08671, rel=0.015)
-    # without a ring-down (4 s: still moving) it says so and changes nothing
-    short = idn.synthesize(params1, mj.reference_preset(params1, "paper-like", duration=4.0), seed=4, friction="smooth")
-    p2, info2 = spectral_stiffness([short], params1)
-    assert not info2["used"] and "ring-down" in info2["why"] and p2 is params1
+    assert info["method"] == "ring-down line"
+
+
+def test_without_a_ring_down_the_spectrum_during_motion_puts_EI_near_the_truth():
+    """A log that ends while still moving (no ring-down): the shape of the Gamma_c spectrum
+    during the motion, matched by a scan of the first-mode frequency, brings EI from 30%
+    off (14% in frequency) to within 3% in frequency; the n = 4 model, exact friction."""
+    import math
+
+    from identification import motion_stiffness, spectral_stiffness
+
+    truth = mj.default_params()
+    log = idn.synthesize(truth, mj.reference_preset(truth, "paper-like", duration=4.0), seed=4, friction="exact")
+    start = _off(truth, ["EI"], 1.3)
+    p, info = spectral_stiffness([log], start)
+    assert info["used"] and info["method"] == "motion spectrum"
+    f1 = lambda q: float(mj.modes(q).omega[0]) / (2 * math.pi)  # noqa: E731
+    assert abs(f1(start) / f1(truth) - 1) > 0.13
+    assert f1(p) == pytest.approx(f1(truth), rel=0.03)
+    assert [r for r, _ in info["coarse"]][0] == pytest.approx(0.6) and len(info["fine"]) == 11
+    # under MIN_MOTION_S of FT samples it says so and changes nothing
+    short = idn.synthesize(truth, mj.reference_preset(truth, "paper-like", duration=1.5), seed=4, friction="smooth")
+    p2, info2 = motion_stiffness([short], truth)
+    assert not info2["used"] and "2 s of gamma_c samples" in info2["why"] and p2 is truth
 
 
 def test_several_logs_stack_into_one_simulation(params1):
