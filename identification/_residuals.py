@@ -149,6 +149,15 @@ def replay_loss(logs, params, *, free=DEFAULT_FREE, options: SimOptions = DEFAUL
     return 0.5 * float(r @ r)
 
 
+def observer_replay_loss(logs, params, *, gain: float = 1.0, options: SimOptions = DEFAULT_SIM) -> float:
+    """The loss of the replay corrected towards the logged angles (the observer of
+    :class:`~identification.ObserverReplay`, `gain` times the controllers' gains) at `params`."""
+    fs = FreeSet.build(params, ["antenna.EI"])  # a free set is the program's argument; z = 0 is `params`
+    data = prepare_all(logs, params, loop="feedback", feedback_gain=gain)
+    r = np.asarray(_RES(jnp.zeros(1), (fs, params, data, dataclasses.replace(options, loop="replay"), diffrax.ForwardMode())))
+    return 0.5 * float(r @ r)
+
+
 
 def channel_rmse(p, data, logs, options: SimOptions) -> list[dict]:
     """Per-log, per-channel RMSE (FT offset removed) in the paper's units."""

@@ -19,7 +19,7 @@ from mrhs_jax._params import get_value, set_value
 
 from ._data import K_FINE, _on_ticks
 from ._progress import as_progress
-from ._residuals import DEFAULT_SIM, SimOptions, simulate_log
+from ._residuals import DEFAULT_SIM, SimOptions, observer_replay_loss, simulate_log
 
 
 def spectrum(t, x):
@@ -84,6 +84,7 @@ def ring_window(log, ticks, min_s: float = 0.6):
 MIN_MOTION_S = 2.0  # s of FT samples that the motion method needs (10 cycles of a 5 Hz first mode)
 COARSE_RATIOS = np.linspace(0.6, 1.4, 33)  # first-mode frequency / the start's, scanned by motion_stiffness
 FINE_POINTS = 11  # the second scan: this many ratios across two steps of the first around its best
+CYCLE_SPAN, CYCLE_STEP = 0.05, 0.0025  # the time-domain scan: ratios within +-5% of the spectrum's, 0.25% apart
 
 
 def ft_span(log) -> float:
@@ -118,8 +119,10 @@ def motion_stiffness(logs, params, options: SimOptions = DEFAULT_SIM, progress=N
     rho's and the sensor's, not the frequency's). r is scanned over `ratios`, then over
     `fine_points` ratios across two steps around the best, and a parabola through the
     best three of those gives r. The misfit of a magnitude spectrum does not depend on
-    the phase of the ringing, so it has no minimum per slipped cycle. Needs at least
-    MIN_MOTION_S of FT samples per log used.
+    the phase of the ringing, so it has no minimum per slipped cycle; but it places the
+    frequency only within a few percent, about one cycle over a 6 s log. The cycle is then
+    chosen by the observer replay's time-domain loss over ratios within CYCLE_SPAN of it
+    (its lowest point; see the code). Needs at least MIN_MOTION_S of FT samples per log used.
 
     **Returns:** ``(params, info)``; params unchanged when no log has enough FT samples.
     """
@@ -161,9 +164,34 @@ def motion_stiffness(logs, params, options: SimOptions = DEFAULT_SIM, progress=N
         den = fa - 2 * fb + fc
         if den > 0:
             r = b + 0.5 * (b - a) * (fa - fc) / den
+    prog.line(f"  spectrum: first-mode frequency {r:.4f} times the start's")
+    info = {"used": True, "method": "motion spectrum", "ratio_spectrum": r, "coarse": coarse, "fine": fine}
+    # The spectrum's shape puts the frequency within about 2.5% (measured on the trial
+    # logs), not within one cycle of the ringing over a log of several seconds. The cycle is
+    # chosen in the time domain: the observer replay's loss (the replay corrected towards
+    # the logged angles, which follows the logged motion even with the motors' parameters
+    # off) over ratios within CYCLE_SPAN of it, CYCLE_STEP apart; its lowest point, refined
+    # by a parabola. Needs the logged voltages and encoders; else the spectrum's ratio stays.
+    replayable = [lg for lg, _ in use if all(c in lg.data for c in ("V_w", "V_a", "theta_w", "theta_a"))]
+    if replayable:
+        grid = r + np.arange(-CYCLE_SPAN, CYCLE_SPAN + 0.5 * CYCLE_STEP, CYCLE_STEP)
+        cyc = []
+        for k, rr in enumerate(grid):
+            prog.doing(f"  spectrum: observer replay at ratio {rr:.4f} ({k + 1} of {grid.size})")
+            cyc.append((float(rr), observer_replay_loss(replayable, set_value(params, "antenna.EI", EI0 * rr * rr), options=options)))
+        i = int(np.argmin([m for _, m in cyc]))
+        r = cyc[i][0]
+        if 0 < i < len(cyc) - 1:
+            (a, fa), (b, fb), (c, fc) = cyc[i - 1 : i + 2]
+            den = fa - 2 * fb + fc
+            if den > 0:
+                r = b + 0.5 * (b - a) * (fa - fc) / den
+        info["cycle"] = cyc
+        prog.line(f"  spectrum: the observer replay's lowest loss at ratio {r:.4f} (of {grid.size} within +-{CYCLE_SPAN:.0%})")
     p = set_value(params, "antenna.EI", EI0 * r * r)
     prog.line(f"  spectrum: first-mode frequency {r:.4f} times the start's: EI {EI0:.5g} -> {EI0 * r * r:.5g} N m^2")
-    return p, {"used": True, "method": "motion spectrum", "ratio": r, "coarse": coarse, "fine": fine}
+    info["ratio"] = r
+    return p, info
 
 
 def spectral_stiffness(logs, params, options: SimOptions = DEFAULT_SIM, progress=None, iterations: int = 4, tol: float = 2e-3, min_rest_s: float = 0.6):

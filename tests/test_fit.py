@@ -171,10 +171,33 @@ def test_without_a_ring_down_the_spectrum_during_motion_puts_EI_near_the_truth()
     assert abs(f1(start) / f1(truth) - 1) > 0.13
     assert f1(p) == pytest.approx(f1(truth), rel=0.03)
     assert [r for r, _ in info["coarse"]][0] == pytest.approx(0.6) and len(info["fine"]) == 11
+    assert "cycle" in info and len(info["cycle"]) == 41
     # under MIN_MOTION_S of FT samples it says so and changes nothing
     short = idn.synthesize(truth, mj.reference_preset(truth, "paper-like", duration=1.5), seed=4, friction="smooth")
     p2, info2 = motion_stiffness([short], truth)
     assert not info2["used"] and "2 s of gamma_c samples" in info2["why"] and p2 is truth
+
+
+def test_without_a_ring_down_the_cycle_is_chosen_in_the_time_domain():
+    """A 6 s log from parameters 8-18% off Tables II-III (robustness trial 5's), fitted from
+    the tables: the spectrum's shape alone leaves the first-mode frequency about one cycle
+    of the ringing off (2.2%, where the time-domain fit then stopped: reduced chi-square
+    2.03); the observer replay's scan around it finds the frequency to 0.3%."""
+    import math
+
+    from identification import spectral_stiffness
+
+    table = mj.default_params()
+    factors = dict(zip(idn.DEFAULT_FREE, (0.919, 1.183, 1.131, 1.142, 1.093, 0.867, 1.160, 1.080, 0.910)))
+    truth = table
+    for n, x in factors.items():
+        truth = mj.set_value(truth, n, float(mj.get_value(table, n)) * x)
+    log = idn.synthesize(truth, mj.reference_preset(truth, "paper-like", duration=6.0), seed=105, friction="exact")
+    p, info = spectral_stiffness([log], table)
+    f1 = lambda q: float(mj.modes(q).omega[0]) / (2 * math.pi)  # noqa: E731
+    spectrum_only = info["ratio_spectrum"] * f1(table) / f1(truth)
+    assert abs(spectrum_only - 1) > 0.015
+    assert f1(p) == pytest.approx(f1(truth), rel=0.003)
 
 
 def test_several_logs_stack_into_one_simulation(params1):
