@@ -6,7 +6,7 @@ Part 1: 20 logs (trial i = 0..19, seed S + i), each from its own random paramete
 each of the nine default free parameters independently 5-20% off Tables II-III with a
 random sign (``numpy.random.default_rng(S + i)``); the experiment cycles through four
 kinds: ``paper-like`` (10 s, a ring-down at the end), ``no-rest`` (the paper-like
-motion cut at 6 s: no rest period, so no spectral start), ``single-motion`` (the
+motion cut at 6 s: no rest period, so no ring-down: the spectral start reads the spectrum during the motion), ``single-motion`` (the
 validation preset cut at 4 s: one platform motion), ``damped`` (paper-like with
 antenna.zeta = 1% on every mode, antenna.zeta freed too, from 0). Each log is made with
 exact stick-slip and fitted from Tables II-III by ``identification.fit`` (default
