@@ -17,7 +17,7 @@ import numpy as np
 import mrhs_jax as mj
 from mrhs_jax._params import get_value, set_value
 
-from ._data import K_FINE, _on_ticks
+from ._data import K_FINE, _on_ticks, lacks_encoders, lacks_voltages
 from ._progress import as_progress
 from ._residuals import DEFAULT_SIM, SimOptions, observer_replay_loss, simulate_log
 
@@ -171,8 +171,9 @@ def motion_stiffness(logs, params, options: SimOptions = DEFAULT_SIM, progress=N
     # chosen in the time domain: the observer replay's loss (the replay corrected towards
     # the logged angles, which follows the logged motion even with the motors' parameters
     # off) over ratios within CYCLE_SPAN of it, CYCLE_STEP apart; its lowest point, refined
-    # by a parabola. Needs the logged voltages and encoders; else the spectrum's ratio stays.
-    replayable = [lg for lg, _ in use if all(c in lg.data for c in ("V_w", "V_a", "theta_w", "theta_a"))]
+    # by a parabola. Needs the logged voltages on every tick and both encoders (the
+    # observer replay's needs); else the spectrum's ratio stays.
+    replayable = [lg for lg, _ in use if lacks_voltages(lg, params.Ts) is None and lacks_encoders(lg) is None]
     if replayable:
         grid = r + np.arange(-CYCLE_SPAN, CYCLE_SPAN + 0.5 * CYCLE_STEP, CYCLE_STEP)
         cyc = []

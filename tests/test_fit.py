@@ -172,6 +172,10 @@ def test_without_a_ring_down_the_spectrum_during_motion_puts_EI_near_the_truth()
     assert f1(p) == pytest.approx(f1(truth), rel=0.03)
     assert [r for r, _ in info["coarse"]][0] == pytest.approx(0.6) and len(info["fine"]) == 11
     assert "cycle" in info and len(info["cycle"]) == 41
+    # without the voltages (no observer replay) the spectrum's frequency stays
+    novolt = idn.ExperimentLog(t=log.t, data={k: v for k, v in log.data.items() if k != "V_a"}, meta=dict(log.meta), path="lab/novolt.csv")
+    p3, info3 = motion_stiffness([novolt], start)
+    assert info3["used"] and "cycle" not in info3 and info3["ratio"] == info3["ratio_spectrum"] == info["ratio_spectrum"]
     # under MIN_MOTION_S of FT samples it says so and changes nothing
     short = idn.synthesize(truth, mj.reference_preset(truth, "paper-like", duration=1.5), seed=4, friction="smooth")
     p2, info2 = motion_stiffness([short], truth)
