@@ -106,6 +106,19 @@ def _shape(f, X, band):
     return lx - lx.mean()
 
 
+def _lowest(points) -> float:
+    """The abscissa of the lowest of `points` ``[(x, y), ...]`` (x evenly spaced), refined by
+    the parabola through it and its neighbours."""
+    i = int(np.argmin([y for _, y in points]))
+    x = points[i][0]
+    if 0 < i < len(points) - 1:
+        (a, fa), (b, fb), (c, fc) = points[i - 1 : i + 2]
+        den = fa - 2 * fb + fc
+        if den > 0:
+            x = b + 0.5 * (b - a) * (fa - fc) / den
+    return x
+
+
 def motion_stiffness(logs, params, options: SimOptions = DEFAULT_SIM, progress=None, ratios=COARSE_RATIOS, fine_points: int = FINE_POINTS):
     """Start EI from the shape of the FT spectrum during the motion (logs without a ring-down).
 
@@ -157,13 +170,7 @@ def motion_stiffness(logs, params, options: SimOptions = DEFAULT_SIM, progress=N
     step = float(np.max(np.diff(np.asarray(ratios)))) if len(ratios) > 1 else 0.05
     prog.line(f"  spectrum: coarse scan of {len(coarse)} frequency ratios, best {r0:.4f} (misfit {min(z[1] for z in coarse):.4g})")
     fine = [(float(r), misfit(float(r))) for r in np.linspace(r0 - step, r0 + step, fine_points)]
-    i = int(np.argmin([m for _, m in fine]))
-    r = fine[i][0]
-    if 0 < i < len(fine) - 1:
-        (a, fa), (b, fb), (c, fc) = fine[i - 1 : i + 2]
-        den = fa - 2 * fb + fc
-        if den > 0:
-            r = b + 0.5 * (b - a) * (fa - fc) / den
+    r = _lowest(fine)
     prog.line(f"  spectrum: first-mode frequency {r:.4f} times the start's")
     info = {"used": True, "method": "motion spectrum", "ratio_spectrum": r, "coarse": coarse, "fine": fine}
     # The spectrum's shape puts the frequency within about 2.5% (measured on the trial
@@ -180,13 +187,7 @@ def motion_stiffness(logs, params, options: SimOptions = DEFAULT_SIM, progress=N
         for k, rr in enumerate(grid):
             prog.doing(f"  spectrum: observer replay at ratio {rr:.4f} ({k + 1} of {grid.size})")
             cyc.append((float(rr), observer_replay_loss(replayable, set_value(params, "antenna.EI", EI0 * rr * rr), options=options)))
-        i = int(np.argmin([m for _, m in cyc]))
-        r = cyc[i][0]
-        if 0 < i < len(cyc) - 1:
-            (a, fa), (b, fb), (c, fc) = cyc[i - 1 : i + 2]
-            den = fa - 2 * fb + fc
-            if den > 0:
-                r = b + 0.5 * (b - a) * (fa - fc) / den
+        r = _lowest(cyc)
         info["cycle"] = cyc
         prog.line(f"  spectrum: the observer replay's lowest loss at ratio {r:.4f} (of {grid.size} within +-{CYCLE_SPAN:.0%})")
     p = set_value(params, "antenna.EI", EI0 * r * r)
