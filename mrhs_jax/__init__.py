@@ -72,7 +72,10 @@ from ._shaping import InputShaper as InputShaper
 from ._shaping import MotionLimits as MotionLimits
 from ._shaping import Move as Move
 from ._shaping import ShapedMove as ShapedMove
+from ._shaping import ChannelBasis as ChannelBasis
+from ._shaping import ExactLoop as ExactLoop
 from ._shaping import ShapedMoveBasis as ShapedMoveBasis
+from ._shaping import SmoothLoop as SmoothLoop
 from ._shaping import ShapingError as ShapingError
 from ._shaping import check_motion_limits as check_motion_limits
 from ._shaping import first_mode as first_mode

@@ -13,11 +13,13 @@ over that window (a rod at rest in a new static pose has no vibration).
   one mode (Singer and Seering), built from the model's first mode by
   :func:`first_mode_shaper`; :func:`shaped_quintic` applies one to the quintic so that the
   shaped move ends at the same time T.
-- :func:`shape_move`: the reference quintic + sum_k c_k phi_k, phi_k windowed oscillations
-  at the first modal frequency with polynomial envelopes, c optimised by Levenberg-Marquardt on
-  forward-mode derivatives through the closed loop with smooth friction and unquantised
-  encoders; :func:`residual_vibration` checks any reference with the exact stick-slip law
-  and quantised encoders.
+- :func:`shape_move`: the reference quintic + sum_k c_k phi_k (:class:`ShapedMoveBasis`,
+  per channel a :class:`ChannelBasis`: windowed oscillations at the rod's first natural
+  frequencies with polynomial envelopes, slow windowed terms), c optimised by
+  Levenberg-Marquardt on forward-mode derivatives through the closed loop, by default the
+  paper's (:class:`ExactLoop`: exact stick-slip, quantised encoders), or a smooth surrogate
+  (:class:`SmoothLoop`); :func:`residual_vibration` checks any reference with the exact
+  stick-slip law and quantised encoders.
 - :class:`MotionLimits`: the speed, acceleration and travel limits a reference must keep
   (also used by :mod:`identification` to design experiments).
 """
@@ -35,7 +37,7 @@ import numpy as np
 from ._errors import MRHSError
 from ._kinematics import wheel_angle_from_position
 from ._modal import modes
-from ._params import Params
+from ._params import Params, with_n_modes
 from ._reference import Reference, tick_times, top_speeds
 from ._simulate import simulate
 
@@ -234,29 +236,82 @@ def residual_vibration(params: Params, ref: Reference, move: Move, *, friction: 
             "gamma_c_rms": float(_window_rms(run.t, run.gamma_c_balance, T, move.settle)), "run": run}
 
 
-class ShapedMoveBasis(eqx.Module):
-    """The correction added to the quintic, per moving channel (antenna, platform):
-    delta x(t) = a W(tau) sum_j tau^j (c_j,cos cos(omega t) + c_j,sin sin(omega t)),
-    tau = t / T, W = sin^3(pi tau) (x, x' and x'' vanish at both ends, so the end points
-    are kept), omega the rod's first modal frequency, a the channel's amplitude (theta_1 -
-    theta_0 or dp); `n_envelope` powers j = 0..n-1, 2 n coefficients per moving channel.
-    """
+class ChannelBasis(eqx.Module):
+    """The correction terms of one channel of a :class:`ShapedMoveBasis`, each times the
+    window W(tau) = sin^3(pi tau), tau = t / T (x, x' and x'' vanish at both ends, so the
+    end points are kept): tau^j cos(omega_m t) and tau^j sin(omega_m t) for the rod's first
+    `n_modes` natural frequencies omega_m (eq. (21)) and `n_envelope` powers j = 0..n-1,
+    then `n_slow` slow terms cos(k pi tau), k = 0..n_slow-1:
+    2 n_envelope n_modes + n_slow terms."""
 
     n_envelope: int = eqx.field(static=True, default=3)
+    n_modes: int = eqx.field(static=True, default=2)
+    n_slow: int = eqx.field(static=True, default=0)
+
+    def __check_init__(self):
+        if self.n_envelope < 1 or self.n_modes < 0 or self.n_slow < 0:
+            raise ShapingError(f"a ChannelBasis needs n_envelope >= 1, n_modes >= 0, n_slow >= 0; got "
+                               f"{self.n_envelope}, {self.n_modes}, {self.n_slow}")
+
+    @property
+    def size(self) -> int:
+        return 2 * self.n_envelope * self.n_modes + self.n_slow
+
+    def rows(self, t, tau, omegas):
+        """The terms at the times `t` (``(size, K)``)."""
+        W = jnp.sin(jnp.pi * tau) ** 3
+        out = []
+        if self.n_modes:
+            pw = jnp.stack([tau**j for j in range(self.n_envelope)])
+            wt = jnp.asarray(omegas)[: self.n_modes, None] * t[None, :]
+            cs = jnp.stack([jnp.cos(wt), jnp.sin(wt)], axis=1)  # (modes, 2, K)
+            out.append((cs[:, None, :, :] * pw[None, :, None, :] * W).reshape(-1, t.shape[0]))
+        if self.n_slow:
+            out.append(jnp.stack([jnp.cos(k * jnp.pi * tau) * W for k in range(self.n_slow)]))
+        return jnp.concatenate(out) if out else jnp.zeros((0, t.shape[0]))
+
+
+class ShapedMoveBasis(eqx.Module):
+    """The correction added to the quintic s(tau) of a move:
+    theta_a*(t) = theta_0 + (theta_1 - theta_0) s(tau) + a_a c_a . antenna(t),
+    p_b*(t) = dp (s(tau) + c_p . platform(t)), each channel a :class:`ChannelBasis`;
+    a_a = theta_1 - theta_0, or 1 rad when the move keeps the antenna's angle: the antenna,
+    the fast actuator, may then move during a platform move to cancel the rod's ring, and
+    is back at theta_1 at T. The platform's correction exists where dp != 0.
+
+    Defaults: the antenna at the rod's first two natural frequencies (the second mode,
+    6.3 omega_1, rings in Gamma_c after a move stops with stick-slip; the tip deflection
+    barely sees it); the platform by six slow terms only: its loop passes about 1 Hz, and
+    the acceleration bound allows a 10 Hz correction of a quarter of a millimetre.
+    """
+
+    antenna: ChannelBasis = ChannelBasis()
+    platform: ChannelBasis = ChannelBasis(n_modes=0, n_slow=6)
+
+    def sizes(self, move: Move) -> tuple[int, int]:
+        """The coefficients of each channel on `move` (antenna's, platform's)."""
+        return self.antenna.size, (self.platform.size if move.dp != 0 else 0)
 
     def n_coefficients(self, move: Move) -> int:
-        return 2 * self.n_envelope * ((move.theta_1 != move.theta_0) + (move.dp != 0))
+        return sum(self.sizes(move))
 
-    def signals(self, t, arrs, omega, c_a, c_p):
+    @property
+    def n_modes(self) -> int:
+        return max(self.antenna.n_modes, self.platform.n_modes)
+
+    def frequencies(self, params: Params) -> np.ndarray:
+        """omega_1..omega_n_modes (rad/s) of the rod of `params` (clamped-free, eq. (21))."""
+        if self.n_modes == 0:
+            return np.zeros(0)
+        return np.asarray(modes(with_n_modes(params, max(params.n_modes, self.n_modes))).omega[: self.n_modes], dtype=float)
+
+    def signals(self, t, arrs, omegas, c_a, c_p):
         th0, th1, dp, T = arrs[0], arrs[1], arrs[2], arrs[3]
         tau = jnp.clip(t / T, 0.0, 1.0)
-        W = jnp.sin(jnp.pi * tau) ** 3
-        pw = jnp.stack([tau**j for j in range(self.n_envelope)])
-        cs = jnp.stack([jnp.cos(omega * t), jnp.sin(omega * t)])
-        basis = (pw[:, None, :] * cs[None, :, :] * W).reshape(-1, t.shape[0])  # (2n, K)
         s = _s5(tau)
-        theta = th0 + (th1 - th0) * (s + c_a @ basis)
-        p = dp * (s + c_p @ basis)
+        amp = jnp.where(th1 != th0, th1 - th0, 1.0)
+        theta = th0 + (th1 - th0) * s + amp * (c_a @ self.antenna.rows(t, tau, omegas))
+        p = dp * (s + c_p @ self.platform.rows(t, tau, omegas))
         return p, theta
 
 
@@ -267,8 +322,8 @@ DEFAULT_BASIS = ShapedMoveBasis()
 class ShapedMove:
     """The result of :func:`shape_move`: the optimised `reference` (:class:`Reference`), its
     `coefficients`, the objective `history` (|r|^2 per Levenberg-Marquardt step, 2 = the quintic),
-    and the residual vibration of the quintic (`before`) and of the result (`after`) with the
-    smooth friction of the optimisation (dicts as :func:`residual_vibration` without the run)."""
+    and the residual vibration of the quintic (`before`) and of the result (`after`) in the
+    loop of the optimisation (dicts as :func:`residual_vibration` without the run)."""
 
     move: Move
     reference: Reference
@@ -279,39 +334,67 @@ class ShapedMove:
     limits_usage: dict
 
 
-def _split(c, move, n):
-    ca = c[:n] if move.theta_1 != move.theta_0 else jnp.zeros(n)
-    cp = c[-n:] if move.dp != 0 else jnp.zeros(n)
-    return ca, cp
+def _split(c, n_a, n_p):
+    return c[:n_a], c[n_a:n_a + n_p]
 
 
 def shaped_reference(params: Params, move: Move, coefficients, basis: ShapedMoveBasis = DEFAULT_BASIS,
                      horizon: float | None = None) -> Reference:
     """The reference of :class:`ShapedMoveBasis` with `coefficients` (antenna's first, then the platform's)."""
     t = jnp.asarray(tick_times(params, horizon or move.duration + move.settle))
-    n = 2 * basis.n_envelope
-    ca, cp = _split(jnp.asarray(coefficients, dtype=jnp.float64), move, n)
-    p, th = basis.signals(t, move.arrays(), first_mode(params)[0], ca, cp)
+    n_a, n_p = basis.sizes(move)
+    c = jnp.asarray(coefficients, dtype=jnp.float64)
+    if c.shape != (n_a + n_p,):
+        raise ShapingError(f"{c.shape[0] if c.ndim == 1 else c.shape} coefficients for a basis of {n_a + n_p} on this move")
+    ca, cp = _split(c, n_a, basis.platform.size)
+    cp = cp if n_p else jnp.zeros(basis.platform.size)
+    p, th = basis.signals(t, move.arrays(), basis.frequencies(params), ca, cp)
     return _reference(params, t, p, th)
 
 
+class ExactLoop(eqx.Module):
+    """The loop :func:`shape_move` differentiates: the paper's, exact stick-slip friction
+    (located by events) and quantised encoders, the residual vibration it minimises the one
+    :func:`residual_vibration` checks. Derivatives by forward mode through the events (the
+    instants where a motor sticks or breaks away move with the reference), the quantiser's
+    straight through; the objective is piecewise smooth (a breakaway that moves by a tick
+    is a small jump), and a Levenberg-Marquardt step is taken only where it lowers it."""
+
+    def simulate_kw(self) -> dict:
+        return dict(friction="exact", quantization=True)
+
+
+class SmoothLoop(eqx.Module):
+    """A smooth surrogate for :func:`shape_move`: the smooth friction law (`smoothing`, as
+    :func:`mrhs_jax.simulate`) and unquantised encoders. Cheaper and smooth, but its motors
+    creep where the exact law sticks, so what it cancels is partly lost with exact friction
+    (docs/design.md, "Moves")."""
+
+    smoothing: tuple = (5.0, 100.0)
+
+    def simulate_kw(self) -> dict:
+        return dict(friction="smooth", quantization=False, smoothing=self.smoothing)
+
+
 def shape_move(params: Params, move: Move, *, limits: MotionLimits = MotionLimits(), basis: ShapedMoveBasis = DEFAULT_BASIS,
-               steps: int = 8, penalty_weight: float = 100.0, horizon: float | None = None, smoothing=(5.0, 100.0),
-               progress=None) -> ShapedMove:
+               loop: ExactLoop | SmoothLoop = ExactLoop(), steps: int = 8, penalty_weight: float = 100.0,
+               horizon: float | None = None, progress=None) -> ShapedMove:
     """Optimise a vibration-free reference for `move` by gradients through the closed loop.
 
     The residual vector r(c) holds, over the window [T, T + settle], the tip deflection and
     the base moment about their window means, each divided by the quintic's RMS and by
     sqrt(samples), so that |r|^2 = rms_w^2 / rms_w,q^2 + rms_Gamma^2 / rms_Gamma,q^2 (the
     quintic scores 2), and sqrt(`penalty_weight` times :meth:`MotionLimits.penalty`). It is
-    simulated with smooth friction (`smoothing`) and unquantised encoders; its Jacobian
-    d r / d c comes from forward-mode derivatives through the closed loop (one tangent per
-    coefficient, ``diffrax.ForwardMode``), and Levenberg-Marquardt steps minimise |r|^2 from
-    c = 0 (the quintic), `steps` Jacobians at most, the best iterate kept.
+    simulated by `loop` (default :class:`ExactLoop`: exact stick-slip friction, quantised
+    encoders, the loop the result is checked with); its Jacobian d r / d c comes from
+    forward-mode derivatives through the closed loop (one tangent per coefficient,
+    ``diffrax.ForwardMode``), and Levenberg-Marquardt steps minimise |r|^2 from c = 0 (the
+    quintic), `steps` Jacobians at most, the best iterate kept.
 
-    **Arguments:** `params` (its ``n_modes`` is the model optimised; the first mode dominates
-    the ring, so 2 modes suffice); `move`; `limits`; `basis`; `horizon`: simulated span, s
-    (default T + settle; give one value to several moves to share one compiled program).
+    **Arguments:** `params` (its ``n_modes`` is the model optimised: the paper's 4 by
+    default; the basis needs the first ``basis.n_modes`` frequencies); `move`; `limits`;
+    `basis`; `loop`; `horizon`: simulated span, s (default T + settle; give one value to
+    several moves to share one compiled program).
 
     **Returns:** a :class:`ShapedMove`.
     """
@@ -321,17 +404,17 @@ def shape_move(params: Params, move: Move, *, limits: MotionLimits = MotionLimit
     if horizon < move.duration + move.settle - 1e-9:
         raise ShapingError(f"horizon {horizon} s shorter than the move and its settle window ({move.duration + move.settle} s)")
     t = jnp.asarray(tick_times(params, horizon))
-    n = 2 * basis.n_envelope
-    omega = first_mode(params)[0]
-    kw = dict(friction="smooth", quantization=False, smoothing=smoothing, check=False, adjoint=diffrax.ForwardMode())
+    n_a, n_p = basis.sizes(move)
+    omegas = basis.frequencies(params)
+    kw = dict(loop.simulate_kw(), check=False, adjoint=diffrax.ForwardMode())
     arrs = move.arrays()
     settle = jnp.asarray(move.settle)
-    masks = jnp.asarray([float(move.theta_1 != move.theta_0), float(move.dp != 0)])
+    masks = jnp.asarray([1.0, float(n_p > 0)])
     bounds = limits.bounds(params)
 
     def signals(c, arrs, settle, masks):
-        ca, cp = c[:n] * masks[0], c[n:] * masks[1]
-        p, th = basis.signals(t, arrs, omega, ca, cp)
+        ca, cp = c[:n_a] * masks[0], c[n_a:] * masks[1]
+        p, th = basis.signals(t, arrs, omegas, ca, cp)
         ref = _reference(params, t, p, th)
         run = simulate(params, ref, **kw)
         T = arrs[3]
@@ -348,21 +431,21 @@ def shape_move(params: Params, move: Move, *, limits: MotionLimits = MotionLimit
     sig = eqx.filter_jit(signals)
     res = eqx.filter_jit(resid)
     jac = eqx.filter_jit(lambda c, *a: jax.jacfwd(resid)(c, *a))
-    c = jnp.zeros(2 * n)
+    c = jnp.zeros(n_a + basis.platform.size)  # (the platform's coefficients, masked, where it does not move)
     w0, g0, _ = sig(c, arrs, settle, masks)
     scale = jnp.stack([jnp.linalg.norm(w0), jnp.linalg.norm(g0)])
     r = res(c, arrs, settle, masks, scale)
     cost = float(r @ r)
     history = [cost]
     lam = 1e-3
-    active = np.concatenate([np.full(n, move.theta_1 != move.theta_0), np.full(n, move.dp != 0)])
+    active = np.concatenate([np.full(n_a, True), np.full(basis.platform.size, n_p > 0)])
     for k in range(steps):
         J = np.asarray(jac(c, arrs, settle, masks, scale))[:, active]
         rn = np.asarray(r)
         JtJ, g = J.T @ J, J.T @ rn
         for _ in range(8):  # Marquardt's scaled damping; a rejected step raises it
             step = -np.linalg.solve(JtJ + lam * np.diag(np.diag(JtJ) + 1e-12), g)
-            trial = np.zeros(2 * n)
+            trial = np.zeros(c.shape[0])
             trial[active] = step
             c_try = c + jnp.asarray(trial)
             r_try = res(c_try, arrs, settle, masks, scale)

@@ -53,14 +53,44 @@ def test_shaped_quintic_keeps_end_points_and_time(params1):
         mj.shaped_quintic(params1, mj.Move(theta_1=0.1, duration=0.05), sh)
 
 
-def test_shaped_move_beats_quintic_with_exact_friction(params1):
+def test_basis_frequencies_and_coefficients(params1):
+    mv = mj.Move(theta_0=0.0, theta_1=math.radians(10), dp=0.02, duration=0.5)
+    b = mj.ShapedMoveBasis(antenna=mj.ChannelBasis(n_envelope=3, n_modes=2, n_slow=2), platform=mj.ChannelBasis(n_modes=1, n_slow=3))
+    om = b.frequencies(params1)  # a one-mode model still gives the second frequency
+    # clamped-free beam: omega_2 / omega_1 = (4.694091 / 1.875104)^2
+    assert om[1] / om[0] == pytest.approx((4.694091133 / 1.875104069) ** 2, rel=1e-7)
+    assert om[0] == pytest.approx(float(mj.modes(params1).omega[0]), rel=1e-12)
+    assert b.sizes(mv) == (2 * 3 * 2 + 2, 2 * 3 + 3)
+    # a platform move: the antenna's correction stays (it may cancel the ring), in radians
+    assert mj.ShapedMoveBasis().sizes(mj.Move(dp=0.1, duration=1.0)) == (12, 6)
+    assert mj.ShapedMoveBasis().sizes(mj.Move(theta_1=0.1, duration=1.0)) == (12, 0)
+    c = np.full(b.n_coefficients(mv), 0.01)
+    ref = mj.shaped_reference(params1, mv, c, b)
+    th, p = np.asarray(ref.theta_a), np.asarray(ref.p_b)
+    assert th[0] == 0.0 and th[-1] == pytest.approx(math.radians(10), abs=1e-15)
+    assert p[0] == 0.0 and p[-1] == pytest.approx(0.02, abs=1e-15)
+    assert np.max(np.abs(th - np.asarray(mj.quintic_move(params1, mv).theta_a))) > 1e-4  # the correction is there
+    with pytest.raises(mj.ShapingError, match="coefficients"):
+        mj.shaped_reference(params1, mv, np.zeros(3), b)
+    with pytest.raises(mj.ShapingError):
+        mj.ChannelBasis(n_envelope=0)
+
+
+@pytest.mark.parametrize("loop", [mj.ExactLoop(), mj.SmoothLoop()], ids=["exact", "smooth"])
+def test_shaped_move_beats_quintic_with_exact_friction(params1, loop):
     mv = mj.Move(theta_0=0.0, theta_1=math.radians(10), duration=0.5, settle=0.5)
-    sm = mj.shape_move(params1, mv, steps=4)
-    assert sm.history[-1] < 0.1 * sm.history[0]  # the optimised (smooth) objective
+    # a one-mode model: the basis at its one frequency (the default adds the second mode's)
+    sm = mj.shape_move(params1, mv, loop=loop, basis=mj.ShapedMoveBasis(antenna=mj.ChannelBasis(n_modes=1)), steps=4)
+    assert sm.history[-1] < 0.1 * sm.history[0]  # the optimised objective
     assert all(v <= 1.0 + 1e-9 for v in sm.limits_usage.values())
     q = mj.residual_vibration(params1, mj.quintic_move(params1, mv), mv, friction="exact", quantization=True)
     s = mj.residual_vibration(params1, sm.reference, mv, friction="exact", quantization=True)
     assert s["w_tip_rms"] < 0.3 * q["w_tip_rms"]
     assert s["gamma_c_rms"] < 0.5 * q["gamma_c_rms"]
+    if isinstance(loop, mj.ExactLoop):
+        # the loop optimised is the one checked: its numbers are the check's
+        assert sm.after["w_tip_rms"] == pytest.approx(s["w_tip_rms"], rel=1e-9)
+        assert sm.after["gamma_c_rms"] == pytest.approx(s["gamma_c_rms"], rel=1e-9)
+        assert sm.before["w_tip_rms"] == pytest.approx(q["w_tip_rms"], rel=1e-9)
     th = np.asarray(sm.reference.theta_a)
     assert th[0] == 0.0 and th[-1] == pytest.approx(math.radians(10), abs=1e-15)
