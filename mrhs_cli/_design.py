@@ -110,8 +110,17 @@ def cmd_shape(args) -> int:
     except mj.ShapingError as exc:
         raise UsageError(str(exc)) from None
     t0 = time.perf_counter()
-    sm = mj.shape_move(mj.with_n_modes(p, args.design_modes), move, limits=_limits(args), steps=args.steps, progress=sys.stdout)
-    ref = mj.shaped_reference(p, move, sm.coefficients)
+    loop = mj.ExactLoop() if args.loop == "exact" else mj.SmoothLoop()
+    try:
+        basis = mj.ShapedMoveBasis(antenna=mj.ChannelBasis(n_modes=args.antenna_modes),
+                                   platform=mj.ChannelBasis(n_modes=0, n_slow=args.platform_terms))
+    except mj.ShapingError as exc:
+        raise UsageError(str(exc)) from None
+    model = p if args.design_modes is None else mj.with_n_modes(p, args.design_modes)
+    print(f"optimising {basis.n_coefficients(move)} coefficients through the closed loop ({model.n_modes} modes, "
+          f"{'exact stick-slip, quantised encoders' if args.loop == 'exact' else 'smooth friction, unquantised encoders'})", flush=True)
+    sm = mj.shape_move(model, move, limits=_limits(args), basis=basis, loop=loop, steps=args.steps, progress=sys.stdout)
+    ref = mj.shaped_reference(p, move, sm.coefficients, basis)
     try:
         mj.check_motion_limits(p, ref, _limits(args), "the shaped reference")
     except mj.ShapingError as exc:  # the limits are a penalty in the optimisation: a slight excess is said, not hidden
@@ -141,7 +150,7 @@ def cmd_shape(args) -> int:
     print(f"reference -> {out} (mrhs simulate --reference {out})")
     if args.json:
         write_json(args.json, dict(move=vars(move), residual=rows, coefficients=sm.coefficients, history=sm.history,
-                                   limits_usage=sm.limits_usage, smooth_model=dict(before=sm.before, after=sm.after)))
+                                   limits_usage=sm.limits_usage, optimised_loop=dict(loop=args.loop, n_modes=model.n_modes, before=sm.before, after=sm.after)))
     if args.plot:
         from mrhs_jax._plotting import _plt, save_figure
 
@@ -197,7 +206,11 @@ def add_commands(sub) -> None:
     sp.add_argument("--dp", type=float, default=0.0, help="platform displacement, m")
     sp.add_argument("--duration", type=float, required=True, help="move duration T, s")
     sp.add_argument("--settle", type=float, default=2.0, help="window after the move for the residual vibration, s (default 2)")
-    sp.add_argument("--design-modes", type=int, default=2, help="modes of the model optimised (default 2; checked with --params)")
+    sp.add_argument("--loop", choices=["exact", "smooth"], default="exact",
+                    help="the loop differentiated: exact stick-slip and quantised encoders, as checked (default), or the smooth surrogate")
+    sp.add_argument("--design-modes", type=int, default=None, help="modes of the model optimised (default: those of --params, the paper's 4)")
+    sp.add_argument("--antenna-modes", type=int, default=2, help="rod modes whose frequencies the antenna's correction oscillates at (default 2)")
+    sp.add_argument("--platform-terms", type=int, default=6, help="slow windowed terms cos(k pi t / T) of the platform's correction (default 6)")
     sp.add_argument("--steps", type=int, default=8, help="Levenberg-Marquardt steps at most (default 8)")
     _add_limits(sp)
     sp.add_argument("--out", required=True, help="reference CSV (t [s], p_b [m], theta_a [deg])")

@@ -102,7 +102,7 @@ def test_cli_design_and_shape_write_readable_references(tmp_path, capsys):
     assert (tmp_path / "rep" / "design.json").exists() and (tmp_path / "rep" / "design.png").stat().st_size > 10_000
     out2 = tmp_path / "shape.csv"
     assert main(["--no-cache", "shape", "--params", str(ov), "--theta1", "10", "--duration", "0.5", "--settle", "0.5",
-                 "--design-modes", "1", "--steps", "2", "--out", str(out2), "--json", str(tmp_path / "shape.json")]) == 0
+                 "--steps", "2", "--out", str(out2), "--json", str(tmp_path / "shape.json")]) == 0
     text = capsys.readouterr().out
     assert "ZVD" in text and "shaped against quintic" in text
     ref2 = mj.read_reference_csv(p, out2)
