@@ -2,11 +2,12 @@
 
 For each move of MOVES: the quintic reference of the presets, the ZV and ZVD shapers on
 the model's first mode applied to it (ending at the same time T), and the reference of
-mrhs_jax.shape_move (optimised with n_modes = 2 and smooth friction), all checked with
-the paper's model (n_modes = 4), exact stick-slip friction and quantised encoders:
-residual vibration = RMS of w(L) and of Gamma_c over the 2 s after T.
+mrhs_jax.shape_move (default: optimised through the paper's loop, n_modes = 4, exact
+stick-slip friction, quantised encoders; `--loop smooth`: the smooth surrogate with
+n_modes = 2), all checked with the paper's loop: residual vibration = RMS of w(L) and of
+Gamma_c over the 2 s after T.
 
-    python3 benchmarks/bench_shaping.py [--steps 6] [--out benchmarks/results/shaping.json]
+    python3 benchmarks/bench_shaping.py [--steps 8] [--loop exact|smooth] [--out benchmarks/results/shaping.json]
 """
 
 from __future__ import annotations
@@ -35,23 +36,25 @@ HORIZON = 3.5  # s: the longest move (1.5 s) and its 2 s window; one compiled pr
 
 def main(argv=None):
     ap = argparse.ArgumentParser()
-    ap.add_argument("--steps", type=int, default=6)
+    ap.add_argument("--steps", type=int, default=8)
+    ap.add_argument("--loop", choices=("exact", "smooth"), default="exact")
     ap.add_argument("--out", default="benchmarks/results/shaping.json")
     ap.add_argument("--plot", default="benchmarks/results/shaping.png")
     args = ap.parse_args(argv)
-    p2 = mj.with_n_modes(mj.default_params(), 2)
     p4 = mj.default_params()
+    model, loop = (p4, mj.ExactLoop()) if args.loop == "exact" else (mj.with_n_modes(p4, 2), mj.SmoothLoop())
+    basis = mj.ShapedMoveBasis()
     rows = []
     runs = []
     for mv in MOVES:
         t0 = time.perf_counter()
-        sm = mj.shape_move(p2, mv, steps=args.steps, horizon=HORIZON, progress=sys.stdout)
+        sm = mj.shape_move(model, mv, basis=basis, loop=loop, steps=args.steps, horizon=HORIZON, progress=sys.stdout)
         t_opt = time.perf_counter() - t0
         refs = {
             "quintic": mj.quintic_move(p4, mv, HORIZON),
             "ZV": mj.shaped_quintic(p4, mv, mj.first_mode_shaper(p4, mj.zv_shaper), HORIZON),
             "ZVD": mj.shaped_quintic(p4, mv, mj.first_mode_shaper(p4, mj.zvd_shaper), HORIZON),
-            "shaped": mj.shaped_reference(p4, mv, sm.coefficients, horizon=HORIZON),
+            "shaped": mj.shaped_reference(p4, mv, sm.coefficients, basis, horizon=HORIZON),
         }
         res = {}
         for name, ref in refs.items():
@@ -60,14 +63,17 @@ def main(argv=None):
             res[name] = r
         q = res["quintic"]
         row = dict(move=dict(theta_0_deg=math.degrees(mv.theta_0), theta_1_deg=math.degrees(mv.theta_1), dp_m=mv.dp, T_s=mv.duration),
-                   optimise_s=t_opt, smooth_n2=dict(before=sm.before, after=sm.after), limits_usage=sm.limits_usage,
+                   optimise_s=t_opt, optimised_loop=dict(loop=args.loop, n_modes=model.n_modes, before=sm.before, after=sm.after), limits_usage=sm.limits_usage,
                    exact_n4=res,
                    ratio_quintic_over_shaped={k: q[k] / res["shaped"][k] for k in q},
                    ratio_zvd_over_shaped={k: res["ZVD"][k] / res["shaped"][k] for k in q})
         rows.append(row)
         print(json.dumps(row), flush=True)
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)
-    Path(args.out).write_text(json.dumps(dict(horizon_s=HORIZON, steps=args.steps, rows=rows), indent=2))
+    Path(args.out).write_text(json.dumps(dict(horizon_s=HORIZON, steps=args.steps, loop=args.loop,
+                                              basis={ch: dict(n_envelope=b.n_envelope, n_modes=b.n_modes, n_slow=b.n_slow)
+                                                     for ch, b in (("antenna", basis.antenna), ("platform", basis.platform))},
+                                              rows=rows), indent=2))
     try:
         from mrhs_jax._plotting import _plt, save_figure
 
