@@ -7,7 +7,7 @@
 - :func:`fit`: weighted least squares through the diffrax simulator, run as a
   :class:`Strategy` of stages, each named by what it does (README "How the fit works"):
   :class:`SpectralStart`, :class:`ClosedLoopFit`, :class:`ObserverReplay`,
-  :class:`SmoothReplay`, :class:`ExactFrictionReplay`; standard errors, correlations,
+  :class:`CycleRescan`, :class:`SmoothReplay`, :class:`ExactFrictionReplay`; standard errors, correlations,
   identifiability, and the misfit test (reduced chi-square beyond 1 + 3 sqrt(2/N)).
 
 The package by concern: ``_data`` (prepared logs, channels, weights, stacking),
@@ -61,6 +61,7 @@ from ._spectral import ring_frequency as ring_frequency
 from ._spectral import spectral_stiffness as spectral_stiffness
 from ._stages import ClosedLoopFit as ClosedLoopFit
 from ._stages import ExactFrictionReplay as ExactFrictionReplay
+from ._stages import CycleRescan as CycleRescan
 from ._stages import ObserverReplay as ObserverReplay
 from ._stages import SmoothReplay as SmoothReplay
 from ._stages import SpectralStart as SpectralStart

@@ -25,7 +25,7 @@ from ._freeset import DEFAULT_FREE, value_of
 from ._progress import as_progress
 from ._residuals import DEFAULT_SIM, SimOptions, channel_rmse
 from ._result import FitResult
-from ._stages import ClosedLoopFit, ExactFrictionReplay, FitProblem, FitState, ObserverReplay, SmoothReplay, SpectralStart
+from ._stages import ClosedLoopFit, CycleRescan, ExactFrictionReplay, FitProblem, FitState, ObserverReplay, SmoothReplay, SpectralStart
 
 
 @dataclasses.dataclass(frozen=True)
@@ -36,20 +36,25 @@ class Strategy:
     - `retry`: a :class:`Strategy` run from the same start when the result fails the
       misfit test (its own `retry` is not followed), or None;
     - `closed_loop_rmse`: report the RMSE of the closed-loop simulation at the estimates
-      (the paper's comparison); False: of the simulation the last stage fitted.
+      (the paper's comparison); False: of the simulation the last stage fitted;
+    - `rescan`: a :class:`~identification._stages.CycleRescan` run at the kept estimates
+      (logs without a ring-down): its stages run again from a lower minimum in EI, the
+      lower loss kept; or None.
     """
 
     stages: tuple = ()
     retry: "Strategy | None" = None
     closed_loop_rmse: bool = True
+    rescan: "CycleRescan | None" = None
 
     @classmethod
     def default(cls, *, closed_loop_steps: int = 0, observer_steps: int = 8, spectral: bool = True, exact: bool = True,
-                retry: bool = True) -> "Strategy":
+                retry: bool = True, rescan: bool = True) -> "Strategy":
         """The default: [SpectralStart], [ClosedLoopFit(closed_loop_steps)], ObserverReplay,
         then ExactFrictionReplay (or SmoothReplay with `exact` False). The retry: with a
         closed loop of 10 steps first when the first path had none, else without it and
-        15 observer steps."""
+        15 observer steps. The rescan (`rescan`): :class:`CycleRescan` at the kept
+        estimates, the final stage again from a lower minimum in EI."""
         def path(cl, ob):
             return ((SpectralStart(),) if spectral else ()) + ((ClosedLoopFit(cl),) if cl else ()) + (ObserverReplay(ob),) + (
                 (ExactFrictionReplay(),) if exact else (SmoothReplay(),))
@@ -57,7 +62,10 @@ class Strategy:
         again = None
         if retry:
             again = cls(path(0, 15)[1 if spectral else 0:]) if closed_loop_steps else cls(path(10, observer_steps)[1 if spectral else 0:])
-        return cls(path(closed_loop_steps, observer_steps), retry=again)
+        cycle = None
+        if rescan:
+            cycle = CycleRescan(then=(ExactFrictionReplay(),), friction="exact") if exact else CycleRescan(then=(SmoothReplay(),), friction="smooth")
+        return cls(path(closed_loop_steps, observer_steps), retry=again, rescan=cycle)
 
     @classmethod
     def replay(cls, *, spectral: bool = True) -> "Strategy":
@@ -172,23 +180,24 @@ def fit(logs, params, *, free=DEFAULT_FREE, method: str = "lm", strategy: Strate
         if lead:
             start = _run_starts(problem, strategy.stages[:lead], start, records)
         state = _run_path(problem, strategy.stages[lead:], dataclasses.replace(start, notes=list(start.notes)), records, 1)
-        best, info, other = state, _summarise(method, state, records, 1), None
+        paths = [(1, state, _summarise(method, state, records, 1))]
         if strategy.retry is not None and not state.result.misfit.get("passed", True):
             prog.line(f"reduced chi-square {state.result.reduced_chi2:.4g} beyond {state.result.misfit['bound']:.4g} (the misfit test): "
                       f"trying again by {', '.join(s.name for s in strategy.retry.stages)}")
             state2 = _run_path(problem, strategy.retry.stages, dataclasses.replace(start, notes=list(start.notes)), records, 2)
-            info2 = _summarise(method, state2, records, 2)
-            if state2.result.loss < state.result.loss:
-                best, info, other = state2, info2, (state, info)
-            else:
-                other = (state2, info2)
+            paths.append((2, state2, _summarise(method, state2, records, 2)))
+        if strategy.rescan is not None:
+            kept = min(paths, key=lambda a: a[1].result.loss)[1]
+            paths += _rescan(problem, strategy.rescan, start, kept, records, method)
+        n_best, best, info = min(paths, key=lambda a: a[1].result.loss)
         r = best.result
         warnings = list(r.warnings)
         history = info["history"]
-        if other is not None:
-            o, oi = other
-            warnings.append(f"a second path ({oi['method']}) ended at reduced chi-square {o.result.reduced_chi2:.4g}; kept the lower")
-            history = [{"attempt": 2 if best is not state else 1}] + history
+        for n, o, oi in paths:
+            if o is not best:
+                warnings.append(f"another path ({oi['method']}) ended at reduced chi-square {o.result.reduced_chi2:.4g}; kept the lowest loss")
+        if len(paths) > 1:
+            history = [{"attempt": n_best}] + history
         final_logs = logs + exact_logs
         if strategy.closed_loop_rmse:
             rsim = sim.with_(loop="closed", friction=r.friction)
@@ -204,6 +213,28 @@ def fit(logs, params, *, free=DEFAULT_FREE, method: str = "lm", strategy: Strate
                                    method=info["method"], warnings=warnings, rmse=rmse, stages=stages, elapsed_s=time.perf_counter() - t_fit)
     finally:
         prog.doing(None)
+
+
+def _rescan(problem, rescan, start, kept, records, method) -> list:
+    """Strategy.rescan at the kept estimates: its stages from a lower minimum in EI, as a
+    path ``[(3, state, summary)]``, or ``[]`` where it does not run or finds none."""
+    prog = problem.progress
+    missing = rescan.needs(problem)
+    if missing:
+        records.append({"path": 3, "stage": rescan.name, "ran": False, "why": "; ".join(missing)})
+        return []
+    t = time.perf_counter()
+    prog.doing(f"{rescan.name}: {rescan.summary}")
+    cand, scan = rescan.candidate(problem, kept.params)
+    records.append({"path": 3, "stage": rescan.name, "ran": True, "seconds": time.perf_counter() - t, "ratio": scan["ratio"],
+                    "what": "EI rescanned" + ("" if cand is None else f", fitted again from frequency ratio {scan['ratio']:.4f}")})
+    prog.line(f"{rescan.name}: done in {records[-1]['seconds']:.1f} s")
+    if cand is None:
+        return []
+    state3 = _run_path(problem, rescan.then, FitState(params=cand, notes=list(start.notes)), records, 3)
+    better = state3.result.loss < kept.result.loss
+    prog.line(f"{rescan.name}: loss {state3.result.loss:.6g} {'below' if better else 'not below'} {kept.result.loss:.6g}")
+    return [(3, state3, _summarise(method, state3, records, 3))]
 
 
 def _run_starts(problem, stages, state, records):

@@ -24,17 +24,19 @@ import diffrax
 import jax.numpy as jnp
 import numpy as np
 
-from mrhs_jax._params import resolve_name
+from mrhs_jax._params import resolve_name, set_value
 
 from ._data import lacks_encoders, lacks_voltages, prepare_all
 from ._errors import FitError
 from ._exact import exact_polish
-from ._freeset import FreeSet
+from ._freeset import FreeSet, value_of
 from ._least_squares import fit_stage
 from ._progress import Progress
 from ._residuals import _RES, SimOptions
 from ._result import FitResult
-from ._spectral import MIN_MOTION_S, ft_span, ring_window, spectral_stiffness
+from ._profile import at_once
+from ._residuals import replay_loss
+from ._spectral import MIN_MOTION_S, _lowest, ft_span, ring_window, spectral_stiffness
 
 
 @dataclasses.dataclass
@@ -221,6 +223,63 @@ class ObserverReplay(Stage):
 
     def describe(self, state):
         return f"replay corrected towards the encoders ({state.result.iterations} steps)"
+
+
+@dataclasses.dataclass(frozen=True)
+class CycleRescan:
+    """Look for a lower minimum in EI after the fit, and fit again from it.
+
+    On logs without a ring-down the loss has minima in the rod's frequency a fraction of a
+    cycle of the ringing apart, and the spectral start lands within a few of them. At the
+    kept estimates (the other parameters fitted), the replay's loss with the final stage's
+    friction law (`friction`: ``"exact"`` for ExactFrictionReplay) is scanned over
+    first-mode frequency ratios within +-`span`, `step` apart (EI times the ratio squared;
+    25 replays, on the CPU's cores at once); where its lowest point is lower than the
+    estimate's, the stages `then` run from there (set by :meth:`Strategy.default`: the
+    final stage) and the driver keeps the lower loss. Not a stage of a path: the driver
+    runs it once the paths have ended (``Strategy.rescan``).
+
+    **Needs:** ``antenna.EI`` free; no log with a ring-down (there the spectral start's
+    line places the cycle); the logged voltages. Skipped, and listed under `stages`, where
+    they are not met.
+    """
+
+    name = "CycleRescan"
+    summary = "the replay's loss over the rod's frequency at the estimates"
+
+    then: tuple = ()
+    friction: str = "exact"
+    span: float = 0.03
+    step: float = 0.0025
+    min_rest_s: float = 0.6
+
+    def needs(self, problem: FitProblem) -> list[str]:
+        if "antenna.EI" not in {resolve_name(n) for n in problem.free}:
+            return ["antenna.EI is not free"]
+        rings = [lg.path for lg in problem.logs if "gamma_c" in lg.data and ring_window(lg, lg.ticks(problem.Ts), self.min_rest_s) is not None]
+        if rings:
+            return [f"{', '.join(map(str, rings))}: a ring-down (the spectral start's line places the cycle)"]
+        return _voltages(problem.logs, problem.Ts)
+
+    def candidate(self, problem: FitProblem, params):
+        """``(params with EI at the scan's lowest point, or None where the estimate's is lowest; info)``."""
+        prog = problem.progress
+        EI0 = float(value_of(params, "antenna.EI"))
+        grid = 1.0 + np.arange(-self.span, self.span + 0.5 * self.step, self.step)
+        opts = problem.sim.with_(loop="replay", friction=self.friction)
+        prog.doing(f"  rescan: {grid.size} replays ({self.friction} friction) over frequency ratios {grid[0]:.3f}..{grid[-1]:.3f}")
+        losses = at_once(lambda r: replay_loss(problem.logs, set_value(params, "antenna.EI", EI0 * r * r), free=problem.free, options=opts,
+                                               sigma=problem.sigma, channels=problem.channels), list(grid))
+        scan = [(float(r), float(y)) for r, y in zip(grid, losses)]
+        here = min(scan, key=lambda a: abs(a[0] - 1.0))[1]
+        r_best, low = _lowest(scan), min(y for _, y in scan)
+        info = {"scan": scan, "ratio": r_best, "loss_here": here, "loss_lowest": low}
+        if low < here and abs(r_best - 1.0) > 0.5 * self.step:
+            prog.line(f"  rescan: the replay's lowest loss {low:.6g} at frequency ratio {r_best:.4f} (the estimate's {here:.6g}): "
+                      f"fitting again from EI {EI0 * r_best**2:.5g} N m^2")
+            return set_value(params, "antenna.EI", EI0 * r_best**2), info
+        prog.line(f"  rescan: the estimate's frequency is the scan's lowest (ratio {r_best:.4f})")
+        return None, info
 
 
 @dataclasses.dataclass(frozen=True)

@@ -84,7 +84,7 @@ def strategy_from_args(args):
     if args.loop == "closed":
         return Strategy.closed_loop(spectral=spectral)
     return Strategy.default(closed_loop_steps=args.closed_loop_steps, spectral=spectral, exact=not args.no_exact_stage,
-                            retry=not args.no_retry)
+                            retry=not args.no_retry, rescan=not args.no_rescan)
 
 
 def cmd_fit(args) -> int:
@@ -124,7 +124,8 @@ def cmd_fit(args) -> int:
         strategy = Strategy.closed_loop(spectral=not args.no_spectral_init)
     progress = None if args.quiet else Progress(sys.stderr)
     print(f"fitting {len(free)} parameters ({', '.join(free)}) to {len(logs)} log(s) by {args.method}; stages: "
-          f"{', '.join(s.name for s in strategy.stages)}" + (f" (retry: {', '.join(s.name for s in strategy.retry.stages)})" if strategy.retry else ""),
+          f"{', '.join(s.name for s in strategy.stages)}" + (f" (retry: {', '.join(s.name for s in strategy.retry.stages)})" if strategy.retry else "")
+          + (f" (then {strategy.rescan.name} where no log has a ring-down)" if strategy.rescan else ""),
           file=sys.stderr)
     res = fit(logs, init, free=free, method=args.method, strategy=strategy, max_steps=args.max_steps, starts=args.starts, exact_only=exact_only,
               channels=channels, progress=progress)
@@ -207,6 +208,7 @@ def add_commands(sub) -> None:
     sp.add_argument("--closed-loop-steps", "--stage1-steps", dest="closed_loop_steps", type=nonnegative_int, default=0,
                     help="ClosedLoopFit: Levenberg-Marquardt steps on the closed loop before ObserverReplay (default 0: none; a fit that misses is retried with 10)")
     sp.add_argument("--no-retry", action="store_true", help="no second path when the fit misses by the misfit test")
+    sp.add_argument("--no-rescan", action="store_true", help="no CycleRescan of EI after the fit (logs without a ring-down)")
     sp.add_argument("--no-spectral-init", action="store_true", help="do not start EI from the rod's spectral line in a ring-down")
     sp.add_argument("--no-exact-stage", action="store_true",
                     help="SmoothReplay instead of ExactFrictionReplay (the replay with exact stick-slip friction, V_f^S by profile scans): smooth-friction estimates only")

@@ -204,6 +204,30 @@ def test_without_a_ring_down_the_cycle_is_chosen_in_the_time_domain():
     assert f1(p) == pytest.approx(f1(truth), rel=0.003)
 
 
+def test_cycle_rescan_finds_the_frequency_at_the_other_estimates():
+    """CycleRescan's scan (the exact replay's loss) at estimates whose first-mode frequency
+    is 2% off (the others at the truth) on a 4 s log without a ring-down: its candidate
+    within 0.3% in frequency; at the truth it proposes nothing farther. (The observer
+    replay's smooth-friction loss on this log is lowest 0.75% off the truth.)"""
+    import math
+
+    from identification._progress import QUIET
+    from identification._stages import FitProblem
+
+    truth = mj.default_params()
+    log = idn.synthesize(truth, mj.reference_preset(truth, "paper-like", duration=4.0), seed=4, friction="exact")
+    problem = FitProblem(logs=[log], exact_logs=[], free=("EI",), method="lm", sim=idn.SimOptions(), channels=None, sigma=None,
+                         fit_kw={}, progress=QUIET, Ts=0.01)
+    assert idn.CycleRescan().needs(problem) == []
+    f1 = lambda q: float(mj.modes(q).omega[0]) / (2 * math.pi)  # noqa: E731
+    off = mj.set_value(truth, "EI", float(mj.get_value(truth, "EI")) * 1.02**2)
+    cand, info = idn.CycleRescan().candidate(problem, off)
+    assert len(info["scan"]) == 25 and info["loss_lowest"] < info["loss_here"]
+    assert f1(cand) == pytest.approx(f1(truth), rel=0.003)
+    cand2, info2 = idn.CycleRescan().candidate(problem, truth)
+    assert cand2 is None or f1(cand2) == pytest.approx(f1(truth), rel=0.003)
+
+
 def test_several_logs_stack_into_one_simulation(params1):
     """Logs of one kind are padded and stacked (one compiled simulation, run log after log):
     the same residuals as one simulation per log, the padding not counted."""

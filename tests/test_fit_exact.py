@@ -125,7 +125,7 @@ def test_fit_cli_retries_a_fit_that_misses(tmp_path, params1, exact_log):
     js, text, printed = _fit_cli(tmp_path, f, "--init", str(init))
     paths = {(s["path"], s["stage"]) for s in js["stages"] if s["ran"]}
     assert {(1, "ObserverReplay"), (1, "ExactFrictionReplay"), (2, "ClosedLoopFit"), (2, "ObserverReplay"), (2, "ExactFrictionReplay")} <= paths
-    assert any("a second path" in w for w in js["warnings"])
+    assert any("another path" in w for w in js["warnings"])
     mf = js["misfit"]
     assert mf["passed"] is False and mf["reduced_chi2"] > mf["bound"] == pytest.approx(1 + 3 * np.sqrt(2 / mf["n_residuals"]))
     assert mf["channels"] and all(e["chi2"] > e["bound"] for e in mf["channels"])

@@ -64,6 +64,18 @@ def test_observer_needs_the_encoders_and_spectral_start_a_ring_down(short_log):
     assert idn.SpectralStart().needs(_problem([noft])) == ["lab/noft.csv: no gamma_c column (the FT sensor)"]
 
 
+def test_cycle_rescan_runs_only_without_a_ring_down(short_log, params1):
+    assert idn.CycleRescan().needs(_problem([short_log], free=("rho",))) == ["antenna.EI is not free"]
+    novolt = _without(short_log, {"V_w", "V_a"}, "lab/run3.csv")
+    (msg,) = idn.CycleRescan().needs(_problem([novolt]))
+    assert msg.startswith("lab/run3.csv: no V_w and no V_a column")
+    assert idn.CycleRescan().needs(_problem([short_log])) == []  # 0.5 s of motion, no ring-down
+    ring = idn.synthesize(params1, mj.reference_preset(params1, "ring", duration=1.5), seed=3, sensors=QUIET_SENSORS, friction="smooth")
+    ring.path = "lab/ring.csv"
+    (msg,) = idn.CycleRescan().needs(_problem([short_log, ring]))
+    assert msg.startswith("lab/ring.csv: a ring-down")
+
+
 def test_the_driver_refuses_before_any_work(short_log, params1):
     bad = _without(short_log, {"V_w", "V_a"}, "lab/run3.csv")
     # the default strategy: the optional observer is skipped, the exact stage refuses
@@ -81,11 +93,14 @@ def test_default_strategy_and_its_retry_are_stage_objects():
     s = idn.Strategy.default()
     assert [type(x).__name__ for x in s.stages] == ["SpectralStart", "ObserverReplay", "ExactFrictionReplay"]
     assert [type(x).__name__ for x in s.retry.stages] == ["ClosedLoopFit", "ObserverReplay", "ExactFrictionReplay"]
-    assert s.retry.stages[0].steps == 10 and s.retry.retry is None
+    assert s.retry.stages[0].steps == 10 and s.retry.retry is None and s.retry.rescan is None
+    assert [type(x).__name__ for x in s.rescan.then] == ["ExactFrictionReplay"] and s.rescan.friction == "exact"
     s1 = idn.Strategy.default(closed_loop_steps=5)
     assert s1.stages[1] == idn.ClosedLoopFit(5) and [type(x).__name__ for x in s1.retry.stages] == ["ObserverReplay", "ExactFrictionReplay"]
     assert s1.retry.stages[0].steps == 15
     assert isinstance(idn.Strategy.default(exact=False).stages[-1], idn.SmoothReplay)
+    assert isinstance(idn.Strategy.default(exact=False).rescan.then[-1], idn.SmoothReplay) and idn.Strategy.default(exact=False).rescan.friction == "smooth"
+    assert idn.Strategy.default(rescan=False).rescan is None
 
 
 def test_damping_is_one_shared_ratio(params):
