@@ -25,7 +25,16 @@ from ._freeset import DEFAULT_FREE, value_of
 from ._progress import as_progress
 from ._residuals import DEFAULT_SIM, SimOptions, channel_rmse
 from ._result import FitResult
-from ._stages import ClosedLoopFit, CycleRescan, ExactFrictionReplay, FitProblem, FitState, ObserverReplay, SmoothReplay, SpectralStart
+from ._stages import (
+    ClosedLoopFit,
+    CycleRescan,
+    ExactFrictionReplay,
+    FitProblem,
+    FitState,
+    ObserverReplay,
+    SmoothReplay,
+    SpectralStart,
+)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -193,7 +202,7 @@ def fit(logs, params, *, free=DEFAULT_FREE, method: str = "lm", strategy: Strate
         r = best.result
         warnings = list(r.warnings)
         history = info["history"]
-        for n, o, oi in paths:
+        for _, o, oi in paths:
             if o is not best:
                 warnings.append(f"another path ({oi['method']}) ended at reduced chi-square {o.result.reduced_chi2:.4g}; kept the lowest loss")
         if len(paths) > 1:

@@ -31,11 +31,10 @@ from ._errors import FitError
 from ._exact import exact_polish
 from ._freeset import FreeSet, value_of
 from ._least_squares import fit_stage
-from ._progress import Progress
-from ._residuals import _RES, SimOptions
-from ._result import FitResult
 from ._profile import at_once
-from ._residuals import replay_loss
+from ._progress import Progress
+from ._residuals import _RES, SimOptions, replay_loss
+from ._result import FitResult
 from ._spectral import MIN_MOTION_S, _lowest, ft_span, ring_window, spectral_stiffness
 
 
@@ -110,6 +109,11 @@ class Stage:
         return self.name
 
 
+def _ringing(problem, min_rest_s):
+    """The logs with the FT channel and a ring-down (both references at rest for `min_rest_s` after a motion)."""
+    return [lg for lg in problem.logs if "gamma_c" in lg.data and ring_window(lg, lg.ticks(problem.Ts), min_rest_s) is not None]
+
+
 def _voltages(logs, Ts):
     return [m for m in (lacks_voltages(lg, Ts) for lg in logs) if m]
 
@@ -141,7 +145,7 @@ class SpectralStart(Stage):
         with_ft = [lg for lg in problem.logs if "gamma_c" in lg.data]
         if not with_ft:
             return [f"{lg.path}: no gamma_c column (the FT sensor)" for lg in problem.logs]
-        if any(ring_window(lg, lg.ticks(problem.Ts), self.min_rest_s) is not None for lg in with_ft):
+        if _ringing(problem, self.min_rest_s):
             return []
         long_enough = [lg for lg in with_ft if ft_span(lg) >= MIN_MOTION_S]
         if not long_enough:
@@ -256,9 +260,9 @@ class CycleRescan:
     def needs(self, problem: FitProblem) -> list[str]:
         if "antenna.EI" not in {resolve_name(n) for n in problem.free}:
             return ["antenna.EI is not free"]
-        rings = [lg.path for lg in problem.logs if "gamma_c" in lg.data and ring_window(lg, lg.ticks(problem.Ts), self.min_rest_s) is not None]
+        rings = _ringing(problem, self.min_rest_s)
         if rings:
-            return [f"{', '.join(map(str, rings))}: a ring-down (the spectral start's line places the cycle)"]
+            return [f"{', '.join(str(lg.path) for lg in rings)}: a ring-down (the spectral start's line places the cycle)"]
         return _voltages(problem.logs, problem.Ts)
 
     def candidate(self, problem: FitProblem, params):

@@ -334,10 +334,6 @@ class ShapedMove:
     limits_usage: dict
 
 
-def _split(c, n_a, n_p):
-    return c[:n_a], c[n_a:n_a + n_p]
-
-
 def shaped_reference(params: Params, move: Move, coefficients, basis: ShapedMoveBasis = DEFAULT_BASIS,
                      horizon: float | None = None) -> Reference:
     """The reference of :class:`ShapedMoveBasis` with `coefficients` (antenna's first, then the platform's)."""
@@ -346,8 +342,7 @@ def shaped_reference(params: Params, move: Move, coefficients, basis: ShapedMove
     c = jnp.asarray(coefficients, dtype=jnp.float64)
     if c.shape != (n_a + n_p,):
         raise ShapingError(f"{c.shape[0] if c.ndim == 1 else c.shape} coefficients for a basis of {n_a + n_p} on this move")
-    ca, cp = _split(c, n_a, basis.platform.size)
-    cp = cp if n_p else jnp.zeros(basis.platform.size)
+    ca, cp = c[:n_a], (c[n_a:] if n_p else jnp.zeros(basis.platform.size))
     p, th = basis.signals(t, move.arrays(), basis.frequencies(params), ca, cp)
     return _reference(params, t, p, th)
 
@@ -376,8 +371,11 @@ class SmoothLoop(eqx.Module):
         return dict(friction="smooth", quantization=False, smoothing=self.smoothing)
 
 
+DEFAULT_LOOP = ExactLoop()
+
+
 def shape_move(params: Params, move: Move, *, limits: MotionLimits = MotionLimits(), basis: ShapedMoveBasis = DEFAULT_BASIS,
-               loop: ExactLoop | SmoothLoop = ExactLoop(), steps: int = 8, penalty_weight: float = 100.0,
+               loop: ExactLoop | SmoothLoop = DEFAULT_LOOP, steps: int = 8, penalty_weight: float = 100.0,
                horizon: float | None = None, progress=None) -> ShapedMove:
     """Optimise a vibration-free reference for `move` by gradients through the closed loop.
 
