@@ -282,7 +282,11 @@ def _fixed_steps(solver, term, y, args, n, dt):
         y1, _, _, state, _ = solver.step(term, t0, t0 + dt, y, args, state, False)
         return (y1, state), None
 
-    (y, _), _ = jax.lax.scan(body, (y, state), jnp.arange(n, dtype=y.dtype))
+    # checkpointed: reverse mode (TickAdjoint's pull-back, pass 4) keeps only each step's
+    # entering state and recomputes the step, instead of storing ~300 of its intermediates per
+    # step, each a kernel of its own (compile 17-23 s against 23-30 s, docs/performance.md);
+    # forward mode and the forward run are unchanged
+    (y, _), _ = jax.lax.scan(jax.checkpoint(body), (y, state), jnp.arange(n, dtype=y.dtype))
     return y
 
 
