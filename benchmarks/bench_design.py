@@ -9,7 +9,12 @@
    several seeds, each fitted by identification.fit with the design's parameters free,
    started +5% off; the fitted standard errors and (estimate - truth) / stderr.
 
-    python3 benchmarks/bench_design.py [--steps 12] [--starts 2] [--seeds 1 2] [--out benchmarks/results/design.json]
+    python3 benchmarks/bench_design.py [--criterion d-optimal|worst] [--start-from design.json] [--steps 12] [--starts 2]
+                                       [--seeds 1 2] [--out benchmarks/results/design.json]
+
+`--criterion worst` (identification.WorstDetermined of EI, rho and the motors' A and B)
+minimises the largest predicted variance of the parameters the target is about;
+`--start-from` takes the first start's coefficients from an earlier result file.
 """
 
 from __future__ import annotations
@@ -30,6 +35,9 @@ CORE = ("antenna.EI", "antenna.rho", "wheel_motor.A", "wheel_motor.B", "antenna_
 
 def main(argv=None):
     ap = argparse.ArgumentParser()
+    ap.add_argument("--criterion", choices=("d-optimal", "worst"), default="d-optimal")
+    ap.add_argument("--start-from", default=None, help="a result JSON of this script: its coefficients start the first start")
+    ap.add_argument("--learning-rate", type=float, default=0.1)
     ap.add_argument("--steps", type=int, default=12)
     ap.add_argument("--starts", type=int, default=2)
     ap.add_argument("--seeds", type=int, nargs="+", default=[1, 2])
@@ -44,14 +52,18 @@ def main(argv=None):
     exc = idn.MultisineExcitation()
     names = list(idn.DESIGN_FREE)
     t0 = time.perf_counter()
-    des = idn.design_experiment(p1, names, excitation=exc, starts=args.starts, steps=args.steps, progress=sys.stdout)
+    criterion = idn.WorstDetermined(of=CORE) if args.criterion == "worst" else idn.DOptimal()
+    initial = np.asarray(json.loads(Path(args.start_from).read_text())["coefficients"]) if args.start_from else None
+    des = idn.design_experiment(p1, names, excitation=exc, criterion=criterion, starts=args.starts, steps=args.steps,
+                                learning_rate=args.learning_rate, initial=initial, progress=sys.stdout)
     t_design = time.perf_counter() - t0
     ref_d = exc.reference(p4, des.coefficients)
     ref_p = idn.paper_like_reference(p4, exc.duration)
     Path(args.csv).write_text("# designed excitation (benchmarks/bench_design.py)\nt [s],p_b [m],theta_a [deg]\n" + "\n".join(
         f"{t:.6f},{p:.10g},{np.degrees(a):.10g}" for t, p, a in zip(np.asarray(ref_d.t), np.asarray(ref_d.p_b), np.asarray(ref_d.theta_a))) + "\n")
     F = {"design": idn.fisher_information(p4, ref_d, names), "paper-like": idn.fisher_information(p4, ref_p, names)}
-    result = dict(design_s=t_design, steps=args.steps, starts=args.starts, coefficients=des.coefficients.tolist(), history=des.history,
+    result = dict(design_s=t_design, criterion=args.criterion, start_from=args.start_from, learning_rate=args.learning_rate,
+                  steps=args.steps, starts=args.starts, coefficients=des.coefficients.tolist(), history=des.history,
                   limits_usage=des.limits_usage, names=names,
                   log_det={k: float(np.linalg.slogdet(v)[1]) for k, v in F.items()},
                   predicted_stderr={k: idn.predicted_stderr(v, names) for k, v in F.items()}, fits=[])

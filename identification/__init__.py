@@ -27,8 +27,10 @@ from ._dataframe import log_from_dataframe as log_from_dataframe
 from ._design import DESIGN_FREE as DESIGN_FREE
 from ._design import ClosedLoop as ClosedLoop
 from ._design import DesignResult as DesignResult
+from ._design import DOptimal as DOptimal
 from ._design import MultisineExcitation as MultisineExcitation
 from ._design import Replay as Replay
+from ._design import WorstDetermined as WorstDetermined
 from ._design import design_experiment as design_experiment
 from ._design import design_objective as design_objective
 from ._design import fisher_information as fisher_information

@@ -16,7 +16,10 @@ measurements (smooth friction, unquantised encoders) in the loop given by a smal
 :class:`Replay` (default: the closed loop's voltages replayed, which is what the fit's
 estimates and standard errors come from) or :class:`ClosedLoop`. The gradient of log det F
 in the coefficients is forward mode too (a dozen coefficients); Adam (optax) from several
-starts.
+starts. The criterion is a small object: :class:`DOptimal` (log det F, the default) or
+:class:`WorstDetermined` (minimax: the largest predicted variance among chosen parameters,
+by a soft maximum), which spends the experiment on the parameter determined worst instead
+of on the volume of the whole confidence ellipsoid.
 
 The static friction levels V_f^S have no smooth information (a motor breaks away on the
 tick where the push first exceeds V_f^S): they are reported with the experiment that bounds
@@ -54,6 +57,38 @@ class ClosedLoop(eqx.Module):
 class Replay(eqx.Module):
     """Information of the replay of the applied voltages (the closed loop's at the nominal
     parameters): what :func:`identification.fit` estimates from and its covariance measures."""
+
+
+class DOptimal(eqx.Module):
+    """D-optimality: log det F, the (negative log) volume of the confidence ellipsoid of all
+    the designed parameters."""
+
+    label = "log det F"
+
+    def __call__(self, F, names):
+        return jnp.linalg.slogdet(F)[1]
+
+
+class WorstDetermined(eqx.Module):
+    """Minimax: -(1/q) log sum_i var_i^q over the parameters `of` (a soft maximum of their
+    relative Cramer-Rao variances var_i = (F^-1)_ii, q = `sharpness`; -log of the largest
+    variance as q grows). The other designed parameters stay in F as nuisance parameters.
+    Default `of`: EI, rho and the motors' A and B."""
+
+    of: tuple = eqx.field(static=True, default=("antenna.EI", "antenna.rho", "wheel_motor.A", "wheel_motor.B",
+                                                  "antenna_motor.A", "antenna_motor.B"))
+    sharpness: float = eqx.field(static=True, default=8.0)
+
+    label = "-log max var (soft)"
+
+    def __call__(self, F, names):
+        missing = [n for n in self.of if n not in names]
+        if missing:
+            raise ValueError(f"WorstDetermined: {missing} are not among the designed parameters {list(names)}")
+        idx = jnp.array([list(names).index(n) for n in self.of])
+        var = jnp.diag(jnp.linalg.inv(F))[idx]
+        q = self.sharpness
+        return -jax.nn.logsumexp(q * jnp.log(var)) / q
 
 
 class MultisineExcitation(eqx.Module):
@@ -114,6 +149,7 @@ class MultisineExcitation(eqx.Module):
 DEFAULT_LIMITS = mj.MotionLimits()
 DEFAULT_EXCITATION = MultisineExcitation()
 REPLAY = Replay()
+D_OPTIMAL = DOptimal()
 
 
 def _s5(tau):
@@ -190,7 +226,8 @@ class DesignResult:
     """What :func:`design_experiment` found.
 
     - `reference`: the designed :class:`mrhs_jax.Reference`; `coefficients` ``(D,)``.
-    - `log_det`: log det F of the design; `history`: per start, log det F per step.
+    - `log_det`: log det F of the design; `criterion`: the criterion optimised, `value` its
+      best value; `history`: per start, the criterion per step.
     - `stderr`: predicted relative standard errors of the design (name -> 1);
       `information`: F ``(P, P)``; `names`.
     - `limits_usage`: largest |signal| / bound per limit (<= 1).
@@ -202,44 +239,49 @@ class DesignResult:
     log_det: float
     history: list
     stderr: dict
+    criterion: object
+    value: float
     information: np.ndarray
     names: list
     limits_usage: dict
     bounded_elsewhere: dict
 
 
-def _log_det(params, c, names, loop, weights, bounds, excitation, limits):
+def _criterion_value(params, c, names, loop, weights, bounds, excitation, limits, criterion):
     ref = excitation.reference(params, c, limits, bounds)
-    return jnp.linalg.slogdet(_information(params, ref, names, loop, weights))[1]
+    return criterion(_information(params, ref, names, loop, weights), names)
 
 
 @eqx.filter_jit
-def _value_and_gradient(params, c, names, loop, weights, bounds, excitation, limits):
-    """log det F and its gradient in the coefficients, both by forward mode (one compiled program)."""
-    f = lambda c: _log_det(params, c, names, loop, weights, bounds, excitation, limits)  # noqa: E731
+def _value_and_gradient(params, c, names, loop, weights, bounds, excitation, limits, criterion):
+    """The criterion and its gradient in the coefficients, both by forward mode (one compiled program)."""
+    f = lambda c: _criterion_value(params, c, names, loop, weights, bounds, excitation, limits, criterion)  # noqa: E731
     return f(c), jax.jacfwd(f)(c)
 
 
 def design_objective(params, coefficients, names=DESIGN_FREE, *, excitation: MultisineExcitation = DEFAULT_EXCITATION,
-                     limits: mj.MotionLimits = DEFAULT_LIMITS, loop=REPLAY, channels=DESIGN_CHANNELS, sigma=None, sensors=None,
-                     gradient: bool = False):
-    """log det F of the experiment of `coefficients`, and with `gradient` its gradient
-    ``(D,)`` in them (forward mode through the simulation)."""
+                     limits: mj.MotionLimits = DEFAULT_LIMITS, loop=REPLAY, criterion=D_OPTIMAL, channels=DESIGN_CHANNELS,
+                     sigma=None, sensors=None, gradient: bool = False):
+    """The `criterion` (default log det F) of the experiment of `coefficients`, and with
+    `gradient` its gradient ``(D,)`` in them (forward mode through the simulation)."""
     from ._synth import SensorModel
 
     names = tuple(resolve_name(n) for n in names)
     w = _channel_weights(params, channels, sigma, sensors or SensorModel())
-    v, g = _value_and_gradient(params, jnp.asarray(coefficients, dtype=jnp.float64), names, loop, w, limits.bounds(params), excitation, limits)
+    v, g = _value_and_gradient(params, jnp.asarray(coefficients, dtype=jnp.float64), names, loop, w, limits.bounds(params), excitation,
+                               limits, criterion)
     return (float(v), np.asarray(g)) if gradient else float(v)
 
 
 def design_experiment(params, names=DESIGN_FREE, *, excitation: MultisineExcitation = DEFAULT_EXCITATION,
-                      limits: mj.MotionLimits = DEFAULT_LIMITS, loop=REPLAY, starts: int = 3, steps: int = 30,
-                      learning_rate: float = 0.1, seed: int = 0, channels=DESIGN_CHANNELS, sigma=None, sensors=None,
-                      progress=None) -> DesignResult:
-    """Maximise log det F over the excitation's coefficients (Adam, optax; gradients by
-    forward mode through the simulation), from `starts` random starts of `steps` steps,
-    the best iterate kept.
+                      limits: mj.MotionLimits = DEFAULT_LIMITS, loop=REPLAY, criterion=D_OPTIMAL, starts: int = 3,
+                      steps: int = 30, learning_rate: float = 0.1, seed: int = 0, initial=None, channels=DESIGN_CHANNELS,
+                      sigma=None, sensors=None, progress=None) -> DesignResult:
+    """Maximise the `criterion` (:class:`DOptimal`, default, or :class:`WorstDetermined`)
+    over the excitation's coefficients (Adam, optax; gradients by forward mode through the
+    simulation), from `starts` starts of `steps` steps, the best iterate kept. The starts
+    are random unless `initial` gives coefficients ``(D,)`` or ``(S, D)`` for the first S
+    (a design to refine, for example one of another criterion).
 
     `params` sets the model optimised (its ``n_modes``: the first mode carries the rod's
     information, so 1-2 modes keep the cost down; evaluate the result with the full model by
@@ -252,13 +294,16 @@ def design_experiment(params, names=DESIGN_FREE, *, excitation: MultisineExcitat
     names = tuple(resolve_name(n) for n in names)
     w = _channel_weights(params, channels, sigma, sensors or SensorModel())
     b = limits.bounds(params)
-    vg = lambda c: _value_and_gradient(params, c, names, loop, w, b, excitation, limits)  # noqa: E731
+    vg = lambda c: _value_and_gradient(params, c, names, loop, w, b, excitation, limits, criterion)  # noqa: E731
     opt = optax.adam(learning_rate)
     keys = jax.random.split(jax.random.PRNGKey(seed), starts)
+    given = np.zeros((0, excitation.n_coefficients)) if initial is None else np.atleast_2d(np.asarray(initial, dtype=np.float64))
+    if given.shape[1] != excitation.n_coefficients:
+        raise ValueError(f"initial: {given.shape[1]} coefficients given, the excitation has {excitation.n_coefficients}")
     best = (-np.inf, None)
     history = []
     for s in range(starts):
-        c = excitation.initial(keys[s])
+        c = jnp.asarray(given[s]) if s < len(given) else excitation.initial(keys[s])
         state = opt.init(c)
         hist = []
         for k in range(steps):
@@ -268,18 +313,20 @@ def design_experiment(params, names=DESIGN_FREE, *, excitation: MultisineExcitat
             if np.isfinite(v) and v > best[0]:
                 best = (v, c)
             if progress is not None:
-                print(f"  start {s} step {k:3d}  log det F {v:.4f}", file=progress, flush=True)
+                print(f"  start {s} step {k:3d}  {criterion.label} {v:.4f}", file=progress, flush=True)
             if not np.all(np.isfinite(np.asarray(g))):
                 break
             upd, state = opt.update(-g, state, c)  # ascent
             c = optax.apply_updates(c, upd)
         history.append(hist)
+    if best[1] is None:
+        raise ValueError(f"design_experiment: the criterion ({criterion.label}) was not finite at any step of {starts} start(s)")
     c = best[1]
     ref = excitation.reference(params, c, limits)
     F = fisher_information(params, ref, names, loop=loop, channels=channels, sigma=sigma, sensors=sensors)
     usage = {k: float(v) for k, v in limits.usage(params, ref).items()}
     return DesignResult(reference=ref, coefficients=np.asarray(c), log_det=float(np.linalg.slogdet(F)[1]), history=history,
-                        stderr=predicted_stderr(F, names), information=F, names=list(names), limits_usage=usage,
+                        stderr=predicted_stderr(F, names), criterion=criterion, value=float(best[0]), information=F, names=list(names), limits_usage=usage,
                         bounded_elsewhere={k: v for k, v in BOUNDED_ELSEWHERE.items()})
 
 

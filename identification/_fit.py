@@ -228,7 +228,7 @@ def _rescan(problem, rescan, start, kept, records, method) -> list:
     """Strategy.rescan at the kept estimates: its stages from a lower minimum in EI, as a
     path ``[(3, state, summary)]``, or ``[]`` where it does not run or finds none."""
     prog = problem.progress
-    missing = rescan.needs(problem)
+    missing = rescan.needs(problem, misfit_passed=bool(kept.result.misfit.get("passed", True)))
     if missing:
         records.append({"path": 3, "stage": rescan.name, "ran": False, "why": "; ".join(missing)})
         return []

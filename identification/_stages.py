@@ -243,8 +243,15 @@ class CycleRescan:
     final stage) and the driver keeps the lower loss. Not a stage of a path: the driver
     runs it once the paths have ended (``Strategy.rescan``).
 
-    **Needs:** ``antenna.EI`` free; no log with a ring-down (there the spectral start's
-    line places the cycle); the logged voltages. Skipped, and listed under `stages`, where
+    A ring-down's first-mode line places the cycle where the other parameters are near
+    their values: it is matched with them held, and the closed loop's ring frequency
+    depends on the antenna motor's gains as well as on EI / rho (measured: a start 5% high
+    in EI, rho and the motors put the line 0.5% low, and EI went 1% high, a cycle off, on
+    a designed experiment's log). So where a log has a ring-down the rescan runs when the
+    kept estimate fails the misfit test (`on_misfit`).
+
+    **Needs:** ``antenna.EI`` free; no log with a ring-down, or a kept estimate that
+    fails the misfit test; the logged voltages. Skipped, and listed under `stages`, where
     they are not met.
     """
 
@@ -256,13 +263,16 @@ class CycleRescan:
     span: float = 0.03
     step: float = 0.0025
     min_rest_s: float = 0.6
+    on_misfit: bool = True
 
-    def needs(self, problem: FitProblem) -> list[str]:
+    def needs(self, problem: FitProblem, misfit_passed: bool = True) -> list[str]:
+        """What is missing (empty: it runs); `misfit_passed`: the kept estimate's misfit test."""
         if "antenna.EI" not in {resolve_name(n) for n in problem.free}:
             return ["antenna.EI is not free"]
         rings = _ringing(problem, self.min_rest_s)
-        if rings:
-            return [f"{', '.join(str(lg.path) for lg in rings)}: a ring-down (the spectral start's line places the cycle)"]
+        if rings and (misfit_passed or not self.on_misfit):
+            return [f"{', '.join(str(lg.path) for lg in rings)}: a ring-down (the spectral start's line places the cycle)"
+                    + (" and the estimate passes the misfit test" if self.on_misfit else "")]
         return _voltages(problem.logs, problem.Ts)
 
     def candidate(self, problem: FitProblem, params):

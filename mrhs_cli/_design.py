@@ -38,19 +38,29 @@ def cmd_design(args) -> int:
     names = [n.strip() for n in args.free.split(",")] if args.free else list(idn.DESIGN_FREE)
     exc = idn.MultisineExcitation(duration=args.duration, rest=args.rest)
     loop = idn.ClosedLoop() if args.loop == "closed-loop" else idn.Replay()
+    if args.criterion == "worst":
+        of = [n.strip() for n in args.worst_of.split(",")] if args.worst_of else [n for n in idn.WorstDetermined().of if n in names]
+        missing = [n for n in of if n not in names]
+        if missing or not of:
+            raise UsageError(f"--worst-of: {missing or 'nothing'} not among the designed parameters (--free) {names}")
+        criterion = idn.WorstDetermined(of=tuple(of))
+    else:
+        criterion = idn.DOptimal()
     lim = _limits(args)
     p_opt = with_n_modes(p, args.design_modes)
     t0 = time.perf_counter()
     print(f"designing a {args.duration:g} s experiment ({exc.n_coefficients} coefficients, {args.starts} starts x {args.steps} steps, "
-          f"{args.design_modes} mode(s), {args.loop} information) for {', '.join(names)}", flush=True)
-    res = idn.design_experiment(p_opt, names, excitation=exc, limits=lim, loop=loop, starts=args.starts, steps=args.steps,
+          f"{args.design_modes} mode(s), {args.loop} information, criterion {criterion.label}"
+          + (f" of {', '.join(criterion.of)}" if args.criterion == "worst" else "") + f") for {', '.join(names)}", flush=True)
+    res = idn.design_experiment(p_opt, names, excitation=exc, limits=lim, loop=loop, criterion=criterion, starts=args.starts, steps=args.steps,
                                 learning_rate=args.learning_rate, seed=args.seed, progress=sys.stdout)
     ref = exc.reference(p, res.coefficients, lim)
     F_d = idn.fisher_information(p, ref, res.names, loop=loop)
     F_p = idn.fisher_information(p, idn.paper_like_reference(p, args.duration), res.names, loop=loop)
     se_d, se_p = idn.predicted_stderr(F_d, res.names), idn.predicted_stderr(F_p, res.names)
     write_csv(out, _reference_columns(ref), [
-        "mrhs-jax designed excitation (D-optimal, log det of the scaled Fisher information)",
+        "mrhs-jax designed excitation (" + ("D-optimal, log det of the scaled Fisher information" if args.criterion == "d-optimal"
+                                           else f"minimax: the largest predicted variance of {', '.join(criterion.of)}") + ")",
         f"parameters: {', '.join(res.names)}; duration {args.duration:g} s, rest {args.rest:g} s; params: {', '.join(args.params) if args.params else 'defaults'}",
     ])
     print(f"\nlog det F: design {np.linalg.slogdet(F_d)[1]:.3f}, paper-like {np.linalg.slogdet(F_p)[1]:.3f} "
@@ -67,7 +77,7 @@ def cmd_design(args) -> int:
             names=res.names, coefficients=res.coefficients, log_det_design=float(np.linalg.slogdet(F_d)[1]),
             log_det_paper_like=float(np.linalg.slogdet(F_p)[1]), stderr_design=se_d, stderr_paper_like=se_p,
             information_design=F_d, information_paper_like=F_p, limits_usage={k: float(v) for k, v in lim.usage(p, ref).items()},
-            history=res.history, bounded_elsewhere=res.bounded_elsewhere, n_modes_design=args.design_modes, n_modes_evaluated=p.n_modes))
+            criterion=args.criterion, criterion_value=res.value, history=res.history, bounded_elsewhere=res.bounded_elsewhere, n_modes_design=args.design_modes, n_modes_evaluated=p.n_modes))
         _plot_design(ref, idn.paper_like_reference(p, args.duration), se_d, se_p, res.names, report / "design.png")
         print(f"report -> {report}/design.json, design.png")
     return 0
@@ -182,13 +192,17 @@ def _add_limits(sp) -> None:
 
 
 def add_commands(sub) -> None:
-    sp = sub.add_parser("design", help="design an excitation for identification (D-optimal), reference CSV and predicted standard errors")
+    sp = sub.add_parser("design", help="design an excitation for identification (D-optimal or minimax), reference CSV and predicted standard errors")
     add_params(sp)
     sp.add_argument("--duration", type=float, default=10.0, help="experiment duration, s (default 10, as the paper-like preset)")
     sp.add_argument("--rest", type=float, default=3.0, help="rest at the end for the ring-down, s (default 3)")
     sp.add_argument("--free", metavar="NAMES", help="comma-separated parameters to design for (default: EI, rho, the motors' A and B, the wheel's V_f^K)")
     sp.add_argument("--loop", choices=["replay", "closed-loop"], default="replay",
                     help="information of the replay of the applied voltages (what the fit uses; default) or of the closed loop")
+    sp.add_argument("--criterion", choices=["d-optimal", "worst"], default="d-optimal",
+                    help="log det of the Fisher information (default), or the largest predicted variance of --worst-of (minimax)")
+    sp.add_argument("--worst-of", metavar="NAMES", help="with --criterion worst: the parameters whose worst variance is minimised "
+                    "(default: EI, rho, the motors' A and B)")
     sp.add_argument("--design-modes", type=int, default=1, help="modes of the model optimised (default 1; the result is evaluated with --params)")
     sp.add_argument("--starts", type=int, default=3)
     sp.add_argument("--steps", type=int, default=30)

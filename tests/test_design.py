@@ -2,6 +2,8 @@
 simulation, the objective's gradient against central differences, the squashing that
 keeps every limit, the design improving over its start, and the command lines."""
 
+import json
+
 import numpy as np
 import pytest
 
@@ -32,6 +34,32 @@ def test_squashing_keeps_every_limit(params1):
         rest = t >= EXC.duration - EXC.rest
         assert np.all(np.asarray(ref.theta_a)[rest] == 0.0) and np.all(np.asarray(ref.p_b)[rest] == 0.0)
         assert ref.theta_a[0] == 0.0 and ref.p_b[0] == 0.0
+
+
+@pytest.mark.parametrize("q", [8.0, 400.0])
+def test_worst_determined_is_a_soft_maximum_of_the_variances(q):
+    """WorstDetermined on a known F: between -log max var - log(n)/q and -log max var, its
+    gradient in F equal to central differences; a name outside F refused."""
+    import jax
+
+    rng = np.random.default_rng(4)
+    names = ("a", "b", "c", "d")
+    A = rng.standard_normal((4, 4))
+    F = A @ A.T + 0.5 * np.eye(4)
+    var = np.diag(np.linalg.inv(F))
+    crit = idn.WorstDetermined(of=("a", "c", "d"), sharpness=q)
+    v = float(crit(F, names))
+    worst = np.max(var[[0, 2, 3]])
+    assert -np.log(worst) - np.log(3) / q - 1e-12 <= v <= -np.log(worst) + 1e-12
+    g = np.asarray(jax.grad(lambda F: crit(F, names))(F))
+    D = rng.standard_normal((4, 4))
+    D = D + D.T
+    h = 1e-6
+    fd = (float(crit(F + h * D, names)) - float(crit(F - h * D, names))) / (2 * h)
+    assert np.sum(g * D) == pytest.approx(fd, rel=1e-6)
+    assert float(idn.DOptimal()(F, names)) == pytest.approx(np.linalg.slogdet(F)[1], rel=1e-12)
+    with pytest.raises(ValueError, match="not among the designed"):
+        idn.WorstDetermined(of=("a", "e"))(F, names)
 
 
 def test_information_against_finite_differences(params1):
@@ -92,9 +120,14 @@ def test_cli_design_and_shape_write_readable_references(tmp_path, capsys):
     ov.write_text("[model]\nn_modes = 1\n")
     out = tmp_path / "design.csv"
     assert main(["--no-cache", "design", "--params", str(ov), "--duration", "1.0", "--rest", "0.3", "--starts", "1", "--steps", "1",
-                 "--free", ",".join(NAMES), "--loop", "closed-loop", "--out", str(out), "--report", str(tmp_path / "rep")]) == 0
+                 "--free", ",".join(NAMES), "--loop", "closed-loop", "--criterion", "worst", "--worst-of", "antenna.EI,wheel_motor.A",
+                 "--out", str(out), "--report", str(tmp_path / "rep")]) == 0
     text = capsys.readouterr().out
-    assert "paper-like" in text and "wheel_motor.VfS" in text
+    assert "paper-like" in text and "wheel_motor.VfS" in text and "-log max var" in text
+    rep = json.loads((tmp_path / "rep" / "design.json").read_text())
+    assert rep["criterion"] == "worst" and np.isfinite(rep["criterion_value"])
+    assert main(["--no-cache", "design", "--params", str(ov), "--free", "antenna.EI", "--criterion", "worst", "--worst-of", "antenna.rho",
+                 "--out", str(tmp_path / "x.csv")]) == 2  # a parameter not designed for
     assert [ln for ln in out.read_text().splitlines() if not ln.startswith("#")][0] == "t [s],p_b [m],theta_a [deg]"
     p = mj.load_params(str(ov))
     ref = mj.read_reference_csv(p, out)

@@ -64,7 +64,7 @@ def test_observer_needs_the_encoders_and_spectral_start_a_ring_down(short_log):
     assert idn.SpectralStart().needs(_problem([noft])) == ["lab/noft.csv: no gamma_c column (the FT sensor)"]
 
 
-def test_cycle_rescan_runs_only_without_a_ring_down(short_log, params1):
+def test_cycle_rescan_runs_without_a_ring_down_or_on_a_misfit(short_log, params1):
     assert idn.CycleRescan().needs(_problem([short_log], free=("rho",))) == ["antenna.EI is not free"]
     novolt = _without(short_log, {"V_w", "V_a"}, "lab/run3.csv")
     (msg,) = idn.CycleRescan().needs(_problem([novolt]))
@@ -73,7 +73,10 @@ def test_cycle_rescan_runs_only_without_a_ring_down(short_log, params1):
     ring = idn.synthesize(params1, mj.reference_preset(params1, "ring", duration=1.5), seed=3, sensors=QUIET_SENSORS, friction="smooth")
     ring.path = "lab/ring.csv"
     (msg,) = idn.CycleRescan().needs(_problem([short_log, ring]))
-    assert msg.startswith("lab/ring.csv: a ring-down")
+    assert msg.startswith("lab/ring.csv: a ring-down") and msg.endswith("passes the misfit test")
+    # with a ring-down it runs when the kept estimate fails the misfit test (unless told not to)
+    assert idn.CycleRescan().needs(_problem([short_log, ring]), misfit_passed=False) == []
+    assert idn.CycleRescan(on_misfit=False).needs(_problem([short_log, ring]), misfit_passed=False) != []
 
 
 def test_the_driver_refuses_before_any_work(short_log, params1):
