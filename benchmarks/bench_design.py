@@ -36,6 +36,7 @@ CORE = ("antenna.EI", "antenna.rho", "wheel_motor.A", "wheel_motor.B", "antenna_
 def main(argv=None):
     ap = argparse.ArgumentParser()
     ap.add_argument("--criterion", choices=("d-optimal", "worst"), default="d-optimal")
+    ap.add_argument("--friction", choices=("smooth", "exact"), default="smooth", help="the law of the information optimised")
     ap.add_argument("--start-from", default=None, help="a result JSON of this script: its coefficients start the first start")
     ap.add_argument("--learning-rate", type=float, default=0.1)
     ap.add_argument("--steps", type=int, default=12)
@@ -54,15 +55,16 @@ def main(argv=None):
     t0 = time.perf_counter()
     criterion = idn.WorstDetermined(of=CORE) if args.criterion == "worst" else idn.DOptimal()
     initial = np.asarray(json.loads(Path(args.start_from).read_text())["coefficients"]) if args.start_from else None
-    des = idn.design_experiment(p1, names, excitation=exc, criterion=criterion, starts=args.starts, steps=args.steps,
+    loop = idn.Replay(friction=args.friction)
+    des = idn.design_experiment(p1, names, excitation=exc, loop=loop, criterion=criterion, starts=args.starts, steps=args.steps,
                                 learning_rate=args.learning_rate, initial=initial, progress=sys.stdout)
     t_design = time.perf_counter() - t0
     ref_d = exc.reference(p4, des.coefficients)
     ref_p = idn.paper_like_reference(p4, exc.duration)
     Path(args.csv).write_text("# designed excitation (benchmarks/bench_design.py)\nt [s],p_b [m],theta_a [deg]\n" + "\n".join(
         f"{t:.6f},{p:.10g},{np.degrees(a):.10g}" for t, p, a in zip(np.asarray(ref_d.t), np.asarray(ref_d.p_b), np.asarray(ref_d.theta_a))) + "\n")
-    F = {"design": idn.fisher_information(p4, ref_d, names), "paper-like": idn.fisher_information(p4, ref_p, names)}
-    result = dict(design_s=t_design, criterion=args.criterion, start_from=args.start_from, learning_rate=args.learning_rate,
+    F = {"design": idn.fisher_information(p4, ref_d, names, loop=loop), "paper-like": idn.fisher_information(p4, ref_p, names, loop=loop)}
+    result = dict(design_s=t_design, criterion=args.criterion, friction=args.friction, start_from=args.start_from, learning_rate=args.learning_rate,
                   steps=args.steps, starts=args.starts, coefficients=des.coefficients.tolist(), history=des.history,
                   limits_usage=des.limits_usage, names=names,
                   log_det={k: float(np.linalg.slogdet(v)[1]) for k, v in F.items()},

@@ -12,7 +12,8 @@ the Fisher information of the scaled parameters for the measured channels c (the
 default channels: FT sensor with its offset free, motion capture p_b, h_b, p_t, h_t),
 sigma_c the sensor noise (:func:`identification.default_sigma`), w_c the samples per
 control period of channel c. J comes from forward-mode derivatives of the simulated
-measurements (smooth friction, unquantised encoders) in the loop given by a small object:
+measurements (unquantised encoders; smooth friction, or exact stick-slip with
+``friction="exact"`` on the loop object) in the loop given by a small object:
 :class:`Replay` (default: the closed loop's voltages replayed, which is what the fit's
 estimates and standard errors come from) or :class:`ClosedLoop`. The gradient of log det F
 in the coefficients is forward mode too (a dozen coefficients); Adam (optax) from several
@@ -50,13 +51,27 @@ BOUNDED_ELSEWHERE = {
 }
 
 
-class ClosedLoop(eqx.Module):
-    """Information of the closed-loop measurements (the controllers run with the parameters)."""
+class _Loop(eqx.Module):
+    friction: str = eqx.field(static=True, default="smooth")
+
+    def __check_init__(self):
+        if self.friction not in ("smooth", "exact"):
+            raise ValueError(f"friction={self.friction!r}: 'smooth' or 'exact'")
 
 
-class Replay(eqx.Module):
+class ClosedLoop(_Loop):
+    """Information of the closed-loop measurements (the controllers run with the parameters).
+    `friction`: the law of the simulation differentiated, ``"smooth"`` (default) or
+    ``"exact"`` (stick-slip located by events, forward mode through them)."""
+
+
+class Replay(_Loop):
     """Information of the replay of the applied voltages (the closed loop's at the nominal
-    parameters): what :func:`identification.fit` estimates from and its covariance measures."""
+    parameters): what :func:`identification.fit` estimates from and its covariance measures.
+    `friction`: ``"smooth"`` (default) or ``"exact"``: the fit's final stage replays with
+    exact stick-slip, where a motor that sticks carries no information on its A and B;
+    measured, the exact law's prediction matches the fitted standard errors (docs/design.md)
+    and the smooth one's can be 2.4x too optimistic for the wheel."""
 
 
 class DOptimal(eqx.Module):
@@ -169,7 +184,7 @@ def _channel_weights(params, channels, sigma, sensors):
 def _information(params, reference, names, loop, weights, smoothing=(5.0, 100.0)):
     """F (P, P) of the scaled parameters, traceable (forward-mode J inside)."""
     theta0 = jnp.stack([jnp.asarray(get_value(params, n), dtype=jnp.float64) for n in names])
-    kw = dict(friction="smooth", quantization=False, smoothing=smoothing, adjoint=diffrax.ForwardMode(), check=False)
+    kw = dict(friction=loop.friction, quantization=False, smoothing=smoothing, adjoint=diffrax.ForwardMode(), check=False)
     V = None
     if isinstance(loop, Replay):
         run = mj.simulate(params, reference, **kw)

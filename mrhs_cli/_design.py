@@ -37,7 +37,7 @@ def cmd_design(args) -> int:
         raise UsageError(f"--rest {args.rest} s must be positive and shorter than --duration {args.duration} s")
     names = [n.strip() for n in args.free.split(",")] if args.free else list(idn.DESIGN_FREE)
     exc = idn.MultisineExcitation(duration=args.duration, rest=args.rest)
-    loop = idn.ClosedLoop() if args.loop == "closed-loop" else idn.Replay()
+    loop = idn.ClosedLoop(friction=args.friction) if args.loop == "closed-loop" else idn.Replay(friction=args.friction)
     if args.criterion == "worst":
         of = [n.strip() for n in args.worst_of.split(",")] if args.worst_of else [n for n in idn.WorstDetermined().of if n in names]
         missing = [n for n in of if n not in names]
@@ -50,7 +50,7 @@ def cmd_design(args) -> int:
     p_opt = with_n_modes(p, args.design_modes)
     t0 = time.perf_counter()
     print(f"designing a {args.duration:g} s experiment ({exc.n_coefficients} coefficients, {args.starts} starts x {args.steps} steps, "
-          f"{args.design_modes} mode(s), {args.loop} information, criterion {criterion.label}"
+          f"{args.design_modes} mode(s), {args.loop} information with {args.friction} friction, criterion {criterion.label}"
           + (f" of {', '.join(criterion.of)}" if args.criterion == "worst" else "") + f") for {', '.join(names)}", flush=True)
     res = idn.design_experiment(p_opt, names, excitation=exc, limits=lim, loop=loop, criterion=criterion, starts=args.starts, steps=args.steps,
                                 learning_rate=args.learning_rate, seed=args.seed, progress=sys.stdout)
@@ -77,7 +77,7 @@ def cmd_design(args) -> int:
             names=res.names, coefficients=res.coefficients, log_det_design=float(np.linalg.slogdet(F_d)[1]),
             log_det_paper_like=float(np.linalg.slogdet(F_p)[1]), stderr_design=se_d, stderr_paper_like=se_p,
             information_design=F_d, information_paper_like=F_p, limits_usage={k: float(v) for k, v in lim.usage(p, ref).items()},
-            criterion=args.criterion, criterion_value=res.value, history=res.history, bounded_elsewhere=res.bounded_elsewhere, n_modes_design=args.design_modes, n_modes_evaluated=p.n_modes))
+            criterion=args.criterion, criterion_value=res.value, friction=args.friction, history=res.history, bounded_elsewhere=res.bounded_elsewhere, n_modes_design=args.design_modes, n_modes_evaluated=p.n_modes))
         _plot_design(ref, idn.paper_like_reference(p, args.duration), se_d, se_p, res.names, report / "design.png")
         print(f"report -> {report}/design.json, design.png")
     return 0
@@ -199,6 +199,9 @@ def add_commands(sub) -> None:
     sp.add_argument("--free", metavar="NAMES", help="comma-separated parameters to design for (default: EI, rho, the motors' A and B, the wheel's V_f^K)")
     sp.add_argument("--loop", choices=["replay", "closed-loop"], default="replay",
                     help="information of the replay of the applied voltages (what the fit uses; default) or of the closed loop")
+    sp.add_argument("--friction", choices=["smooth", "exact"], default="smooth",
+                    help="friction law of the simulation differentiated: smooth (default) or exact stick-slip (slower; "
+                         "predicts the fitted standard errors where motors stick)")
     sp.add_argument("--criterion", choices=["d-optimal", "worst"], default="d-optimal",
                     help="log det of the Fisher information (default), or the largest predicted variance of --worst-of (minimax)")
     sp.add_argument("--worst-of", metavar="NAMES", help="with --criterion worst: the parameters whose worst variance is minimised "

@@ -62,6 +62,19 @@ def test_worst_determined_is_a_soft_maximum_of_the_variances(q):
         idn.WorstDetermined(of=("a", "e"))(F, names)
 
 
+def test_information_of_the_exact_law(params1):
+    """friction="exact" on the loop object: F through the stick-slip events, symmetric and
+    positive definite, and not the smooth law's; a friction law it does not know refused."""
+    ref = EXC.reference(params1, C0)
+    names = ["antenna_motor.A", "wheel_motor.A"]
+    F_s = idn.fisher_information(params1, ref, names, loop=idn.ClosedLoop())
+    F_e = idn.fisher_information(params1, ref, names, loop=idn.ClosedLoop(friction="exact"))
+    assert np.all(np.isfinite(F_e)) and np.allclose(F_e, F_e.T, rtol=1e-12) and np.all(np.linalg.eigvalsh(F_e) > 0)
+    assert not np.allclose(F_e, F_s, rtol=1e-3)
+    with pytest.raises(ValueError, match="'smooth' or 'exact'"):
+        idn.Replay(friction="coulomb")
+
+
 def test_information_against_finite_differences(params1):
     """F of the closed loop from a central-difference Jacobian of mj.simulate, assembled by hand."""
     ref = EXC.reference(params1, C0)
