@@ -27,8 +27,10 @@ from ._dataframe import log_from_dataframe as log_from_dataframe
 from ._design import DESIGN_FREE as DESIGN_FREE
 from ._design import ClosedLoop as ClosedLoop
 from ._design import DesignResult as DesignResult
+from ._design import DOptimal as DOptimal
 from ._design import MultisineExcitation as MultisineExcitation
 from ._design import Replay as Replay
+from ._design import WorstDetermined as WorstDetermined
 from ._design import design_experiment as design_experiment
 from ._design import design_objective as design_objective
 from ._design import fisher_information as fisher_information
@@ -60,8 +62,8 @@ from ._spectral import motion_stiffness as motion_stiffness
 from ._spectral import ring_frequency as ring_frequency
 from ._spectral import spectral_stiffness as spectral_stiffness
 from ._stages import ClosedLoopFit as ClosedLoopFit
-from ._stages import ExactFrictionReplay as ExactFrictionReplay
 from ._stages import CycleRescan as CycleRescan
+from ._stages import ExactFrictionReplay as ExactFrictionReplay
 from ._stages import ObserverReplay as ObserverReplay
 from ._stages import SmoothReplay as SmoothReplay
 from ._stages import SpectralStart as SpectralStart
