@@ -60,7 +60,8 @@ def levenberg_marquardt(residuals: Callable, residuals_and_jacobian: Callable, z
     reported converged when the predicted decrease there is below `ftol`); `show(k,
     loss, mu, accepted)` is called after every iteration.
 
-    A non-finite residual vector at a trial point is a rejected step.
+    A non-finite residual vector at a trial point is a rejected step, and so is a trial
+    point whose Jacobian is not finite or overflows J^T J.
     """
     z = np.array(z0, dtype=float)
     act = np.ones(z.size, bool) if active is None else np.asarray(active, bool)
@@ -97,12 +98,19 @@ def levenberg_marquardt(residuals: Callable, residuals_and_jacobian: Callable, z
         rho = (loss - lt) / pred if pred > 0 else -1.0
         ok = math.isfinite(lt) and rho > 0
         if ok:
+            rn, Jn = (np.asarray(a, dtype=float) for a in residuals_and_jacobian(zt))
+            Jna = Jn[:, idx]
+            with np.errstate(over="ignore", invalid="ignore"):
+                An, gn = Jna.T @ Jna, Jna.T @ rn
+            # a Jacobian that is not finite (or overflows the normal equations: a derivative
+            # through a grazing stick-slip event can be ~1e200) makes the point unusable: the
+            # step is rejected rather than taken to a point whose J would give NaN steps and
+            # a meaningless covariance
+            ok = bool(np.all(np.isfinite(rn)) and np.all(np.isfinite(An)) and np.all(np.isfinite(gn)))
+        if ok:
             decrease = loss - lt
-            z = zt
-            r, J = (np.asarray(a, dtype=float) for a in residuals_and_jacobian(z))
+            z, r, J, Ja, A, g = zt, rn, Jn, Jna, An, gn
             loss = 0.5 * float(r @ r)
-            Ja = J[:, idx]
-            A, g = Ja.T @ Ja, Ja.T @ r
             D = np.maximum(D, np.diag(A))
             mu *= max(1.0 / 3.0, 1.0 - (2.0 * rho - 1.0) ** 3)
             nu = 2.0

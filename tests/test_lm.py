@@ -57,6 +57,21 @@ def test_a_failing_trial_point_is_a_rejected_step():
     assert any(not h["accepted"] for h in out.history[1:])
 
 
+def test_a_trial_point_whose_jacobian_overflows_is_a_rejected_step():
+    # r = z - 3 with its true slope, but beyond z = 1 the Jacobian is 1e200 (as a derivative
+    # through a grazing stick-slip event can be), which overflows J^T J: those points are
+    # rejected, the fit stops at z <= 1 with a finite Jacobian, and numpy warns of nothing
+    def res(z):
+        return np.array([z[0] - 3.0])
+
+    rj = lambda z: (res(z), np.array([[1e200 if z[0] > 1.0 else 1.0]]))
+    with np.errstate(all="raise"):
+        out = levenberg_marquardt(res, rj, [0.0], max_steps=100)
+    assert out.z[0] <= 1.0 and np.all(np.isfinite(out.jacobian)) and np.max(np.abs(out.jacobian)) == 1.0
+    assert out.loss < 0.5 * 3.0**2  # it moved towards the minimum as far as usable points go
+    assert any(not h["accepted"] for h in out.history[1:])
+
+
 def test_non_finite_start_is_reported():
     res = lambda z: np.array([np.inf])
     out = levenberg_marquardt(res, lambda z: (res(z), np.ones((1, 1))), [0.0])
