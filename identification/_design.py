@@ -80,6 +80,9 @@ class DOptimal(eqx.Module):
 
     label = "log det F"
 
+    def describe(self) -> str:
+        return "D-optimal, log det of the scaled Fisher information"
+
     def __call__(self, F, names):
         return jnp.linalg.slogdet(F)[1]
 
@@ -95,6 +98,9 @@ class WorstDetermined(eqx.Module):
     sharpness: float = eqx.field(static=True, default=8.0)
 
     label = "-log max var (soft)"
+
+    def describe(self) -> str:
+        return f"minimax: the largest predicted variance of {', '.join(self.of)}"
 
     def __call__(self, F, names):
         missing = [n for n in self.of if n not in names]

@@ -50,8 +50,8 @@ def cmd_design(args) -> int:
     p_opt = with_n_modes(p, args.design_modes)
     t0 = time.perf_counter()
     print(f"designing a {args.duration:g} s experiment ({exc.n_coefficients} coefficients, {args.starts} starts x {args.steps} steps, "
-          f"{args.design_modes} mode(s), {args.loop} information with {args.friction} friction, criterion {criterion.label}"
-          + (f" of {', '.join(criterion.of)}" if args.criterion == "worst" else "") + f") for {', '.join(names)}", flush=True)
+          f"{args.design_modes} mode(s), {args.loop} information with {args.friction} friction, {criterion.describe()}; "
+          f"progress as {criterion.label}) for {', '.join(names)}", flush=True)
     res = idn.design_experiment(p_opt, names, excitation=exc, limits=lim, loop=loop, criterion=criterion, starts=args.starts, steps=args.steps,
                                 learning_rate=args.learning_rate, seed=args.seed, progress=sys.stdout)
     ref = exc.reference(p, res.coefficients, lim)
@@ -59,8 +59,7 @@ def cmd_design(args) -> int:
     F_p = idn.fisher_information(p, idn.paper_like_reference(p, args.duration), res.names, loop=loop)
     se_d, se_p = idn.predicted_stderr(F_d, res.names), idn.predicted_stderr(F_p, res.names)
     write_csv(out, _reference_columns(ref), [
-        "mrhs-jax designed excitation (" + ("D-optimal, log det of the scaled Fisher information" if args.criterion == "d-optimal"
-                                           else f"minimax: the largest predicted variance of {', '.join(criterion.of)}") + ")",
+        f"mrhs-jax designed excitation ({criterion.describe()})",
         f"parameters: {', '.join(res.names)}; duration {args.duration:g} s, rest {args.rest:g} s; params: {', '.join(args.params) if args.params else 'defaults'}",
     ])
     print(f"\nlog det F: design {np.linalg.slogdet(F_d)[1]:.3f}, paper-like {np.linalg.slogdet(F_p)[1]:.3f} "
