@@ -18,7 +18,7 @@ from mrhs_jax._params import get_value, resolve_name, set_value, unit_of
 from ._data import MEASURED, n_samples, prepare, prepare_all
 from ._freeset import DEFAULT_FREE, value_of
 from ._least_squares import fit_stage
-from ._profile import POLISH_ROUND, SCAN_FINAL, SCAN_ROUND, _iv, at_once, candidates, profile_scan, projection_basis
+from ._profile import POLISH_ROUND, SCAN_FINAL, SCAN_ROUND, _iv, at_once, candidates, loss_near, profile_scan, projection_basis
 from ._progress import as_progress
 from ._residuals import DEFAULT_SIM, SimOptions, channel_rmse, replay_residuals
 from ._result import FitResult
@@ -42,9 +42,10 @@ def exact_polish(logs, params, *, free=DEFAULT_FREE, options: SimOptions = DEFAU
     2. A profile scan of each V_f^S (:func:`profile_scan`, the others following to first
        order). A flat profile (unbounded on a side) is left alone: the data do not hold
        it. Otherwise the scan is a linearisation and cannot rank plateaus that are
-       within 2 sigma of its minimum, so up to five of them (:func:`_candidates`) are
-       tried for real, each by a few LM steps; the lowest loss is kept if it is lower by
-       more than 1 sigma. Repeated (at most `rounds` times) while a candidate lowers
+       within 2 sigma of its minimum, so up to five of them (:func:`candidates`) are
+       tried for real, each by a few LM steps (`steps`, to convergence, where the scan
+       puts the plateau lower than the current one by more than 2 sigma: the others may
+       have far to go); the lowest loss is kept if it is lower by more than 1 sigma. Repeated (at most `rounds` times) while a candidate lowers
        the loss by more than 2 sigma.
     3. The reported intervals are those of the last round's scans when no candidate was
        taken after them, else of a scan again at the final point (finer grid); then the
@@ -78,11 +79,13 @@ def exact_polish(logs, params, *, free=DEFAULT_FREE, options: SimOptions = DEFAU
         prog.doing(f"  profile scan of {n}")
         return profile_scan(logs, base, n, ex, free=names, sigma=sigma, channels=channels, s2=s2, basis=Q, progress=prog, **kw)
 
-    def refit_at(base, n, v, show_against=None):
-        """A short LM fit of the others with `n` set to `v` (a candidate, or a propagation end)."""
-        prog.doing(f"  refit of the others with {n} = {v:.5g} {unit_of(n)}")
-        rc = fit_stage(logs, set_value(base, n, v), free=names, fixed=scan, options=ex, progress=None, max_steps=POLISH_ROUND,
-                       round_steps=POLISH_ROUND, sigma=sigma, channels=channels, final=False)
+    def refit_at(base, n, v, show_against=None, long=False):
+        """A short LM fit of the others with `n` set to `v` (a candidate, or a propagation
+        end): POLISH_ROUND steps, or `steps` when `long`."""
+        k = steps if long else POLISH_ROUND
+        prog.doing(f"  refit of the others with {n} = {v:.5g} {unit_of(n)}" + (f" (up to {k} steps)" if long else ""))
+        rc = fit_stage(logs, set_value(base, n, v), free=names, fixed=scan, options=ex, progress=None, max_steps=k,
+                       round_steps=k, sigma=sigma, channels=channels, final=False)
         if show_against is not None:
             prog.line(f"  try {n} = {v:.4g} {unit_of(n)}: loss {rc.loss:.6g} (now {show_against:.6g})")
         return rc
@@ -139,8 +142,14 @@ def exact_polish(logs, params, *, free=DEFAULT_FREE, options: SimOptions = DEFAU
                 continue
             # the profile is linearised: try the candidates it cannot tell apart (within 2 sigma) for real
             cur = float(get_value(p, n))
-            for c in candidates(prof, 2.0 * s2, cur):
-                rc = refit_at(p, n, c, show_against=r.loss)
+            here = loss_near(prof, cur)
+            for c, predicted in candidates(prof, 2.0 * s2, cur):
+                # a plateau that the linearised scan puts lower by more than 2 sigma is refitted
+                # to convergence: a breakaway a tick earlier or later can move the others far
+                # (measured, robustness trial 11: the wheel's A and B 9%, its V_f^K 20%), and
+                # POLISH_ROUND steps from the current point end above it (3008 against 2882;
+                # twelve: 2754, at the truth)
+                rc = refit_at(p, n, c, show_against=r.loss, long=predicted < here - 2.0 * s2)
                 if rc.loss < r.loss - 0.5 * s2:
                     # taken when better by more than 1 sigma; another round of scans only when
                     # by more than 2 (the others have then moved enough to shift the profiles)
@@ -167,7 +176,8 @@ def exact_polish(logs, params, *, free=DEFAULT_FREE, options: SimOptions = DEFAU
                 say(prof, "final scan")
                 # the finer grid can show a better plateau: try it for real
                 if min(prof["loss"]) < r.loss - 0.5 * s2 and abs(prof["value"] / float(get_value(p, n)) - 1) > 1e-9:
-                    rc = refit_at(p, n, prof["value"], show_against=r.loss)
+                    here = loss_near(prof, float(get_value(p, n)))
+                    rc = refit_at(p, n, prof["value"], show_against=r.loss, long=min(prof["loss"]) < here - 2.0 * s2)
                     if rc.loss < r.loss - 0.5 * s2:
                         r, p = rc, rc.params
                         history += [{"candidate": n, "value": prof["value"], "loss": rc.loss}]

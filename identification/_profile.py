@@ -218,9 +218,10 @@ def _iv(iv) -> str:
 
 
 def candidates(prof, width: float, current: float, most: int = 5):
-    """Up to `most` values of a profile scan to try for real: one per plateau within `width`
-    of its minimum (the middle of each run of equal losses), spread over the range, the
-    plateau of the current value left out."""
+    """Up to `most` plateaus of a profile scan to try for real, as ``(value, loss)``: one per
+    plateau within `width` of its minimum (the value the middle of its run of equal
+    losses, the loss the scan's, linearised), spread over the range, the plateau of the
+    current value left out."""
     g, L = np.asarray(prof["grid"]), np.asarray(prof["loss"])
     tol = 1e-3 * width
     runs, a = [], 0
@@ -233,5 +234,11 @@ def candidates(prof, width: float, current: float, most: int = 5):
         best = min(ok, key=lambda x: x[1])
         idx = np.linspace(0, len(ok) - 1, most - 1).round().astype(int)
         ok = [best] + [ok[i] for i in idx if ok[i] is not best]
-    return [v for v, _ in ok][:most]
+    return ok[:most]
+
+
+def loss_near(prof, value: float) -> float:
+    """The profile scan's (linearised) loss at the grid point nearest `value`."""
+    g = np.asarray(prof["grid"])
+    return float(np.asarray(prof["loss"])[int(np.argmin(np.abs(g - value)))])
 

@@ -60,6 +60,43 @@ def test_exact_polish_recovers_the_antenna_motor(params1, exact_log):
     assert js["parameters"]["antenna_motor.VfS"]["unit"] == "cu"
 
 
+def test_a_plateau_the_scan_puts_lower_is_refitted_to_convergence(params1, exact_log, monkeypatch):
+    """A V_f^S plateau that the linearised profile puts lower than the current one by more
+    than 2 sigma is refitted for `steps` LM steps, not POLISH_ROUND: the others may have
+    far to go (robustness trial 11: the wheel's A and B 9%, V_f^K 20%; four steps ended
+    above the current loss, twelve at the truth). The rounds' scans are made to show such
+    a plateau above 1.03 times the current value; the refits are the real ones."""
+    from identification import _exact, _profile
+
+    real_scan, real_fit = _exact.profile_scan, _exact.fit_stage
+    name = "antenna_motor.VfS"
+
+    def scan(logs, base, n, *a, **kw):
+        prof = real_scan(logs, base, n, *a, **kw)
+        if kw.get("coarse") == _profile.SCAN_ROUND:
+            cur = float(mj.get_value(base, n))
+            low = min(prof["loss"]) - 100.0
+            prof["loss"] = [low if g > 1.03 * cur else L for g, L in zip(prof["grid"], prof["loss"])]
+        return prof
+
+    refits = []
+
+    def fit(logs, p, **kw):
+        if kw.get("fixed") and kw.get("progress") is None:  # a candidate's refit (the stage's own LM runs report progress)
+            refits.append((float(mj.get_value(p, name)), kw["max_steps"]))
+        return real_fit(logs, p, **kw)
+
+    monkeypatch.setattr(_exact, "profile_scan", scan)
+    monkeypatch.setattr(_exact, "fit_stage", fit)
+    r = idn.exact_polish([exact_log], params1, free=["antenna_motor.A", name], rounds=1, steps=7, propagate=False)
+    est = float(r.values[1])
+    faked = [(v, k) for v, k in refits if v > 1.03 * 18.0 * 1.001]
+    assert faked and all(k == 7 for _, k in faked), refits
+    assert all(k == _profile.POLISH_ROUND for v, k in refits if v <= 1.03 * 18.0), refits
+    # the real refit there is worse than the truth's plateau: not taken
+    assert est == pytest.approx(18.0, rel=0.03)
+
+
 def test_fit_cli_ends_with_the_exact_stage(tmp_path, params1, exact_log):
     """The whole pipeline (stage 2a, then stage 3) through the CLI, report included."""
     import json
