@@ -1,6 +1,7 @@
 """Robustness trial of the fit (a benchmark, not a test: minutes per fit).
 
-    python3 benchmarks/trials/robustness.py [--n N] [--seed S] [--starts-trial K] [--json FILE]
+    python3 benchmarks/trials/robustness.py [--n N] [--first I] [--independent K] [--first-independent J] [--seed S]
+                                          [--starts-trial K] [--json FILE]
 
 Part 1: 20 logs (trial i = 0..19, seed S + i), each from its own random parameter set:
 each of the nine default free parameters independently 5-20% off Tables II-III with a
@@ -11,6 +12,12 @@ validation preset cut at 4 s: one platform motion), ``damped`` (paper-like with
 antenna.zeta = 1% on every mode, antenna.zeta freed too, from 0). Each log is made with
 exact stick-slip and fitted from Tables II-III by ``identification.fit`` (default
 strategy). `--n` runs the first N of them.
+
+Part 1b (``--independent K``, default 4): K paper-like logs made by the independent
+NumPy/SciPy model of the tests (tests/numpy_model.py through tests/independent_log.py: n = 4
+modes, exact stick-slip located by events, DOP853 at rtol 1e-9), each from its own random
+parameter set drawn as above (``default_rng(S + 500 + k)``), fitted from Tables II-III:
+the fit against a plant it did not simulate itself (20-40 s per log to make).
 
 Part 2 (``--starts-trial K``, K > 0): the log of trial 0 fitted from K random starts,
 each parameter within +-25% of its truth (uniform, seed S + 1000).
@@ -62,6 +69,21 @@ def make_trial(i: int, seed: int):
     return kind, p, free, dict(zip(FREE, f.tolist())), log
 
 
+def make_independent(k: int, seed: int):
+    """Trial ``independent k``: a paper-like log of the independent model (tests/independent_log.py)."""
+    sys.path.insert(0, str(ROOT / "tests"))
+    from independent_log import independent_log
+
+    rng = np.random.default_rng(seed + 500 + k)
+    f = 1.0 + rng.choice([-1.0, 1.0], len(FREE)) * rng.uniform(0.05, 0.20, len(FREE))
+    p = mj.default_params()
+    for n, x in zip(FREE, f):
+        p = mj.set_value(p, n, float(mj.get_value(p, n)) * x)
+    log = independent_log(p, mj.reference_preset(p, "paper-like"), seed=seed + 500 + k)
+    log.path = f"independent{k}"
+    return "independent model", p, list(FREE), dict(zip(FREE, f.tolist())), log
+
+
 def judge(res, truth):
     rows, worst = [], 0.0
     for n, v, se in zip(res.names, res.values, res.stderr):
@@ -104,6 +126,8 @@ def main(argv=None):
     ap.add_argument("--n", type=int, default=20, help="the first N of the 20 logs")
     ap.add_argument("--first", type=int, default=0, help="start at this trial index")
     ap.add_argument("--seed", type=int, default=100)
+    ap.add_argument("--independent", type=int, default=4, help="paper-like logs of the independent model (part 1b)")
+    ap.add_argument("--first-independent", type=int, default=0)
     ap.add_argument("--starts-trial", type=int, default=0, help="fit the log of trial 0 from this many random starts (+-25%%)")
     ap.add_argument("--json", default=None)
     ap.add_argument("-v", action="store_true", help="progress lines of each fit on stderr")
@@ -116,6 +140,12 @@ def main(argv=None):
         start = mj.set_value(table, "antenna.zeta", 0.0) if "antenna.zeta" in free else table
         print(f"trial {i} ({kind}): truth/table " + ", ".join(f"{n.split('.')[-1]} {x:.3f}" for n, x in factors.items()), flush=True)
         run_one(f"trial {i} ({kind})", log, start, truth, free, out)
+    for k in range(args.first_independent, args.first_independent + args.independent):
+        t = time.perf_counter()
+        kind, truth, free, factors, log = make_independent(k, args.seed)
+        print(f"independent {k} (made in {time.perf_counter() - t:.0f} s): truth/table "
+              + ", ".join(f"{n.split('.')[-1]} {x:.3f}" for n, x in factors.items()), flush=True)
+        run_one(f"independent {k} (paper-like, independent model)", log, table, truth, free, out)
     if args.starts_trial:
         kind, truth, free, _, log = make_trial(0, args.seed)
         rng = np.random.default_rng(args.seed + 1000)
