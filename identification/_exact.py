@@ -18,7 +18,18 @@ from mrhs_jax._params import get_value, resolve_name, set_value, unit_of
 from ._data import MEASURED, n_samples, prepare, prepare_all
 from ._freeset import DEFAULT_FREE, value_of
 from ._least_squares import fit_stage
-from ._profile import POLISH_ROUND, SCAN_FINAL, SCAN_ROUND, _iv, at_once, candidates, loss_near, profile_scan, projection_basis
+from ._profile import (
+    POLISH_ROUND,
+    SCAN_FINAL,
+    SCAN_ROUND,
+    _iv,
+    at_once,
+    candidates,
+    loss_near,
+    plateau_middle,
+    profile_scan,
+    projection_basis,
+)
 from ._progress import as_progress
 from ._residuals import DEFAULT_SIM, SimOptions, channel_rmse, replay_residuals
 from ._result import FitResult
@@ -40,16 +51,19 @@ def exact_polish(logs, params, *, free=DEFAULT_FREE, options: SimOptions = DEFAU
        V_f^S, whose gradient is zero (a breakaway happens on the tick at which the held
        voltage first exceeds it), `steps` steps.
     2. A profile scan of each V_f^S (:func:`profile_scan`, the others following to first
-       order). A flat profile (unbounded on a side) is left alone: the data do not hold
-       it. Otherwise the scan is a linearisation and cannot rank plateaus that are
-       within 2 sigma of its minimum, so up to five of them (:func:`candidates`) are
-       tried for real, each by a few LM steps (`steps`, to convergence, where the scan
-       puts the plateau lower than the current one by more than 2 sigma: the others may
-       have far to go); the lowest loss is kept if it is lower by more than 1 sigma. Repeated (at most `rounds` times) while a candidate lowers
-       the loss by more than 2 sigma.
+       order). A V_f^S on a plateau that reaches the scan's edge (unbounded on a side)
+       is left alone: the data do not hold it. Otherwise the scan is a linearisation and
+       cannot rank plateaus that are within 2 sigma of its minimum, so up to five of
+       them (:func:`candidates`, an unbounded one included) are tried for real, each by
+       a few LM steps (`steps`, to convergence, where the scan puts the plateau lower
+       than the current one by more than 2 sigma: the others may have far to go); the
+       lowest loss is kept if it is lower by more than 1 sigma. Repeated (at most
+       `rounds` times) while a candidate lowers the loss by more than 2 sigma.
     3. The reported intervals are those of the last round's scans when no candidate was
-       taken after them, else of a scan again at the final point (finer grid); then the
-       final LM run and its Gauss-Newton covariance.
+       taken after them, else of a scan again at the final point (finer grid); each
+       V_f^S on its profile's lowest plateau moves to the plateau's middle (the same
+       replay: the data hold it anywhere on it); then the final LM run and its
+       Gauss-Newton covariance.
 
     The V_f^S standard errors are a quarter of the width of the 2-sigma profile interval
     (the 1-sigma one is often a single plateau of the staircase: measured, it put the
@@ -101,9 +115,8 @@ def exact_polish(logs, params, *, free=DEFAULT_FREE, options: SimOptions = DEFAU
             prof = scan_at(p, n, Q, extend=True)
             profiles[n] = prof
             say(prof, "start scan")
-            if None in prof["interval"]:  # a flat one is left alone (and scanned again below)
-                continue
             cur = float(get_value(p, n))
+            # on the lowest plateau already (a flat profile included: scanned again below)
             if abs(prof["value"] / cur - 1) <= 1e-9:
                 continue
             # far from the optimum the linearised profile can prefer a wrong plateau (measured:
@@ -134,8 +147,13 @@ def exact_polish(logs, params, *, free=DEFAULT_FREE, options: SimOptions = DEFAU
                 prof = scan_at(p, n, Q)
             profiles[n], scanned_at[n] = prof, version
             say(prof)
-            if None in prof["interval"]:
-                flat.add(n)  # not bounded by the data: nothing to choose
+            if None in prof["interval"] and loss_near(prof, float(get_value(p, n))) <= min(prof["loss"]) + 0.5 * s2:
+                # on a plateau that reaches the scan's edge: not bounded by the data, nothing to
+                # choose. (Where the current value is not on it, the plateau is a candidate like
+                # any other: measured, twenty starts, start 19: the antenna's V_f^S profile
+                # unbounded above with its minimum 3030 against the current loss 9408, left alone,
+                # the fit ended at reduced chi-square 3.3.)
+                flat.add(n)
                 continue
             if not cont:
                 p = set_value(p, n, prof["value"])
@@ -181,6 +199,10 @@ def exact_polish(logs, params, *, free=DEFAULT_FREE, options: SimOptions = DEFAU
                     if rc.loss < r.loss - 0.5 * s2:
                         r, p = rc, rc.params
                         history += [{"candidate": n, "value": prof["value"], "loss": rc.loss}]
+            # the same replay anywhere on the plateau: the estimate is its middle
+            mid = plateau_middle(profiles[n], float(get_value(p, n)), 0.01 * s2)
+            if mid is not None and None not in profiles[n]["interval"]:
+                p = set_value(p, n, mid)
             profiles[n]["value"] = float(get_value(p, n))
         r = fit_stage(logs, p, free=names, fixed=scan, options=ex, progress=prog, max_steps=steps, round_steps=POLISH_ROUND,
                       sigma=sigma, channels=channels, final=True, report=False)

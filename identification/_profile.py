@@ -237,6 +237,28 @@ def candidates(prof, width: float, current: float, most: int = 5):
     return ok[:most]
 
 
+def plateau_middle(prof, value: float, tol: float) -> float | None:
+    """The middle (geometric) of the run of grid points around `value` whose losses equal
+    the loss at `value` within `tol`, where that run is the profile's minimum; else None.
+
+    Every V_f^S on such a run gives the same replay (each breakaway and stop moves
+    monotonically with V_f^S), so the data hold it anywhere on the plateau: the middle is
+    the estimate. Left at the value the stages arrived with, it sits near the plateau's
+    edge on the side they came from (measured: robustness trial 13, the antenna's V_f^S
+    17.24 cu on a plateau 17.2-19.3 cu, the truth 19.30 at its other edge, 3.5 standard
+    errors away)."""
+    g, L = np.asarray(prof["grid"]), np.asarray(prof["loss"])
+    i = int(np.argmin(np.abs(g - value)))
+    if L[i] > L.min() + tol:
+        return None
+    a = b = i
+    while a > 0 and abs(L[a - 1] - L[i]) <= tol:
+        a -= 1
+    while b < g.size - 1 and abs(L[b + 1] - L[i]) <= tol:
+        b += 1
+    return float(math.sqrt(g[a] * g[b]))
+
+
 def loss_near(prof, value: float) -> float:
     """The profile scan's (linearised) loss at the grid point nearest `value`."""
     g = np.asarray(prof["grid"])

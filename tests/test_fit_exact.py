@@ -6,6 +6,7 @@ error, 0.45 cu per count), the wheel's only from above (its controller pushes 0 
 V_f^min = 350 cu, never between)."""
 
 import json
+import math
 
 import numpy as np
 import pytest
@@ -55,17 +56,36 @@ def test_exact_polish_recovers_the_antenna_motor(params1, exact_log):
     assert A == pytest.approx(11956.0, rel=2e-3)
     assert VfS == pytest.approx(18.0, rel=0.03)
     assert np.isfinite(r.stderr).all() and r.stderr[1] > 0
+    # the estimate is the middle of its profile's lowest plateau (the same replay throughout)
+    prof = r.profiles["antenna_motor.VfS"]
+    g, L = np.asarray(prof["grid"]), np.asarray(prof["loss"])
+    on = g[np.abs(L - L.min()) <= 1e-9 * L.min()]
+    assert VfS == pytest.approx(math.sqrt(on.min() * on.max()), rel=1e-9)
     js = r.to_json(params1)
     assert js["friction"] == "exact" and "antenna_motor.VfS" in js["profiles"]
     assert js["parameters"]["antenna_motor.VfS"]["unit"] == "cu"
+
+
+def test_plateau_middle():
+    from identification._profile import plateau_middle
+
+    prof = {"grid": [16.0, 17.0, 17.5, 18.0, 19.0, 20.0], "loss": [30.0, 10.0, 10.0, 10.0, 10.0, 25.0]}
+    # anywhere on the lowest plateau (17-19): its geometric middle
+    for v in (17.0, 17.4, 19.0):
+        assert plateau_middle(prof, v, 0.01) == pytest.approx(math.sqrt(17.0 * 19.0))
+    # not on the lowest plateau: left alone
+    assert plateau_middle(prof, 16.1, 0.01) is None
+    assert plateau_middle(prof, 20.0, 0.01) is None
 
 
 def test_a_plateau_the_scan_puts_lower_is_refitted_to_convergence(params1, exact_log, monkeypatch):
     """A V_f^S plateau that the linearised profile puts lower than the current one by more
     than 2 sigma is refitted for `steps` LM steps, not POLISH_ROUND: the others may have
     far to go (robustness trial 11: the wheel's A and B 9%, V_f^K 20%; four steps ended
-    above the current loss, twelve at the truth). The rounds' scans are made to show such
-    a plateau above 1.03 times the current value; the refits are the real ones."""
+    above the current loss, twelve at the truth), and so is one that reaches the scan's
+    edge (unbounded) where the current value is not on it (twenty starts, start 19). The
+    rounds' scans are made to show such a plateau above 1.03 times the current value; the
+    refits are the real ones."""
     from identification import _exact, _profile
 
     real_scan, real_fit = _exact.profile_scan, _exact.fit_stage
@@ -73,10 +93,12 @@ def test_a_plateau_the_scan_puts_lower_is_refitted_to_convergence(params1, exact
 
     def scan(logs, base, n, *a, **kw):
         prof = real_scan(logs, base, n, *a, **kw)
-        if kw.get("coarse") == _profile.SCAN_ROUND:
+        if not kw.get("extend") and kw.get("coarse") != _profile.SCAN_FINAL:  # the rounds' scans (the start and final ones real)
             cur = float(mj.get_value(base, n))
             low = min(prof["loss"]) - 100.0
             prof["loss"] = [low if g > 1.03 * cur else L for g, L in zip(prof["grid"], prof["loss"])]
+            # that plateau reaches the scan's edge: unbounded above, yet not where the fit is
+            prof["interval"] = (prof["interval"][0], None)
         return prof
 
     refits = []

@@ -1,7 +1,7 @@
 """Robustness trial of the fit (a benchmark, not a test: minutes per fit).
 
     python3 benchmarks/trials/robustness.py [--n N] [--first I] [--independent K] [--first-independent J] [--seed S]
-                                          [--starts-trial K] [--json FILE]
+                                          [--starts-trial K] [--first-start J] [--json FILE]
 
 Part 1: 20 logs (trial i = 0..19, seed S + i), each from its own random parameter set:
 each of the nine default free parameters independently 5-20% off Tables II-III with a
@@ -129,6 +129,7 @@ def main(argv=None):
     ap.add_argument("--independent", type=int, default=4, help="paper-like logs of the independent model (part 1b)")
     ap.add_argument("--first-independent", type=int, default=0)
     ap.add_argument("--starts-trial", type=int, default=0, help="fit the log of trial 0 from this many random starts (+-25%%)")
+    ap.add_argument("--first-start", type=int, default=0, help="run the starts from this index on (the earlier ones drawn, not fitted)")
     ap.add_argument("--json", default=None)
     ap.add_argument("-v", action="store_true", help="progress lines of each fit on stderr")
     args = ap.parse_args(argv)
@@ -153,6 +154,8 @@ def main(argv=None):
             start = truth
             for n in free:
                 start = mj.set_value(start, n, float(mj.get_value(truth, n)) * rng.uniform(0.75, 1.25))
+            if k < args.first_start:
+                continue
             run_one(f"start {k} (trial 0 log)", log, start, truth, free, out)
     n_ok = sum(r["ok"] for r in out)
     print(f"success {n_ok}/{len(out)} ({100.0 * n_ok / max(len(out), 1):.0f}%); times " + ", ".join(f"{r['seconds']:.0f}" for r in out) + " s")
