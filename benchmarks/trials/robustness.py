@@ -22,6 +22,10 @@ the fit against a plant it did not simulate itself (20-40 s per log to make).
 Part 2 (``--starts-trial K``, K > 0): the log of trial 0 fitted from K random starts,
 each parameter within +-25% of its truth (uniform, seed S + 1000).
 
+Each fit runs in a fresh process (spawned), one at a time: in one process, the programs
+that every fit compiles piled up until LLVM could not allocate memory for more (after nine
+fits, 2026-12-18). `--json` is rewritten after every fit.
+
 A fit succeeds when its reduced chi-square is below 1.1 and every estimate with a finite
 standard error is within 3 standard errors of the truth. Reported per fit: the time,
 the reduced chi-square, the misfit test, the worst |error| / stderr, and for a failure
@@ -33,8 +37,10 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import multiprocessing
 import sys
 import time
+from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
 import numpy as np
@@ -103,22 +109,55 @@ def judge(res, truth):
     return ok, worst, rows, "; ".join(cause)
 
 
-def run_one(tag, log, start, truth, free, out):
+def run_one(tag, log, start, truth, free) -> dict:
+    """Fit one log; the record of the fit (a crash is a failure with its cause)."""
     t = time.perf_counter()
     try:
         res = idn.fit([log], start, free=free, progress=idn.Progress(sys.stderr, every=30.0) if VERBOSE else None)
     except Exception as exc:  # a trial records a crash as a failure with its cause
-        out.append({"trial": tag, "ok": False, "seconds": time.perf_counter() - t, "cause": f"{type(exc).__name__}: {exc}"})
-        print(f"{tag}: FAILED ({type(exc).__name__}: {exc})", flush=True)
-        return
+        return {"trial": tag, "ok": False, "seconds": time.perf_counter() - t, "cause": f"{type(exc).__name__}: {exc}"}
     ok, worst, rows, cause = judge(res, truth)
     ran = [s["stage"] for s in res.stages if s["ran"]]
-    rec = {"trial": tag, "ok": bool(ok), "seconds": time.perf_counter() - t, "reduced_chi2": float(res.reduced_chi2),
-           "misfit_passed": bool(res.misfit["passed"]), "worst_z": worst, "cause": cause, "stages": ran, "estimates": rows}
-    out.append(rec)
-    print(f"{tag}: {'ok' if ok else 'FAILED'} in {rec['seconds']:.0f} s, reduced chi-square {res.reduced_chi2:.4f} (misfit test "
-          f"{'passed' if res.misfit['passed'] else 'failed'}), worst {worst:.2f} se; stages {', '.join(ran)}" + (f"; cause: {cause}" if cause else ""),
-          flush=True)
+    return {"trial": tag, "ok": bool(ok), "seconds": time.perf_counter() - t, "reduced_chi2": float(res.reduced_chi2),
+            "misfit_passed": bool(res.misfit["passed"]), "worst_z": worst, "cause": cause, "stages": ran, "estimates": rows}
+
+
+def task(spec) -> dict:
+    """One fit of the trial, `spec` = (part, index, seed): ``"trial"`` i, ``"independent"`` k or
+    ``"start"`` k; run in its own process by :func:`main` (one process for many fits ran out
+    of memory for LLVM's code after ~9 fits: every fit compiles its own programs)."""
+    part, k, seed = spec
+    mj.enable_compilation_cache()
+    table = mj.default_params()
+    made = time.perf_counter()
+    if part == "trial":
+        kind, truth, free, factors, log = make_trial(k, seed)
+        start, tag = (mj.set_value(table, "antenna.zeta", 0.0) if "antenna.zeta" in free else table), f"trial {k} ({kind})"
+    elif part == "independent":
+        kind, truth, free, factors, log = make_independent(k, seed)
+        start, tag = table, f"independent {k} (paper-like, independent model)"
+    else:
+        kind, truth, free, factors, log = make_trial(0, seed)
+        rng = np.random.default_rng(seed + 1000)
+        for _ in range(k + 1):  # the k-th start of the sequence
+            start = truth
+            for n in free:
+                start = mj.set_value(start, n, float(mj.get_value(truth, n)) * rng.uniform(0.75, 1.25))
+        factors, tag = {n: float(mj.get_value(start, n)) / float(mj.get_value(truth, n)) for n in free}, f"start {k} (trial 0 log)"
+    made = time.perf_counter() - made
+    rec = run_one(tag, log, start, truth, free)
+    rec["factors"] = factors
+    rec["log_made_s"] = made
+    return rec
+
+
+def report(rec):
+    if "estimates" not in rec:
+        print(f"{rec['trial']}: FAILED ({rec['cause']})", flush=True)
+        return
+    print(f"{rec['trial']}: {'ok' if rec['ok'] else 'FAILED'} in {rec['seconds']:.0f} s, reduced chi-square {rec['reduced_chi2']:.4f} (misfit test "
+          f"{'passed' if rec['misfit_passed'] else 'failed'}), worst {rec['worst_z']:.2f} se; stages {', '.join(rec['stages'])}"
+          + (f"; cause: {rec['cause']}" if rec["cause"] else ""), flush=True)
 
 
 def main(argv=None):
@@ -133,34 +172,27 @@ def main(argv=None):
     ap.add_argument("--json", default=None)
     ap.add_argument("-v", action="store_true", help="progress lines of each fit on stderr")
     args = ap.parse_args(argv)
-    mj.enable_compilation_cache()
+    specs = ([("trial", i, args.seed) for i in range(args.first, args.first + args.n)]
+             + [("independent", k, args.seed) for k in range(args.first_independent, args.first_independent + args.independent)]
+             + [("start", k, args.seed) for k in range(args.first_start, args.starts_trial)])
     out = []
-    table = mj.default_params()
-    for i in range(args.first, args.first + args.n):
-        kind, truth, free, factors, log = make_trial(i, args.seed)
-        start = mj.set_value(table, "antenna.zeta", 0.0) if "antenna.zeta" in free else table
-        print(f"trial {i} ({kind}): truth/table " + ", ".join(f"{n.split('.')[-1]} {x:.3f}" for n, x in factors.items()), flush=True)
-        run_one(f"trial {i} ({kind})", log, start, truth, free, out)
-    for k in range(args.first_independent, args.first_independent + args.independent):
-        t = time.perf_counter()
-        kind, truth, free, factors, log = make_independent(k, args.seed)
-        print(f"independent {k} (made in {time.perf_counter() - t:.0f} s): truth/table "
-              + ", ".join(f"{n.split('.')[-1]} {x:.3f}" for n, x in factors.items()), flush=True)
-        run_one(f"independent {k} (paper-like, independent model)", log, table, truth, free, out)
-    if args.starts_trial:
-        kind, truth, free, _, log = make_trial(0, args.seed)
-        rng = np.random.default_rng(args.seed + 1000)
-        for k in range(args.starts_trial):
-            start = truth
-            for n in free:
-                start = mj.set_value(start, n, float(mj.get_value(truth, n)) * rng.uniform(0.75, 1.25))
-            if k < args.first_start:
-                continue
-            run_one(f"start {k} (trial 0 log)", log, start, truth, free, out)
+    # each fit in a fresh process (spawned: no state of the parent's JAX), one at a time
+    with ProcessPoolExecutor(max_workers=1, mp_context=multiprocessing.get_context("spawn"), max_tasks_per_child=1) as pool:
+        for spec in specs:
+            print(f"{spec[0]} {spec[1]} ...", flush=True)
+            try:
+                rec = pool.submit(task, spec).result()
+            except Exception as exc:  # the child died (e.g. out of memory): a failure with its cause
+                rec = {"trial": f"{spec[0]} {spec[1]}", "ok": False, "seconds": math.nan, "cause": f"{type(exc).__name__}: {exc}"}
+            out.append(rec)
+            if "factors" in rec:
+                print("  truth/table " if spec[0] != "start" else "  start/truth ", end="")
+                print(", ".join(f"{n.split('.')[-1]} {x:.3f}" for n, x in rec["factors"].items()), flush=True)
+            report(rec)
+            if args.json:
+                Path(args.json).write_text(json.dumps(out, indent=2, default=float))
     n_ok = sum(r["ok"] for r in out)
     print(f"success {n_ok}/{len(out)} ({100.0 * n_ok / max(len(out), 1):.0f}%); times " + ", ".join(f"{r['seconds']:.0f}" for r in out) + " s")
-    if args.json:
-        Path(args.json).write_text(json.dumps(out, indent=2, default=float))
     return 0
 
 
