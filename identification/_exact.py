@@ -147,7 +147,9 @@ def exact_polish(logs, params, *, free=DEFAULT_FREE, options: SimOptions = DEFAU
                 prof = scan_at(p, n, Q)
             profiles[n], scanned_at[n] = prof, version
             say(prof)
-            if None in prof["interval"] and loss_near(prof, float(get_value(p, n))) <= min(prof["loss"]) + 0.5 * s2:
+            cur = float(get_value(p, n))
+            here = loss_near(prof, cur)
+            if None in prof["interval"] and here <= min(prof["loss"]) + 0.5 * s2:
                 # on a plateau that reaches the scan's edge: not bounded by the data, nothing to
                 # choose. (Where the current value is not on it, the plateau is a candidate like
                 # any other: measured, twenty starts, start 19: the antenna's V_f^S profile
@@ -159,8 +161,6 @@ def exact_polish(logs, params, *, free=DEFAULT_FREE, options: SimOptions = DEFAU
                 p = set_value(p, n, prof["value"])
                 continue
             # the profile is linearised: try the candidates it cannot tell apart (within 2 sigma) for real
-            cur = float(get_value(p, n))
-            here = loss_near(prof, cur)
             for c, predicted in candidates(prof, 2.0 * s2, cur):
                 # a plateau that the linearised scan puts lower by more than 2 sigma is refitted
                 # to convergence: a breakaway a tick earlier or later can move the others far
