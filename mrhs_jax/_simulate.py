@@ -3,18 +3,22 @@
 Time integration (MODEL.md section 5): a ``jax.lax.scan`` over control periods. At each
 tick the encoders are read, the controllers compute their commands, the delay lines
 release the voltages held over [t_k, t_k + Ts), and the plant is integrated over that
-period by ``diffrax.diffeqsolve`` under the held input, so no solver stage sees the next
+period by the solver under the held input (``diffrax.diffeqsolve``; with exact friction its
+steps written out, see below), so no solver stage sees the next
 period's input.
 
 Friction (``friction=``):
 
 - ``"exact"``: stick-slip with a mode per motor (stuck, or slipping +-). The period is
-  integrated in segments; a diffrax ``Event`` stops a segment at the end of the step in
-  which a slipping motor's velocity reaches zero or a stuck motor's holding voltage
-  reaches V_f^S, :func:`_locate_event` finds the time inside that step (Newton's method on
-  the solver's dense output, the derivative by the implicit function theorem), the mode
-  is switched there, and integration resumes. More than
-  ``max_events`` switches in one period is reported as a failure, not smeared.
+  integrated in segments of the solver's fixed steps (:func:`_segment`: the steps and the
+  sign test of ``diffeqsolve`` with a constant step and a ``diffrax.Event``, written out);
+  a segment stops at the end of the step in which a slipping motor's velocity reaches
+  zero or a stuck motor's holding voltage reaches V_f^S, :func:`_locate_event` finds the
+  time inside that step (Newton's method on the step's dense output, the derivative by
+  the implicit function theorem), the mode is switched there, and integration resumes.
+  More than ``max_events`` switches in one period is reported as a failure, not smeared.
+  Forward mode (``jax.jvp``, ``jax.jacfwd``) differentiates it; reverse mode does not
+  (the segments are while loops).
 - ``"smooth"``: :func:`mrhs_jax._friction.smooth_friction` with scale ``smoothing``
   (u/s, per motor); one solve per period; differentiable (use it for gradients). With
   the default :class:`mrhs_jax.TickAdjoint` the period's fixed steps are a plain scan of
@@ -208,13 +212,12 @@ EVENT_RTOL, EVENT_ATOL = 1e-10, 1e-12  # event time tolerances: relative, and ab
 EVENT_MAX_ITERATIONS = 60
 
 
-def _locate_event(conds, plant, interp, t_end, y_end, fired, args):
-    """The time and state of the earliest event inside the step that ended at `t_end`.
+def _locate_event(conds, plant, interp, t_prev, t_end, y_end, fired, args):
+    """The time and state of the earliest event inside the step [t_prev, t_end].
 
     ``conds(plant)`` gives the event conditions g_j(t, y, args) of the plant `plant` (a
     pytree of the parameters they depend on; positive before, zero at the event),
-    `interp` the solve's dense output, `fired` which of them changed sign over the last
-    step [t_prev, t_end]. Each fired g_j(t, y(t)) is solved on that step by Newton's
+    `interp` the step's dense output, `fired` which of them changed sign over it. Each fired g_j(t, y(t)) is solved on that step by Newton's
     method on the dense output, safeguarded by bisection (tolerances EVENT_RTOL and
     EVENT_ATOL), on values held out of differentiation; the root then gets its
     derivative from the implicit function theorem, dt/dp = -(dg/dp) / (dg/dt), by one
@@ -229,7 +232,6 @@ def _locate_event(conds, plant, interp, t_end, y_end, fired, args):
 
     interp_sg, args_sg = sg(interp), sg(args)
     held, full = conds(sg(plant)), conds(plant)
-    t_prev = interp.ts[interp.ts_size - 2]
     a0, b0 = sg(t_prev), sg(t_end)
     taus = []
     for j, (g_held, g) in enumerate(zip(held, full)):
@@ -332,31 +334,70 @@ def _integrate(params: Params, m, cfg: _Config, solver, smoothing, y, V, mode, h
         return [make(0), make(1)]
 
     plant = (params, m, VfS, VfK)
-    # diffrax detects the sign changes at the step ends and stops there (no root finder);
-    # _locate_event finds the time inside the step
-    event = diffrax.Event(conds(plant), root_finder=None, direction=[False, False])
+    cond_fns = conds(plant)
+
+    def seg_body(c):
+        t, y, mode, nseg = c
+        t_prev, t1, y1, interp, fired = _segment(term, solver, cond_fns, t, h, dt, y, (V, mode))
+        # most segments end with no event: the dense output (phi-functions at each time tried)
+        # is evaluated only when one fired (in any member of a batch)
+        t1, y1, fired = jax.lax.cond(eqxi.unvmap_any(fired[0] | fired[1]),
+                                     lambda: _locate_event(conds, plant, interp, t_prev, t1, y1, fired, (V, mode)),
+                                     lambda: (t1, y1, fired))
+        y1, mode1 = _update_modes(params, m, y1, V, mode, (fired[0], fired[1]))
+        return t1, y1, mode1, nseg + 1
 
     def seg_cond(c):
         t, y, mode, nseg = c
         return (h - t > 1e-12 * h) & (nseg < cfg.max_events)
 
-    def seg_body(c):
-        t, y, mode, nseg = c
-        sol = diffrax.diffeqsolve(term, solver, t, h, None, y, args=(V, mode), saveat=diffrax.SaveAt(t1=True, dense=True),
-                                  stepsize_controller=FixedStep(dt), max_steps=n + 2, event=event,
-                                  adjoint=cfg.adjoint, throw=False)
-        fired = sol.event_mask if sol.event_mask is not None else [jnp.asarray(False), jnp.asarray(False)]
-        fired = [jnp.asarray(f) for f in fired]
-        # most segments end with no event: the dense output (phi-functions at each time tried)
-        # is evaluated only when one fired (in any member of a batch)
-        t1, y1, fired = jax.lax.cond(eqxi.unvmap_any(fired[0] | fired[1]),
-                                     lambda: _locate_event(conds, plant, sol.interpolation, sol.ts[-1], sol.ys[-1], fired, (V, mode)),
-                                     lambda: (sol.ts[-1], sol.ys[-1], fired))
-        y1, mode1 = _update_modes(params, m, y1, V, mode, (fired[0], fired[1]))
-        return t1, y1, mode1, nseg + 1
-
     t, y, mode, nseg = jax.lax.while_loop(seg_cond, seg_body, (jnp.asarray(0.0, y.dtype), y, mode, jnp.asarray(0)))
     return y, mode, jnp.where(h - t > 1e-12 * h, 2, 0)
+
+
+def _segment(term, solver, cond_fns, t0, t_end, dt, y0, args):
+    """Fixed steps of `solver` from `t0` towards `t_end` until an event condition changes sign.
+
+    The steps and the event test are those of ``diffrax.diffeqsolve`` with
+    ``ConstantStepSize`` and a ``diffrax.Event`` without a root finder (its stepping, written
+    out so that a step keeps only its own dense output instead of the solve's buffer of
+    every step; tests/test_simulate.py compares the two bit for bit): the first step is
+    `dt` long, step k ends at t0 + (t_end - t0) k / ceil((t_end - t0) / dt), and a time
+    within 100 ulp of `t_end` is `t_end`. A condition fires when its sign goes from
+    positive to zero or negative over a step; of two firing in one step only the first
+    counts (as diffrax reports it). Returns ``(t_prev, t1, y1, interpolation, fired)``:
+    the last step [t_prev, t1], the state at its end, its dense output, which fired.
+    """
+    num = jnp.ceil((t_end - t0) / eqxi.nextafter(dt)).astype(jnp.int32)
+    floor = t_end
+    for _ in range(100):
+        floor = eqxi.prevbefore(floor)
+    g0 = jnp.stack([g(t0, y0, args) for g in cond_fns])
+    t1 = jnp.minimum(t0 + dt, t_end)
+    state0 = solver.init(term, t0, t1, y0, args)
+    y1, _, dense, _, _ = jax.eval_shape(lambda: solver.step(term, t0, t1, y0, args, state0, False))
+    zeros = jax.tree_util.tree_map(lambda a: jnp.zeros(a.shape, a.dtype), dense)
+
+    def body(c):
+        k, tp, tn, y, state, g, _, _, _ = c
+        y1, _, dense, state, _ = solver.step(term, tp, tn, y, args, state, False)
+        g1 = jnp.stack([g(tn, y1, args) for g in cond_fns])
+        down = (jnp.sign(g) > 0) & (jnp.sign(g1) <= 0)
+        fired = jnp.stack([down[0], down[1] & ~down[0]])
+        k = k + 1
+        t_next = jnp.where(k == num, t_end, t0 + (t_end - t0) * (k.astype(tn.dtype) / num.astype(tn.dtype)))
+        t_next = jnp.where(t_next > floor, t_end, t_next)
+        return k, tn, t_next, y1, state, g1, fired, dense, tp
+
+    def more(c):
+        k, tp, tn, y, state, g, fired, _, _ = c
+        return (tp < t_end) & ~jnp.any(fired)
+
+    # the carry's (tp, tn) are the next step; after the loop tp is the last step's end
+    init = (jnp.asarray(1, jnp.int32), t0, t1, y0, state0, g0, jnp.zeros(2, bool), zeros, t0)
+    k, t_last, _, y1, _, _, fired, dense, t_prev = jax.lax.while_loop(more, body, init)
+    interp = solver.interpolation_cls(t0=t_prev, t1=t_last, **dense)
+    return t_prev, t_last, y1, interp, [fired[0], fired[1]]
 
 
 def _record(params: Params, m, cfg: _Config, smoothing, y, V, mode):
@@ -480,10 +521,11 @@ def simulate(
       exactly; :class:`RK4` is the classical alternative).
     - `adjoint`: how derivatives are taken through the run. Default with smooth friction
       :class:`TickAdjoint` (reverse mode by per-tick Jacobians, several times cheaper than
-      JAX's reverse mode through every step); with exact friction diffrax's
-      ``RecursiveCheckpointAdjoint()``. ``diffrax.ForwardMode()`` for forward-mode
-      sensitivities (``jax.jvp``, ``jax.jacfwd``), with either friction law; any other
-      diffrax adjoint is passed to ``diffeqsolve``.
+      JAX's reverse mode through every step); ``diffrax.ForwardMode()`` for forward-mode
+      sensitivities (``jax.jvp``, ``jax.jacfwd``); any other diffrax adjoint is passed to
+      ``diffeqsolve``. With exact friction the period's steps are not a ``diffeqsolve``
+      (:func:`_segment`) and no adjoint is used: forward mode differentiates the run,
+      reverse mode does not.
     - `max_events`: stick-slip switches allowed per period before failing.
     - `quantization`: read the encoders to the nearest count (default). ``False`` feeds
       the exact angles back (for accuracy and gradient studies without count flips).

@@ -313,3 +313,43 @@ def test_exact_friction_event_times_differentiate_like_finite_differences(params
         fd = (np.asarray(out(x0 + e)) - np.asarray(out(x0 - e))) / (2 * h)
         np.testing.assert_allclose(J[:, i], fd, rtol=1e-4, atol=1e-6 * np.abs(fd).max())
     assert np.abs(J[:, 0]).max() > 0 and np.abs(J[:, 1]).max() > 0
+
+
+def _segment_by_diffeqsolve(term, solver, cond_fns, t0, t_end, dt, y0, args):
+    """`_simulate._segment` as diffrax itself runs it: ``diffeqsolve`` with a constant step
+    and an ``Event`` without a root finder, stopping at the end of the step where a
+    condition changed sign (the simulator's stepping before it was written out)."""
+    import diffrax
+
+    event = diffrax.Event(cond_fns, root_finder=None, direction=[False, False])
+    n = int(round(0.01 / float(dt))) + 2
+    sol = diffrax.diffeqsolve(term, solver, t0, t_end, None, y0, args=args, saveat=diffrax.SaveAt(t1=True, dense=True),
+                              stepsize_controller=_simulate.FixedStep(dt), max_steps=n, event=event, throw=False)
+    fired = sol.event_mask if sol.event_mask is not None else [jnp.asarray(False), jnp.asarray(False)]
+    interp = sol.interpolation
+    return interp.ts[interp.ts_size - 2], sol.ts[-1], sol.ys[-1], interp, [jnp.asarray(f) for f in fired]
+
+
+@pytest.mark.parametrize("solver", [mj.ModalRK4(), mj.RK4()], ids=["ModalRK4", "RK4"])
+def test_exact_friction_steps_are_those_of_diffeqsolve(params, solver, monkeypatch):
+    """The written-out event stepping (`_simulate._segment`) takes the steps, detects the
+    events and ends the segments exactly as ``diffrax.diffeqsolve`` with a ``diffrax.Event``
+    does: a 2 s ring (the antenna motor sticks and slips under the ringing rod, n = 4),
+    quantised, every signal and the stick-slip timeline; RK4 bit for bit, ModalRK4 to
+    rounding (its dense output is evaluated through diffrax's interpolation of the solve)."""
+    ref = mj.reference_preset(params, "ring", duration=2.0)
+    kw = dict(solver=solver, check=False)
+    new = mj.simulate(params, ref, **kw)
+    monkeypatch.setattr(_simulate, "_segment", _segment_by_diffeqsolve)
+    jax.clear_caches()  # the closed loop is traced again, with diffeqsolve
+    old = mj.simulate(params, ref, **kw)
+    jax.clear_caches()
+    assert int(new.status) == 0 and int(old.status) == 0
+    stuck = np.asarray(new.stuck)[:, 1]
+    assert np.count_nonzero(np.diff(stuck.astype(int))) >= 4  # events happen
+    np.testing.assert_array_equal(stuck, np.asarray(old.stuck)[:, 1])
+    np.testing.assert_array_equal(np.asarray(new.enc_a), np.asarray(old.enc_a))
+    tol = 0.0 if isinstance(solver, mj.RK4) else 1e-12
+    for k in ("theta_w", "theta_a", "phi", "phi_d", "gamma_c_balance", "h_t"):
+        a, b = np.asarray(getattr(new, k)), np.asarray(getattr(old, k))
+        np.testing.assert_allclose(a, b, rtol=tol, atol=tol * np.abs(b).max(), err_msg=k)
