@@ -7,7 +7,9 @@ default (22 steps per period for n = 4) and RK4 at ``--rk4-matched`` steps per p
 (chosen to reach the default's Gamma_c accuracy). Their Gamma_c (moment balance) RMS
 error is measured on the unquantised exact-friction run against RK4 at 400 steps per
 period; their run times (median and range of ``repeat`` calls) on the default run
-(exact stick-slip, quantised) and on the smooth unquantised one.
+(exact stick-slip, quantised) and on the smooth unquantised one. With exact friction
+also both defaults with the event segments stepped by ``diffrax.diffeqsolve``
+(tests/diffeqsolve_segment.py: the stepping before 2026-12-18) as the baseline.
 
 Both implementations are measured in this run, on this machine. The baseline is
 tests/numpy_model.py (the same equations, written independently in NumPy, modes
@@ -32,6 +34,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "tests"))
 
 import jax  # noqa: E402
+from diffeqsolve_segment import diffeqsolve_stepping  # noqa: E402
 from numpy_model import NumpyMRHS  # noqa: E402
 
 import mrhs_jax as mj  # noqa: E402
@@ -96,6 +99,17 @@ def main(argv=None):
                         "substeps": k or mj.default_substeps(p.n_modes, p.Ts, sv, kw.get("friction", "exact"))}
             if key == "modal_default_smooth_unquantised":
                 jax_sm = r
+    # --- exact friction with the event segments stepped by diffeqsolve (the stepping before
+    # 2026-12-18; tests/diffeqsolve_segment.py): the baseline of the written-out steps
+    with diffeqsolve_stepping():
+        for name, (sv, k) in (("modal_default", solvers["modal_default"]), ("rk4_default", solvers["rk4_default"])):
+            t0 = time.perf_counter()
+            jax.block_until_ready(mj.simulate(p, ref, solver=sv, substeps=k).theta_w)
+            first = time.perf_counter() - t0
+            ts, _ = timed(lambda sv=sv, k=k: mj.simulate(p, ref, solver=sv, substeps=k), args.repeat)
+            res[f"{name}_exact_diffeqsolve"] = {"run_s": ts, "median_s": float(np.median(ts)), "compile_s": first - float(np.median(ts)),
+                                                "substeps": k or mj.default_substeps(p.n_modes, p.Ts, sv)}
+    res["speedup_vs_rk4_default_diffeqsolve_exact"] = res["rk4_default_exact_diffeqsolve"]["median_s"] / res["modal_default_exact"]["median_s"]
     for fr in ("exact", "smooth_unquantised"):
         m = res[f"modal_default_{fr}"]["median_s"]
         res[f"speedup_vs_rk4_default_{fr}"] = res[f"rk4_default_{fr}"]["median_s"] / m
@@ -142,6 +156,12 @@ def main(argv=None):
                   f"(range {min(r['run_s']) * 1e3:.1f}-{max(r['run_s']) * 1e3:.1f})   compile {r['compile_s']:.1f} s")
         print(f"  {fr}: default {res[f'speedup_vs_rk4_default_{fr}']:.2f}x faster than RK4's default, "
               f"{res[f'speedup_vs_rk4_matched_{fr}']:.2f}x than RK4 at matched Gamma_c accuracy")
+        if fr == "exact":
+            for name in ("modal_default", "rk4_default"):
+                r = res[f"{name}_exact_diffeqsolve"]
+                print(f"  exact, segments by diffeqsolve {name:<14} {r['substeps']:3d} steps: run median {r['median_s'] * 1e3:7.1f} ms "
+                      f"(range {min(r['run_s']) * 1e3:.1f}-{max(r['run_s']) * 1e3:.1f})   compile {r['compile_s']:.1f} s")
+            print(f"  exact: default {res['speedup_vs_rk4_default_diffeqsolve_exact']:.2f}x faster than RK4's default stepped by diffeqsolve")
     jerr = res["jax_error"]
     print("  accuracy (relative RMS vs DOP853 rtol 1e-10): " + ", ".join(f"{c} {e:.1e}" for c, e in jerr.items()))
     print("SciPy solve_ivp DOP853 baseline (same equations, NumPy):")

@@ -4,6 +4,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from diffeqsolve_segment import diffeqsolve_stepping
 
 import mrhs_jax as mj
 from mrhs_jax import _simulate
@@ -315,23 +316,8 @@ def test_exact_friction_event_times_differentiate_like_finite_differences(params
     assert np.abs(J[:, 0]).max() > 0 and np.abs(J[:, 1]).max() > 0
 
 
-def _segment_by_diffeqsolve(term, solver, cond_fns, t0, t_end, dt, y0, args):
-    """`_simulate._segment` as diffrax itself runs it: ``diffeqsolve`` with a constant step
-    and an ``Event`` without a root finder, stopping at the end of the step where a
-    condition changed sign (the simulator's stepping before it was written out)."""
-    import diffrax
-
-    event = diffrax.Event(cond_fns, root_finder=None, direction=[False, False])
-    n = int(round(0.01 / float(dt))) + 2
-    sol = diffrax.diffeqsolve(term, solver, t0, t_end, None, y0, args=args, saveat=diffrax.SaveAt(t1=True, dense=True),
-                              stepsize_controller=_simulate.FixedStep(dt), max_steps=n, event=event, throw=False)
-    fired = sol.event_mask if sol.event_mask is not None else [jnp.asarray(False), jnp.asarray(False)]
-    interp = sol.interpolation
-    return interp.ts[interp.ts_size - 2], sol.ts[-1], sol.ys[-1], interp, [jnp.asarray(f) for f in fired]
-
-
 @pytest.mark.parametrize("solver", [mj.ModalRK4(), mj.RK4()], ids=["ModalRK4", "RK4"])
-def test_exact_friction_steps_are_those_of_diffeqsolve(params, solver, monkeypatch):
+def test_exact_friction_steps_are_those_of_diffeqsolve(params, solver):
     """The written-out event stepping (`_simulate._segment`) takes the steps, detects the
     events and ends the segments exactly as ``diffrax.diffeqsolve`` with a ``diffrax.Event``
     does: a 2 s ring (the antenna motor sticks and slips under the ringing rod, n = 4),
@@ -340,10 +326,8 @@ def test_exact_friction_steps_are_those_of_diffeqsolve(params, solver, monkeypat
     ref = mj.reference_preset(params, "ring", duration=2.0)
     kw = dict(solver=solver, check=False)
     new = mj.simulate(params, ref, **kw)
-    monkeypatch.setattr(_simulate, "_segment", _segment_by_diffeqsolve)
-    jax.clear_caches()  # the closed loop is traced again, with diffeqsolve
-    old = mj.simulate(params, ref, **kw)
-    jax.clear_caches()
+    with diffeqsolve_stepping():  # tests/diffeqsolve_segment.py
+        old = mj.simulate(params, ref, **kw)
     assert int(new.status) == 0 and int(old.status) == 0
     stuck = np.asarray(new.stuck)[:, 1]
     assert np.count_nonzero(np.diff(stuck.astype(int))) >= 4  # events happen
