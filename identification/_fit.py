@@ -13,12 +13,14 @@ closed-loop simulation of every log at the estimates gives the RMSE of the repor
 from __future__ import annotations
 
 import dataclasses
+import functools
 import time
 
 import numpy as np
 
 from mrhs_jax._params import resolve_name
 
+from ._ahead import NONE, CompileAhead
 from ._data import MEASURED, exact_only_log, prepare
 from ._errors import FitError
 from ._freeset import DEFAULT_FREE, value_of
@@ -97,7 +99,25 @@ def _split_logs(logs, exact_only):
     return [lg for lg in logs if id(lg) not in ids], exact_logs
 
 
-def _run_path(problem: FitProblem, stages, state: FitState, records: list, path: int) -> FitState:
+def _ahead_jobs(problem: FitProblem, strategy, lead: int, params, final_logs) -> list:
+    """The background compilation of the first path: each stage after its first that can
+    run (:meth:`~identification.Stage.compile_ahead`), then the report's closed loop with
+    the friction law of the path's last stage."""
+    stages = [st for st in strategy.stages[lead:] if not st.needs(problem)]
+    jobs = [(id(st), f"{st.name}'s programs", functools.partial(st.compile_ahead, problem, params)) for st in stages[1:]]
+    if strategy.closed_loop_rmse and stages and any(isinstance(st, ExactFrictionReplay) and st.ahead for st in stages):
+        rsim = problem.sim.with_(loop="closed", friction="exact")
+
+        def rmse():
+            data = [prepare(lg, params, channels=list(MEASURED), sigma=problem.sigma, loop=rsim.loop) for lg in final_logs]
+            channel_rmse(params, data, final_logs, rsim)
+            return True
+
+        jobs.append((("rmse", "exact"), "the closed-loop simulation's programs", rmse))
+    return jobs
+
+
+def _run_path(problem: FitProblem, stages, state: FitState, records: list, path: int, ahead: CompileAhead = NONE) -> FitState:
     prog = problem.progress
     runnable = []
     for st in stages:
@@ -115,6 +135,7 @@ def _run_path(problem: FitProblem, stages, state: FitState, records: list, path:
     for i, st in enumerate(runnable):
         t = time.perf_counter()
         prog.doing(f"{st.name}: {st.summary}")
+        ahead.wait(id(st), prog)
         state = st.run(problem, state, final=(i == last_fit))
         rec = {"path": path, "stage": st.name, "ran": True, "seconds": time.perf_counter() - t, "what": st.describe(state)}
         if st.fits:
@@ -180,15 +201,18 @@ def fit(logs, params, *, free=DEFAULT_FREE, method: str = "lm", strategy: Strate
     free_names = list(dict.fromkeys(resolve_name(n) for n in free))
     user_initial = np.array([float(value_of(params, n)) for n in free_names])
     records: list = []
+    ahead = NONE
     try:
         # the leading start stages run once: the retry starts where they left the parameters
         lead = 0
         while lead < len(strategy.stages) and not strategy.stages[lead].fits:
             lead += 1
         start = FitState(params=params)
+        # the later steps' programs compile in the background while the first stages run
+        ahead = CompileAhead(_ahead_jobs(problem, strategy, lead, params, logs + exact_logs))
         if lead:
             start = _run_starts(problem, strategy.stages[:lead], start, records)
-        state = _run_path(problem, strategy.stages[lead:], dataclasses.replace(start, notes=list(start.notes)), records, 1)
+        state = _run_path(problem, strategy.stages[lead:], dataclasses.replace(start, notes=list(start.notes)), records, 1, ahead)
         paths = [(1, state, _summarise(method, state, records, 1))]
         if strategy.retry is not None and not state.result.misfit.get("passed", True):
             prog.line(f"reduced chi-square {state.result.reduced_chi2:.4g} beyond {state.result.misfit['bound']:.4g} (the misfit test): "
@@ -211,6 +235,7 @@ def fit(logs, params, *, free=DEFAULT_FREE, method: str = "lm", strategy: Strate
         if strategy.closed_loop_rmse:
             rsim = sim.with_(loop="closed", friction=r.friction)
             prog.doing(f"closed-loop simulation with the estimates against the {len(final_logs)} log(s)")
+            ahead.wait(("rmse", r.friction), prog)
         else:
             rsim = best.sim
             prog.doing(f"the fitted simulation with the estimates against the {len(final_logs) if r.friction == 'exact' else len(logs)} log(s)")
@@ -220,7 +245,11 @@ def fit(logs, params, *, free=DEFAULT_FREE, method: str = "lm", strategy: Strate
         stages = [{k: v for k, v in rec.items()} for rec in records]
         return dataclasses.replace(r, initial=user_initial, initial_loss=info["initial_loss"], iterations=info["iterations"], history=history,
                                    method=info["method"], warnings=warnings, rmse=rmse, stages=stages, elapsed_s=time.perf_counter() - t_fit)
+    except KeyboardInterrupt:
+        ahead = NONE  # stop now, not after the background compilation
+        raise
     finally:
+        ahead.close()
         prog.doing(None)
 
 

@@ -33,7 +33,7 @@ from ._freeset import FreeSet, value_of
 from ._least_squares import fit_stage
 from ._profile import at_once
 from ._progress import Progress
-from ._residuals import _RES, SimOptions, replay_loss
+from ._residuals import _RES, _RJ, SimOptions, replay_loss
 from ._result import FitResult
 from ._spectral import MIN_MOTION_S, _lowest, ft_span, ring_window, spectral_stiffness
 
@@ -104,6 +104,14 @@ class Stage:
 
     def run(self, problem: FitProblem, state: FitState, final: bool) -> FitState:  # pragma: no cover - interface
         raise NotImplementedError
+
+    def compile_ahead(self, problem: FitProblem, params) -> bool:
+        """Compile the programs this stage will run, for logs like `problem`'s (the driver
+        calls it in a background thread while the stages before run; a program depends on
+        the free set, the options and the data's shapes, not on `params`' values). Returns
+        whether it compiled anything; the default: nothing."""
+        del problem, params
+        return False
 
     def describe(self, state: FitState) -> str:
         return self.name
@@ -351,9 +359,25 @@ class ExactFrictionReplay(Stage):
     steps: int = 12
     propagate: bool = True
     fallback: Stage | None = SmoothReplay()
+    ahead: bool = True
 
     def needs(self, problem):
         return _voltages(list(problem.logs) + list(problem.exact_logs), problem.Ts)
+
+    def compile_ahead(self, problem, params):
+        """The exact replay's residuals and their Jacobian over every log (with `ahead`):
+        the programs of :func:`~identification.exact_polish`'s scans and fits, the
+        arguments built as it builds them."""
+        if not self.ahead:
+            return False
+        fs = FreeSet.build(params, problem.free)
+        ex = problem.sim.with_(friction="exact", loop="replay")
+        d = prepare_all(list(problem.logs) + list(problem.exact_logs), params, channels=problem.channels, sigma=problem.sigma, loop="replay")
+        args = (fs, params, d, ex, diffrax.ForwardMode())
+        z = jnp.zeros(len(fs.names))
+        np.asarray(_RES(z, args))
+        np.asarray(_RJ(z, args)[1])
+        return True
 
     def run(self, problem, state, final):
         prog = problem.progress

@@ -169,3 +169,66 @@ def test_progress_accepts_true_false_a_stream_and_refuses_anything_else(capsys):
     assert buf.getvalue().endswith("hello\n")
     with pytest.raises(TypeError, match="progress"):
         as_progress(3)
+
+
+def test_the_exact_stage_is_compiled_ahead(params1, monkeypatch):
+    """With ExactFrictionReplay after another stage, its programs compile in a background
+    thread while the first stage runs (identification/_ahead.py), and so do those of the
+    report's closed loop: on empty caches neither traces a closed loop in the main thread
+    (the background thread did), and the estimates are those of a fit with `ahead` off."""
+    import io
+    import threading
+
+    import jax
+
+    from identification import _fit, _stages
+    from mrhs_jax import _simulate
+
+    class Traces(list):
+        """_simulate.TRACE_COUNT that also notes which thread traced."""
+
+        def __init__(self):
+            super().__init__([0])
+            self.main = 0
+
+        def __setitem__(self, i, v):
+            super().__setitem__(i, v)
+            self.main += threading.current_thread() is threading.main_thread()
+
+    traces = Traces()
+    monkeypatch.setattr(_simulate, "TRACE_COUNT", traces)
+    truth = params1.replace(**{"antenna.EI": 0.95 * params1.antenna.EI})
+    log = idn.synthesize(truth, mj.reference_preset(truth, "paper-like", duration=0.6), seed=4, friction="exact")
+    traced = {}
+
+    def counting(key, fn):
+        def wrapped(*a, **kw):
+            before = traces.main
+            out = fn(*a, **kw)
+            if threading.current_thread() is threading.main_thread():
+                traced[key] = traces.main - before
+            return out
+        return wrapped
+
+    monkeypatch.setattr(_stages, "exact_polish", counting("stage", _stages.exact_polish))
+    monkeypatch.setattr(_fit, "channel_rmse", counting("rmse", _fit.channel_rmse))  # the report's closed loop
+
+    def run(ahead):
+        stream = io.StringIO()
+        strategy = idn.Strategy((idn.ObserverReplay(3), idn.ExactFrictionReplay(rounds=1, steps=3, propagate=False, ahead=ahead)))
+        before = traces[0]
+        res = idn.fit([log], params1, free=["EI", "antenna_motor.A"], strategy=strategy, max_steps=3, progress=idn.Progress(stream))
+        return res, traces[0] - before, stream.getvalue()
+
+    jax.clear_caches()  # nothing compiled by the tests before
+    res, in_fit, text = run(True)
+    assert in_fit >= 3  # closed loops were traced in this fit (by the stage before, and ahead) ...
+    assert traced == {"stage": 0, "rmse": 0}, (traced, text)  # ... none by ExactFrictionReplay or the report in the main thread
+    assert "ExactFrictionReplay's programs compiled in the background" in text
+    assert "the closed-loop simulation's programs compiled in the background" in text
+    jax.clear_caches()
+    off, _, text_off = run(False)
+    assert "in the background" not in text_off
+    assert traced["stage"] > 0 and traced["rmse"] > 0  # the control: without, they trace their own
+    np.testing.assert_allclose(np.asarray(res.values), np.asarray(off.values), rtol=1e-12)
+    assert res.loss == pytest.approx(off.loss, rel=1e-12)
