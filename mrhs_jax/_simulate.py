@@ -217,14 +217,14 @@ def _locate_event(conds, plant, interp, t_prev, t_end, y_end, fired, args):
 
     ``conds(plant)`` gives the event conditions g_j(t, y, args) of the plant `plant` (a
     pytree of the parameters they depend on; positive before, zero at the event),
-    `interp` the step's dense output, `fired` which of them changed sign over it. Each fired g_j(t, y(t)) is solved on that step by Newton's
-    method on the dense output, safeguarded by bisection (tolerances EVENT_RTOL and
-    EVENT_ATOL), on values held out of differentiation; the root then gets its
-    derivative from the implicit function theorem, dt/dp = -(dg/dp) / (dg/dt), by one
-    Newton correction whose value is zero: tau + (g - sg(g)) / -sg(g'). The derivative
-    is that of diffrax's own event root finder, but with no linear solve and so no run-time
-    error check (a host callback, which keeps a program out of the persistent compilation
-    cache). Returns ``(t_event, y_event, triggered)``; with no event, ``(t_end, y_end,
+    `interp` the step's dense output, `fired` which of them changed sign over it. Each
+    fired g_j(t, y(t)) is solved on that step by Newton's method on the dense output,
+    safeguarded by bisection (tolerances EVENT_RTOL and EVENT_ATOL), on values held out of
+    differentiation; the root then gets its derivative from the implicit function
+    theorem, dt/dp = -(dg/dp) / (dg/dt), by one Newton correction whose value is zero:
+    tau + (g - sg(g)) / -sg(g'). The derivative is that of diffrax's own event root
+    finder, but with no linear solve and so no run-time error check (a host callback,
+    which keeps a program out of the persistent compilation cache). Returns ``(t_event, y_event, triggered)``; with no event, ``(t_end, y_end,
     fired)``.
     """
     def sg(tree):
@@ -361,7 +361,8 @@ def _segment(term, solver, cond_fns, t0, t_end, dt, y0, args):
     The steps and the event test are those of ``diffrax.diffeqsolve`` with
     ``ConstantStepSize`` and a ``diffrax.Event`` without a root finder (its stepping, written
     out so that a step keeps only its own dense output instead of the solve's buffer of
-    every step; tests/test_simulate.py compares the two bit for bit): the first step is
+    every step; tests/test_simulate.py compares the two: RK4 bit for bit, ModalRK4 to
+    rounding): the first step is
     `dt` long, step k ends at t0 + (t_end - t0) k / ceil((t_end - t0) / dt), and a time
     within 100 ulp of `t_end` is `t_end`. A condition fires when its sign goes from
     positive to zero or negative over a step; of two firing in one step only the first
@@ -375,7 +376,7 @@ def _segment(term, solver, cond_fns, t0, t_end, dt, y0, args):
     g0 = jnp.stack([g(t0, y0, args) for g in cond_fns])
     t1 = jnp.minimum(t0 + dt, t_end)
     state0 = solver.init(term, t0, t1, y0, args)
-    y1, _, dense, _, _ = jax.eval_shape(lambda: solver.step(term, t0, t1, y0, args, state0, False))
+    dense = jax.eval_shape(lambda: solver.step(term, t0, t1, y0, args, state0, False))[2]
     zeros = jax.tree_util.tree_map(lambda a: jnp.zeros(a.shape, a.dtype), dense)
 
     def body(c):
@@ -395,7 +396,7 @@ def _segment(term, solver, cond_fns, t0, t_end, dt, y0, args):
 
     # the carry's (tp, tn) are the next step; after the loop tp is the last step's end
     init = (jnp.asarray(1, jnp.int32), t0, t1, y0, state0, g0, jnp.zeros(2, bool), zeros, t0)
-    k, t_last, _, y1, _, _, fired, dense, t_prev = jax.lax.while_loop(more, body, init)
+    _, t_last, _, y1, _, _, fired, dense, t_prev = jax.lax.while_loop(more, body, init)
     interp = solver.interpolation_cls(t0=t_prev, t1=t_last, **dense)
     return t_prev, t_last, y1, interp, [fired[0], fired[1]]
 
