@@ -347,7 +347,9 @@ class ExactFrictionReplay(Stage):
 
     **Needs:** ``V_w`` and ``V_a`` on every control tick of every log, exact-only ones
     included. **Changes:** every free parameter. `rounds` of scans, `steps` LM steps per
-    run, `propagate` the V_f^S uncertainty into the others (two refits per V_f^S).
+    run, `propagate` the V_f^S uncertainty into the others (two refits per V_f^S),
+    `ahead`: its programs (and the report's exact closed loop) compiled in a background
+    thread while the stages before run (:meth:`compile_ahead`, identification/_ahead.py).
     **Returns:** the estimate with its covariance and profiles, if it lowers the smooth
     replay's loss at its start on the logs both fit; else `fallback` (a
     :class:`SmoothReplay`) runs from the start and its estimate stands (with a warning).
