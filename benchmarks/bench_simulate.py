@@ -9,7 +9,7 @@ error is measured on the unquantised exact-friction run against RK4 at 400 steps
 period; their run times (median and range of ``repeat`` calls) on the default run
 (exact stick-slip, quantised) and on the smooth unquantised one. With exact friction
 also both defaults with the event segments stepped by ``diffrax.diffeqsolve``
-(tests/diffeqsolve_segment.py: the stepping before 2026-12-18) as the baseline.
+(tests/diffeqsolve_segment.py) as the baseline.
 
 Both implementations are measured in this run, on this machine. The baseline is
 tests/numpy_model.py (the same equations, written independently in NumPy, modes
@@ -99,8 +99,8 @@ def main(argv=None):
                         "substeps": k or mj.default_substeps(p.n_modes, p.Ts, sv, kw.get("friction", "exact"))}
             if key == "modal_default_smooth_unquantised":
                 jax_sm = r
-    # --- exact friction with the event segments stepped by diffeqsolve (the stepping before
-    # 2026-12-18; tests/diffeqsolve_segment.py): the baseline of the written-out steps
+    # --- exact friction with the event segments stepped by diffeqsolve (tests/diffeqsolve_segment.py):
+    # the baseline of the written-out steps
     with diffeqsolve_stepping():
         for name, (sv, k) in (("modal_default", solvers["modal_default"]), ("rk4_default", solvers["rk4_default"])):
             t0 = time.perf_counter()

@@ -2,7 +2,7 @@
 
 `mrhs_jax._simulate._segment` writes out the steps and the event test of ``diffeqsolve``
 with a constant step and a ``diffrax.Event`` without a root finder. This module is that
-solve (the simulator's stepping until 2026-12-18), as the reference of
+solve, as the reference of
 tests/test_simulate.py and the baseline of benchmarks/bench_simulate.py:
 ``with diffeqsolve_stepping(): mj.simulate(...)``.
 """
