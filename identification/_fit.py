@@ -99,21 +99,22 @@ def _split_logs(logs, exact_only):
     return [lg for lg in logs if id(lg) not in ids], exact_logs
 
 
+def _report_rmse(params, logs, rsim: SimOptions, sigma) -> list[dict]:
+    """The report's per-log, per-channel RMSE of the simulation `rsim` at `params`."""
+    data = [prepare(lg, params, channels=list(MEASURED), sigma=sigma, loop=rsim.loop) for lg in logs]
+    return channel_rmse(params, data, logs, rsim)
+
+
 def _ahead_jobs(problem: FitProblem, strategy, lead: int, params, final_logs) -> list:
     """The background compilation of the first path: each stage after its first that can
-    run (:meth:`~identification.Stage.compile_ahead`), then the report's closed loop with
-    the friction law of the path's last stage."""
+    run (:meth:`~identification.Stage.compile_ahead`), then, where the path has an
+    ExactFrictionReplay compiled ahead, the report's closed loop with exact friction."""
     stages = [st for st in strategy.stages[lead:] if not st.needs(problem)]
     jobs = [(id(st), f"{st.name}'s programs", functools.partial(st.compile_ahead, problem, params)) for st in stages[1:]]
-    if strategy.closed_loop_rmse and stages and any(isinstance(st, ExactFrictionReplay) and st.ahead for st in stages):
+    if strategy.closed_loop_rmse and any(isinstance(st, ExactFrictionReplay) and st.ahead for st in stages):
         rsim = problem.sim.with_(loop="closed", friction="exact")
-
-        def rmse():
-            data = [prepare(lg, params, channels=list(MEASURED), sigma=problem.sigma, loop=rsim.loop) for lg in final_logs]
-            channel_rmse(params, data, final_logs, rsim)
-            return True
-
-        jobs.append((("rmse", "exact"), "the closed-loop simulation's programs", rmse))
+        jobs.append((("rmse", "exact"), "the closed-loop simulation's programs",
+                     lambda: _report_rmse(params, final_logs, rsim, problem.sigma) is not None))
     return jobs
 
 
@@ -240,8 +241,7 @@ def fit(logs, params, *, free=DEFAULT_FREE, method: str = "lm", strategy: Strate
             rsim = best.sim
             prog.doing(f"the fitted simulation with the estimates against the {len(final_logs) if r.friction == 'exact' else len(logs)} log(s)")
             final_logs = final_logs if r.friction == "exact" else logs
-        data_c = [prepare(lg, r.params, channels=list(MEASURED), sigma=sigma, loop=rsim.loop) for lg in final_logs]
-        rmse = channel_rmse(r.params, data_c, final_logs, rsim)
+        rmse = _report_rmse(r.params, final_logs, rsim, sigma)
         stages = [{k: v for k, v in rec.items()} for rec in records]
         return dataclasses.replace(r, initial=user_initial, initial_loss=info["initial_loss"], iterations=info["iterations"], history=history,
                                    method=info["method"], warnings=warnings, rmse=rmse, stages=stages, elapsed_s=time.perf_counter() - t_fit)

@@ -58,6 +58,11 @@ class FitProblem:
     Ts: float = 0.01
 
     @property
+    def all_logs(self) -> list:
+        """Every log, the exact-only ones last."""
+        return list(self.logs) + list(self.exact_logs)
+
+    @property
     def max_steps(self) -> int:
         return int(self.fit_kw.get("max_steps", 60))
 
@@ -364,7 +369,7 @@ class ExactFrictionReplay(Stage):
     ahead: bool = True
 
     def needs(self, problem):
-        return _voltages(list(problem.logs) + list(problem.exact_logs), problem.Ts)
+        return _voltages(problem.all_logs, problem.Ts)
 
     def compile_ahead(self, problem, params):
         """The exact replay's residuals and their Jacobian over every log (with `ahead`):
@@ -374,7 +379,7 @@ class ExactFrictionReplay(Stage):
             return False
         fs = FreeSet.build(params, problem.free)
         ex = problem.sim.with_(friction="exact", loop="replay")
-        d = prepare_all(list(problem.logs) + list(problem.exact_logs), params, channels=problem.channels, sigma=problem.sigma, loop="replay")
+        d = prepare_all(problem.all_logs, params, channels=problem.channels, sigma=problem.sigma, loop="replay")
         args = (fs, params, d, ex, diffrax.ForwardMode())
         z = jnp.zeros(len(fs.names))
         np.asarray(_RES(z, args))
@@ -392,7 +397,7 @@ class ExactFrictionReplay(Stage):
         d = prepare_all(problem.logs, start, channels=problem.channels, sigma=problem.sigma, loop="replay")
         rs = np.asarray(_RES(jnp.zeros(len(fs.names)), (fs, start, d, sim_s, diffrax.ForwardMode())))
         L_smooth = 0.5 * float(rs @ rs)
-        all_logs = list(problem.logs) + list(problem.exact_logs)
+        all_logs = problem.all_logs
         if problem.exact_logs:
             prog.line(f"  with the exact-only log(s) {', '.join(lg.path for lg in problem.exact_logs)}")
         r3 = exact_polish(all_logs, start, free=problem.free, options=problem.sim, rounds=self.rounds, steps=self.steps, propagate=self.propagate,
