@@ -9,8 +9,9 @@ jitted: the forward run (the default path), the reverse-mode gradient by the def
 `TickAdjoint`, by diffrax's `RecursiveCheckpointAdjoint` (JAX's reverse mode through every
 step), and the forward-mode gradient (`jax.jacfwd`, `diffrax.ForwardMode`; its cost grows
 with the number of parameters, reverse mode's does not). For each: compile time (first
-call minus a later call, tracing included) and the run time after compilation (median and
-spread of `repeat` calls); the gradients are checked equal.
+call minus the median of the later calls, tracing included) and the run time after
+compilation: `repeat` rounds of one call of each variant in turn, each round's ratio to its
+own forward call (median and range over the rounds); the gradients are checked equal.
 """
 
 from __future__ import annotations
@@ -53,28 +54,33 @@ def main(argv=None):
         ("gradient_diffrax", jax.jit(jax.grad(lambda x: loss(x, diffrax.RecursiveCheckpointAdjoint())))),
         ("gradient_forward_mode", jax.jit(jax.jacfwd(lambda x: loss(x, diffrax.ForwardMode())))),
     )
-    values = {}
+    values, first = {}, {}
     for name, fn in variants:
         t0 = time.perf_counter()
         values[name] = np.asarray(jax.block_until_ready(fn(x0)))
-        first = time.perf_counter() - t0
-        ts = []
-        for _ in range(args.repeat):
+        first[name] = time.perf_counter() - t0
+    # rounds of one call of each variant in turn: each round's ratios compare calls made
+    # within seconds of each other, so a change of the shared machine's load between
+    # blocks of calls does not enter them (measured 2026-12-20: the forward run's median in
+    # blocks of 7 calls was 54, 66 and 111 ms in three runs of this benchmark)
+    ts = {name: [] for name, _ in variants}
+    for _ in range(args.repeat):
+        for name, fn in variants:
             t0 = time.perf_counter()
             jax.block_until_ready(fn(x0))
-            ts.append(time.perf_counter() - t0)
-        res[name] = {"compile_s": first - float(np.median(ts)), "run_s": ts}
-    fwd = np.array(res["forward"]["run_s"])
-    print(f"{args.duration:g} s paper-like run, smooth friction, unquantised, {args.solver}, {res['substeps']} steps per period")
+            ts[name].append(time.perf_counter() - t0)
+    fwd = np.array(ts["forward"])
+    print(f"{args.duration:g} s paper-like run, smooth friction, unquantised, {args.solver}, {res['substeps']} steps per period;"
+          f" {args.repeat} rounds of one call of each")
     for name, _ in variants:
-        r = res[name]
-        run = np.array(r["run_s"])
-        r["ratio_median"] = float(np.median(run) / np.median(fwd))
-        r["ratio_range"] = [float(run.min() / fwd.max()), float(run.max() / fwd.min())]
+        run = np.array(ts[name])
+        per_round = run / fwd
+        r = res[name] = {"compile_s": first[name] - float(np.median(run)), "run_s": ts[name], "ratio_per_round": per_round.tolist(),
+                         "ratio_median": float(np.median(per_round)), "ratio_range": [float(per_round.min()), float(per_round.max())]}
         if name != "forward":
             r["max_rel_diff_to_diffrax"] = float(np.max(np.abs(values[name] - values["gradient_diffrax"]) / np.abs(values["gradient_diffrax"])))
         print(f"  {name:<22} run median {np.median(run) * 1e3:7.1f} ms (min {run.min() * 1e3:.1f}, max {run.max() * 1e3:.1f})"
-              f"   compile {r['compile_s']:.1f} s   x forward: {r['ratio_median']:.2f} (range {r['ratio_range'][0]:.2f}-{r['ratio_range'][1]:.2f})"
+              f"   compile {r['compile_s']:.1f} s   x forward, per round: median {r['ratio_median']:.2f} (range {r['ratio_range'][0]:.2f}-{r['ratio_range'][1]:.2f})"
               + (f"   rel. diff. to diffrax's {r['max_rel_diff_to_diffrax']:.1e}" if name != "forward" else ""))
     res["ratio_median"] = res["gradient"]["ratio_median"]
     if args.json:
