@@ -61,11 +61,16 @@ class CompileAhead:
                           + (f" (waited {waited:.1f} s for them)" if waited >= 0.05 else " (beside the steps before)"))
 
 
-    def close(self) -> None:
-        """Wait for the jobs still running (a fit that ended before a step it compiled for:
-        a compilation must not be left running while the interpreter exits)."""
-        if self._thread is not None:
-            self._thread.join()
+    def close(self, progress=None) -> None:
+        """Wait for the jobs still running (a fit that ended, or failed, before a step it
+        compiled for: a compilation must not be left running while the interpreter exits);
+        `progress` says what it waits for."""
+        if self._thread is None:
+            return
+        left = [label for key, label, _ in self._jobs if not self._done[key].is_set()]
+        if left and progress is not None:
+            progress.doing(f"waiting for {', '.join(left)}, compiling in the background, before returning")
+        self._thread.join()
 
 
 NONE = CompileAhead()

@@ -249,7 +249,7 @@ def fit(logs, params, *, free=DEFAULT_FREE, method: str = "lm", strategy: Strate
         ahead = NONE  # stop now, not after the background compilation
         raise
     finally:
-        ahead.close()
+        ahead.close(prog)
         prog.doing(None)
 
 

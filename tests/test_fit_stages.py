@@ -171,6 +171,27 @@ def test_progress_accepts_true_false_a_stream_and_refuses_anything_else(capsys):
         as_progress(3)
 
 
+def test_compile_ahead_says_what_it_waits_for_when_closed():
+    """A fit that ends (or fails) before a step whose programs compile in the background waits
+    for them before it returns (identification/_ahead.py): a progress line says so."""
+    import io
+    import threading
+
+    from identification._ahead import CompileAhead
+
+    gate = threading.Event()
+    ahead = CompileAhead([("k", "the probe's programs", lambda: gate.wait(10.0))])
+    threading.Timer(0.3, gate.set).start()
+    stream = io.StringIO()
+    prog = idn.Progress(stream)
+    ahead.close(prog)
+    assert gate.is_set() and "waiting for the probe's programs, compiling in the background" in stream.getvalue()
+    again = io.StringIO()
+    ahead.close(idn.Progress(again))  # every job done: nothing to say
+    prog.close()
+    assert "waiting" not in again.getvalue()
+
+
 def test_the_exact_stage_is_compiled_ahead(params1, monkeypatch):
     """With ExactFrictionReplay after another stage, its programs compile in a background
     thread while the first stage runs (identification/_ahead.py), and so do those of the
