@@ -51,12 +51,16 @@ class Strategy:
     - `rescan`: a :class:`~identification._stages.CycleRescan` run at the kept estimates
       (logs without a ring-down): its stages run again from a lower minimum in EI, the
       lower loss kept; or None.
+    - `rescue`: a :class:`Strategy` run from the same start when the kept estimate, after
+      the retry and the rescan, still fails the misfit test (path 4; its own `retry`,
+      `rescan` and `rescue` are not followed), the lower loss kept; or None.
     """
 
     stages: tuple = ()
     retry: "Strategy | None" = None
     closed_loop_rmse: bool = True
     rescan: "CycleRescan | None" = None
+    rescue: "Strategy | None" = None
 
     @classmethod
     def default(cls, *, closed_loop_steps: int = 0, observer_steps: int = 8, spectral: bool = True, exact: bool = True,
@@ -65,7 +69,11 @@ class Strategy:
         then ExactFrictionReplay (or SmoothReplay with `exact` False). The retry: with a
         closed loop of 10 steps first when the first path had none, else without it and
         15 observer steps. The rescan (`rescan`): :class:`CycleRescan` at the kept
-        estimates, the final stage again from a lower minimum in EI."""
+        estimates, the final stage again from a lower minimum in EI. The rescue (with
+        `retry` and `exact`): ObserverReplay with exact friction for up to 30 steps, then
+        ExactFrictionReplay, from the start stages' point, where everything before
+        missed (a log whose motors reverse so often that the smooth law misleads the
+        stages that use it: docs/identification.md, "When the fit misses")."""
         def path(cl, ob):
             return ((SpectralStart(),) if spectral else ()) + ((ClosedLoopFit(cl),) if cl else ()) + (ObserverReplay(ob),) + (
                 (ExactFrictionReplay(),) if exact else (SmoothReplay(),))
@@ -76,7 +84,8 @@ class Strategy:
         cycle = None
         if rescan:
             cycle = CycleRescan(then=(ExactFrictionReplay(),), friction="exact") if exact else CycleRescan(then=(SmoothReplay(),), friction="smooth")
-        return cls(path(closed_loop_steps, observer_steps), retry=again, rescan=cycle)
+        rescue = cls((ObserverReplay(30, friction="exact"), ExactFrictionReplay())) if retry and exact else None
+        return cls(path(closed_loop_steps, observer_steps), retry=again, rescan=cycle, rescue=rescue)
 
     @classmethod
     def replay(cls, *, spectral: bool = True) -> "Strategy":
@@ -223,6 +232,12 @@ def fit(logs, params, *, free=DEFAULT_FREE, method: str = "lm", strategy: Strate
         if strategy.rescan is not None:
             kept = min(paths, key=lambda a: a[1].result.loss)[1]
             paths += _rescan(problem, strategy.rescan, start, kept, records, method)
+        kept = min(paths, key=lambda a: a[1].result.loss)[1]
+        if strategy.rescue is not None and not kept.result.misfit.get("passed", True):
+            prog.line(f"reduced chi-square {kept.result.reduced_chi2:.4g} beyond {kept.result.misfit['bound']:.4g} (the misfit test) after "
+                      f"{len(paths)} path(s): the rescue by {', '.join(s.name for s in strategy.rescue.stages)}")
+            state4 = _run_path(problem, strategy.rescue.stages, dataclasses.replace(start, notes=list(start.notes)), records, 4)
+            paths.append((4, state4, _summarise(method, state4, records, 4)))
         n_best, best, info = min(paths, key=lambda a: a[1].result.loss)
         r = best.result
         warnings = list(r.warnings)

@@ -212,34 +212,47 @@ class ObserverReplay(Stage):
     the optimum drifts away from the log (a breakaway a tick early or late is never
     corrected); this one cannot. Smooth friction.
 
+    `friction`: the law of the replay, ``"smooth"`` (default: residuals smooth in the
+    parameters; its compiled programs are :class:`SmoothReplay`'s, the gain is data) or
+    ``"exact"`` (stick-slip events, as :class:`ExactFrictionReplay`, whose programs it
+    shares; the static friction levels V_f^S are held, their gradient is zero). On a log
+    where the motors reverse often the smooth law is far from the robot (measured on the
+    minimax design of docs/design.md: at the truth the smooth observer's loss is 5.3
+    times the exact one's) and leads the exact stage into another minimum; the exact
+    observer does not (the default strategy's rescue, :meth:`Strategy.default`).
+
     **Needs:** ``V_w`` and ``V_a`` on every control tick, ``theta_w`` and ``theta_a``, in
-    every log. **Changes:** the free parameters; `steps` iterations, `gain` times the
-    controllers' proportional gains. **Returns:** the estimate. Shares its compiled
-    programs with :class:`SmoothReplay` (the gain is data). Optional in the default
-    strategy (logs without encoders go straight to the replay).
+    every log. **Changes:** the free parameters (V_f^S held with exact friction); `steps`
+    iterations, `gain` times the controllers' proportional gains. **Returns:** the
+    estimate. Optional in the default strategy (logs without encoders go straight to the
+    replay).
     """
 
     summary = "Levenberg-Marquardt on the replay corrected towards the logged encoder angles"
 
     steps: int = 8
     gain: float = 1.0
+    friction: str = "smooth"
     optional = True
 
     def needs(self, problem):
         return _voltages(problem.logs, problem.Ts) + [m for m in (lacks_encoders(lg) for lg in problem.logs) if m]
 
     def run(self, problem, state, final):
-        sim = problem.sim.with_(loop="replay")
+        sim = problem.sim.with_(loop="replay", friction=self.friction)
         kw = problem.kw(max_steps=min(self.steps, problem.max_steps))
         kw.setdefault("round_steps", 8)
         if state.fitted:
             kw["starts"] = 1
+        if self.friction == "exact":
+            kw["fixed"] = [n for n in dict.fromkeys(resolve_name(n) for n in problem.free) if n.endswith("_motor.VfS")]
         r = fit_stage(problem.logs, state.params, free=problem.free, method=problem.method, options=sim, feedback_gain=self.gain,
                       progress=problem.progress, final=final, report=False, **kw)
         return dataclasses.replace(state, params=r.params, result=r, sim=sim, fitted=True)
 
     def describe(self, state):
-        return f"replay corrected towards the encoders ({state.result.iterations} steps)"
+        law = ", exact friction" if self.friction == "exact" else ""
+        return f"replay corrected towards the encoders{law} ({state.result.iterations} steps)"
 
 
 @dataclasses.dataclass(frozen=True)

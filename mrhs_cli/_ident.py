@@ -207,7 +207,8 @@ def add_commands(sub) -> None:
     sp.add_argument("--max-steps", type=positive_int, default=60)
     sp.add_argument("--closed-loop-steps", "--stage1-steps", dest="closed_loop_steps", type=nonnegative_int, default=0,
                     help="ClosedLoopFit: Levenberg-Marquardt steps on the closed loop before ObserverReplay (default 0: none; a fit that misses is retried with 10)")
-    sp.add_argument("--no-retry", action="store_true", help="no second path when the fit misses by the misfit test")
+    sp.add_argument("--no-retry", action="store_true",
+                    help="no further path when the fit misses by the misfit test (neither the retry nor the rescue by the exact law's observer)")
     sp.add_argument("--no-rescan", action="store_true", help="no CycleRescan of EI after the fit (logs without a ring-down)")
     sp.add_argument("--no-spectral-init", action="store_true", help="do not start EI from the rod's spectral line in a ring-down")
     sp.add_argument("--no-exact-stage", action="store_true",

@@ -176,14 +176,16 @@ def _fit_cli(tmp_path, log_path, *extra):
 
 def test_fit_cli_retries_a_fit_that_misses(tmp_path, params1, exact_log):
     """A model mismatch (rho held 15% off) makes the first path miss by the misfit test:
-    the retry runs (ClosedLoopFit first), both paths are recorded, the miss is printed with
-    its channels, and fit.json is written whole and read back."""
+    the retry runs (ClosedLoopFit first), then the rescue (the exact law's observer), every
+    path is recorded, the miss is printed with its channels, and fit.json is written whole
+    and read back."""
     f = idn.write_log(tmp_path / "log.csv", exact_log, params=params1)
     init = tmp_path / "init.toml"
     init.write_text("[antenna]\nrho = 6.095e-3\n")  # +15%, held
     js, text, printed = _fit_cli(tmp_path, f, "--init", str(init))
     paths = {(s["path"], s["stage"]) for s in js["stages"] if s["ran"]}
-    assert {(1, "ObserverReplay"), (1, "ExactFrictionReplay"), (2, "ClosedLoopFit"), (2, "ObserverReplay"), (2, "ExactFrictionReplay")} <= paths
+    assert {(1, "ObserverReplay"), (1, "ExactFrictionReplay"), (2, "ClosedLoopFit"), (2, "ObserverReplay"), (2, "ExactFrictionReplay"),
+            (4, "ObserverReplay"), (4, "ExactFrictionReplay")} <= paths  # the rescue runs where both paths missed
     assert any("another path" in w for w in js["warnings"])
     mf = js["misfit"]
     assert mf["passed"] is False and mf["reduced_chi2"] > mf["bound"] == pytest.approx(1 + 3 * np.sqrt(2 / mf["n_residuals"]))

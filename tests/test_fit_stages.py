@@ -104,6 +104,27 @@ def test_default_strategy_and_its_retry_are_stage_objects():
     assert isinstance(idn.Strategy.default(exact=False).stages[-1], idn.SmoothReplay)
     assert isinstance(idn.Strategy.default(exact=False).rescan.then[-1], idn.SmoothReplay) and idn.Strategy.default(exact=False).rescan.friction == "smooth"
     assert idn.Strategy.default(rescan=False).rescan is None
+    # the rescue: the exact law's observer, then the exact replay, where everything before missed
+    assert [type(x).__name__ for x in s.rescue.stages] == ["ObserverReplay", "ExactFrictionReplay"]
+    assert s.rescue.stages[0] == idn.ObserverReplay(30, friction="exact") and s.rescue.retry is None and s.rescue.rescue is None
+    assert idn.Strategy.default(retry=False).rescue is None and idn.Strategy.default(exact=False).rescue is None
+
+
+def test_the_exact_observer_holds_the_static_friction_levels(params1):
+    """ObserverReplay(friction="exact"): the replay with stick-slip events, corrected
+    towards the encoders; V_f^S held (zero gradient), the others fitted towards the truth."""
+    from identification._stages import FitState
+
+    log = idn.synthesize(params1, mj.reference_preset(params1, "paper-like", duration=2.0), seed=4, friction="exact")
+    start = mj.set_value(mj.set_value(params1, "antenna_motor.A", 1.05 * 11956.0), "antenna_motor.VfS", 16.0)
+    problem = _problem([log], free=("antenna_motor.A", "antenna_motor.VfS"))
+    st = idn.ObserverReplay(10, friction="exact").run(problem, FitState(params=start), final=False)
+    assert st.sim.friction == "exact" and st.sim.loop == "replay"
+    assert float(mj.get_value(st.params, "antenna_motor.VfS")) == 16.0
+    A = float(mj.get_value(st.params, "antenna_motor.A"))
+    assert abs(A / 11956.0 - 1) < 0.01, A
+    assert st.result.loss < st.result.initial_loss
+    assert "exact friction" in idn.ObserverReplay(friction="exact").describe(st)
 
 
 def test_damping_is_one_shared_ratio(params):
