@@ -15,6 +15,12 @@
 `--criterion worst` (identification.WorstDetermined of EI, rho and the motors' A and B)
 minimises the largest predicted variance of the parameters the target is about;
 `--start-from` takes the first start's coefficients from an earlier result file.
+`--refit RESULT.json` skips the design: it predicts again (the file's friction law, today's
+`identification.Replay`) and fits again the logs of the design in that file and of the
+paper-like experiment with today's fit, and rewrites the file's predictions, fits and
+summary (its design is kept).
+
+    python3 benchmarks/bench_design.py --refit benchmarks/results/design_minimax_exact.json --seeds 1 2
 """
 
 from __future__ import annotations
@@ -42,16 +48,31 @@ def main(argv=None):
     ap.add_argument("--steps", type=int, default=12)
     ap.add_argument("--starts", type=int, default=2)
     ap.add_argument("--seeds", type=int, nargs="+", default=[1, 2])
-    ap.add_argument("--out", default="benchmarks/results/design.json")
+    ap.add_argument("--out", default=None, help="default benchmarks/results/design.json, or the --refit file")
+    ap.add_argument("--refit", default=None, metavar="RESULT.json", help="no design: fit the logs of this result's design again")
     ap.add_argument("--csv", default="benchmarks/results/design_reference.csv")
     args = ap.parse_args(argv)
     mj.enable_compilation_cache()
-    out = Path(args.out)
+    out = Path(args.out or args.refit or "benchmarks/results/design.json")
     out.parent.mkdir(parents=True, exist_ok=True)
     p4 = mj.default_params()
     p1 = mj.with_n_modes(p4, 1)
     exc = idn.MultisineExcitation()
     names = list(idn.DESIGN_FREE)
+    if args.refit:
+        result = json.loads(Path(args.refit).read_text())
+        if result["names"] != names:
+            sys.exit(f"{args.refit}: designed for {result['names']}, not today's DESIGN_FREE {names}")
+        ref_d = exc.reference(p4, np.asarray(result["coefficients"]))
+        ref_p = idn.paper_like_reference(p4, exc.duration)
+        loop = idn.Replay(friction=result["friction"])
+        F = {"design": idn.fisher_information(p4, ref_d, names, loop=loop), "paper-like": idn.fisher_information(p4, ref_p, names, loop=loop)}
+        result["log_det"] = {k: float(np.linalg.slogdet(v)[1]) for k, v in F.items()}
+        result["predicted_stderr"] = {k: idn.predicted_stderr(v, names) for k, v in F.items()}
+        result["quantised"] = loop.quantised
+        result["fits"] = []
+        result["refit"] = dict(seeds=args.seeds, by="benchmarks/bench_design.py --refit", date=time.strftime("%Y-%m-%d"))
+        return _fit_and_summarise(result, out, p4, names, ref_d, ref_p, args.seeds)
     t0 = time.perf_counter()
     criterion = idn.WorstDetermined(of=CORE) if args.criterion == "worst" else idn.DOptimal()
     initial = np.asarray(json.loads(Path(args.start_from).read_text())["coefficients"]) if args.start_from else None
@@ -64,28 +85,36 @@ def main(argv=None):
     Path(args.csv).write_text("# designed excitation (benchmarks/bench_design.py)\nt [s],p_b [m],theta_a [deg]\n" + "\n".join(
         f"{t:.6f},{p:.10g},{np.degrees(a):.10g}" for t, p, a in zip(np.asarray(ref_d.t), np.asarray(ref_d.p_b), np.asarray(ref_d.theta_a))) + "\n")
     F = {"design": idn.fisher_information(p4, ref_d, names, loop=loop), "paper-like": idn.fisher_information(p4, ref_p, names, loop=loop)}
-    result = dict(design_s=t_design, criterion=args.criterion, friction=args.friction, start_from=args.start_from, learning_rate=args.learning_rate,
+    result = dict(design_s=t_design, criterion=args.criterion, friction=args.friction, quantised=loop.quantised, start_from=args.start_from, learning_rate=args.learning_rate,
                   steps=args.steps, starts=args.starts, coefficients=des.coefficients.tolist(), history=des.history,
                   limits_usage=des.limits_usage, names=names,
                   log_det={k: float(np.linalg.slogdet(v)[1]) for k, v in F.items()},
                   predicted_stderr={k: idn.predicted_stderr(v, names) for k, v in F.items()}, fits=[])
 
+    out.write_text(json.dumps(result, indent=2, default=float))
+    print(json.dumps(result["predicted_stderr"], indent=1), flush=True)
+    _fit_and_summarise(result, out, p4, names, ref_d, ref_p, args.seeds)
+
+
+def _fit_and_summarise(result, out, p4, names, ref_d, ref_p, seeds):
+    """Synthetic logs of the design and the paper-like experiment per seed, each fitted
+    from +5%; the fits and the summary written into `result` and saved to `out`."""
+
     def save():
         out.write_text(json.dumps(result, indent=2, default=float))
 
-    save()
-    print(json.dumps(result["predicted_stderr"], indent=1), flush=True)
     truth = {n: float(mj.get_value(p4, n)) for n in names}
     start = p4
     for n in names:
         start = mj.set_value(start, n, 1.05 * truth[n])
-    for seed in args.seeds:
+    for seed in seeds:
         for label, ref in (("design", ref_d), ("paper-like", ref_p)):
             log = idn.synthesize(p4, ref, seed=seed, label=f"{label} seed {seed}")
             t1 = time.perf_counter()
             fr = idn.fit([log], start, free=names)
             row = dict(experiment=label, seed=seed, elapsed_s=time.perf_counter() - t1, reduced_chi2=float(fr.reduced_chi2),
-                       friction=fr.friction, params={})
+                       misfit_passed=bool(fr.misfit.get("passed", True)), friction=fr.friction,
+                       paths=sorted({s["path"] for s in fr.stages if s["ran"]}), params={})
             for i, n in enumerate(fr.names):
                 v, se = float(fr.values[i]), float(fr.stderr[i])
                 row["params"][n] = dict(value=v, stderr=se, rel_stderr=se / truth[n], rel_error=(v - truth[n]) / truth[n],

@@ -53,25 +53,37 @@ BOUNDED_ELSEWHERE = {
 
 class _Loop(eqx.Module):
     friction: str = eqx.field(static=True, default="smooth")
+    quantization: bool | None = eqx.field(static=True, default=None)
 
     def __check_init__(self):
         if self.friction not in ("smooth", "exact"):
             raise ValueError(f"friction={self.friction!r}: 'smooth' or 'exact'")
 
+    @property
+    def quantised(self) -> bool:
+        """Whether the closed loop reads quantised encoders (`quantization`; None: with
+        the exact law, as the robot and the synthetic logs do; not with the smooth one)."""
+        return self.friction == "exact" if self.quantization is None else bool(self.quantization)
+
 
 class ClosedLoop(_Loop):
     """Information of the closed-loop measurements (the controllers run with the parameters).
     `friction`: the law of the simulation differentiated, ``"smooth"`` (default) or
-    ``"exact"`` (stick-slip located by events, forward mode through them)."""
+    ``"exact"`` (stick-slip located by events, forward mode through them);
+    `quantization`: the encoders quantised (straight-through derivative; default: with
+    the exact law)."""
 
 
 class Replay(_Loop):
     """Information of the replay of the applied voltages (the closed loop's at the nominal
     parameters): what :func:`identification.fit` estimates from and its covariance measures.
     `friction`: ``"smooth"`` (default) or ``"exact"``: the fit's final stage replays with
-    exact stick-slip, where a motor that sticks carries no information on its A and B;
-    measured, the exact law's prediction matches the fitted standard errors (docs/design.md)
-    and the smooth one's can be 2.4x too optimistic for the wheel."""
+    exact stick-slip, where a motor that sticks carries no information on its A and B.
+    `quantization`: the voltages those of the closed loop with quantised encoders (as a
+    robot's log; default: with the exact law). Measured (docs/design.md), the exact law
+    with quantised encoders predicts the fitted standard errors to 2%; unquantised, it put
+    the wheel's at half of what a designed experiment's fits gave, and the smooth law can
+    be 2.4x too optimistic for the wheel."""
 
 
 class DOptimal(eqx.Module):
@@ -190,7 +202,7 @@ def _channel_weights(params, channels, sigma, sensors):
 def _information(params, reference, names, loop, weights, smoothing=(5.0, 100.0)):
     """F (P, P) of the scaled parameters, traceable (forward-mode J inside)."""
     theta0 = jnp.stack([jnp.asarray(get_value(params, n), dtype=jnp.float64) for n in names])
-    kw = dict(friction=loop.friction, quantization=False, smoothing=smoothing, adjoint=diffrax.ForwardMode(), check=False)
+    kw = dict(friction=loop.friction, quantization=loop.quantised, smoothing=smoothing, adjoint=diffrax.ForwardMode(), check=False)
     V = None
     if isinstance(loop, Replay):
         run = mj.simulate(params, reference, **kw)

@@ -73,7 +73,7 @@ class Strategy:
         `retry` and `exact`): ObserverReplay with exact friction for up to 30 steps, then
         ExactFrictionReplay, from the start stages' point, where everything before
         missed (a log whose motors reverse so often that the smooth law misleads the
-        stages that use it: docs/identification.md, "When the fit misses")."""
+        stages that use it: docs/identification.md, "When the smooth law misleads: the rescue")."""
         def path(cl, ob):
             return ((SpectralStart(),) if spectral else ()) + ((ClosedLoopFit(cl),) if cl else ()) + (ObserverReplay(ob),) + (
                 (ExactFrictionReplay(),) if exact else (SmoothReplay(),))

@@ -75,36 +75,57 @@ def test_information_of_the_exact_law(params1):
         idn.Replay(friction="coulomb")
 
 
+def _fd_information(params, names, y, h=1e-5):
+    """F assembled by hand from central differences (in log theta) of `y(params)` -> {channel: samples}."""
+    sig = idn.default_sigma(params)
+    sens = idn.SensorModel()
+    w = {"gamma_c": (1 - sens.ft_drop) / sig["gamma_c"] ** 2}
+    for c in ("p_b", "h_b", "p_t", "h_t"):
+        w[c] = sens.mocap_rate * params.Ts * (1 - sens.mocap_drop) / sig[c] ** 2
+    cols = []
+    for n in names:
+        v = float(mj.get_value(params, n))
+        yp, ym = y(mj.set_value(params, n, v * np.exp(h))), y(mj.set_value(params, n, v * np.exp(-h)))
+        cols.append({c: (yp[c] - ym[c]) / (2 * h) for c in w})
+    F = np.zeros((len(names), len(names)))
+    for c, wc in w.items():
+        Jc = np.stack([col[c] for col in cols], axis=1)
+        if c == "gamma_c":
+            Jc = Jc - Jc.mean(axis=0)
+        F += wc * Jc.T @ Jc
+    return F
+
+
+def _channels(r):
+    return {c: np.asarray(getattr(r, "gamma_c_balance" if c == "gamma_c" else c)) for c in ("gamma_c", "p_b", "h_b", "p_t", "h_t")}
+
+
 def test_information_against_finite_differences(params1):
     """F of the closed loop from a central-difference Jacobian of mj.simulate, assembled by hand."""
     ref = EXC.reference(params1, C0)
     names = ["antenna.EI", "antenna_motor.B"]
     F = idn.fisher_information(params1, ref, names, loop=idn.ClosedLoop())
-    sig = idn.default_sigma(params1)
-    sens = idn.SensorModel()
-    w = {"gamma_c": (1 - sens.ft_drop) / sig["gamma_c"] ** 2}
-    for c in ("p_b", "h_b", "p_t", "h_t"):
-        w[c] = sens.mocap_rate * params1.Ts * (1 - sens.mocap_drop) / sig[c] ** 2
-
-    def y(p):
-        r = mj.simulate(p, ref, friction="smooth", quantization=False)
-        return {c: np.asarray(getattr(r, "gamma_c_balance" if c == "gamma_c" else c)) for c in w}
-
-    h = 1e-5
-    cols = []
-    for n in names:
-        v = float(mj.get_value(params1, n))
-        yp, ym = y(mj.set_value(params1, n, v * np.exp(h))), y(mj.set_value(params1, n, v * np.exp(-h)))
-        cols.append({c: (yp[c] - ym[c]) / (2 * h) for c in w})
-    F_fd = np.zeros((2, 2))
-    for c, wc in w.items():
-        Jc = np.stack([col[c] for col in cols], axis=1)
-        if c == "gamma_c":
-            Jc = Jc - Jc.mean(axis=0)
-        F_fd += wc * Jc.T @ Jc
+    F_fd = _fd_information(params1, names, lambda p: _channels(mj.simulate(p, ref, friction="smooth", quantization=False)))
     np.testing.assert_allclose(F, F_fd, rtol=1e-4)
     se = idn.predicted_stderr(F, names)
     np.testing.assert_allclose([se[n] for n in names], np.sqrt(np.diag(np.linalg.inv(F_fd))), rtol=1e-4)
+
+
+def test_the_exact_replay_is_of_the_quantised_loops_voltages(params1):
+    """Replay(friction="exact"): the information of replaying, with exact stick-slip, the
+    voltages of the closed loop with quantised encoders (as a robot's log holds them),
+    against central differences of that replay; unquantised on request, and then another F."""
+    assert idn.Replay(friction="exact").quantised and not idn.Replay().quantised
+    assert not idn.Replay(friction="exact", quantization=False).quantised and idn.ClosedLoop(quantization=True).quantised
+    ref = EXC.reference(params1, C0)
+    names = ["antenna_motor.A", "wheel_motor.A"]
+    F = idn.fisher_information(params1, ref, names, loop=idn.Replay(friction="exact"))
+    run = mj.simulate(params1, ref, friction="exact", quantization=True)
+    V = (run.V_w, run.V_a)
+    F_fd = _fd_information(params1, names, lambda p: _channels(mj.simulate(p, ref, friction="exact", voltages=V)), h=1e-6)
+    np.testing.assert_allclose(F, F_fd, rtol=1e-4)
+    F_u = idn.fisher_information(params1, ref, names, loop=idn.Replay(friction="exact", quantization=False))
+    assert not np.allclose(F_u, F, rtol=1e-2)
 
 
 def test_objective_gradient_against_central_differences(params1):
