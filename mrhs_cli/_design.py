@@ -50,7 +50,8 @@ def cmd_design(args) -> int:
     p_opt = with_n_modes(p, args.design_modes)
     t0 = time.perf_counter()
     print(f"designing a {args.duration:g} s experiment ({exc.n_coefficients} coefficients, {args.starts} starts x {args.steps} steps, "
-          f"{args.design_modes} mode(s), {args.loop} information with {args.friction} friction, {criterion.describe()}; "
+          f"{args.design_modes} mode(s), {args.loop} information with {args.friction} friction"
+          f"{' and quantised encoders' if loop.quantised else ''}, {criterion.describe()}; "
           f"progress as {criterion.label}) for {', '.join(names)}", flush=True)
     res = idn.design_experiment(p_opt, names, excitation=exc, limits=lim, loop=loop, criterion=criterion, starts=args.starts, steps=args.steps,
                                 learning_rate=args.learning_rate, seed=args.seed, progress=sys.stdout)
@@ -199,8 +200,8 @@ def add_commands(sub) -> None:
     sp.add_argument("--loop", choices=["replay", "closed-loop"], default="replay",
                     help="information of the replay of the applied voltages (what the fit uses; default) or of the closed loop")
     sp.add_argument("--friction", choices=["smooth", "exact"], default="smooth",
-                    help="friction law of the simulation differentiated: smooth (default) or exact stick-slip (slower; "
-                         "predicts the fitted standard errors where motors stick)")
+                    help="friction law of the simulation differentiated: smooth (default) or exact stick-slip with quantised encoders "
+                         "(slower; predicts the fitted standard errors where motors stick)")
     sp.add_argument("--criterion", choices=["d-optimal", "worst"], default="d-optimal",
                     help="log det of the Fisher information (default), or the largest predicted variance of --worst-of (minimax)")
     sp.add_argument("--worst-of", metavar="NAMES", help="with --criterion worst: the parameters whose worst variance is minimised "

@@ -1,7 +1,7 @@
 """Robustness trial of the fit (a benchmark, not a test: minutes per fit).
 
     python3 benchmarks/trials/robustness.py [--n N] [--first I] [--independent K] [--first-independent J] [--seed S]
-                                          [--starts-trial K] [--first-start J] [--json FILE]
+                                          [--designed K] [--first-designed J] [--starts-trial K] [--first-start J] [--json FILE]
 
 Part 1: 20 logs (trial i = 0..19, seed S + i), each from its own random parameter set:
 each of the nine default free parameters independently 5-20% off Tables II-III with a
@@ -18,6 +18,12 @@ NumPy/SciPy model of the tests (tests/numpy_model.py through tests/independent_l
 modes, exact stick-slip located by events, DOP853 at rtol 1e-9), each from its own random
 parameter set drawn as above (``default_rng(S + 500 + k)``), fitted from Tables II-III:
 the fit against a plant it did not simulate itself (20-40 s per log to make).
+
+Part 1c (``--designed K``, default 0): K logs of the exact-law minimax designed excitation
+(docs/design.md; ``benchmarks/results/design_minimax_exact.json``, the reference built at
+Tables II-III, as a lab would run it), each from its own random parameter set drawn as
+above (``default_rng(S + 700 + k)``), exact stick-slip: the motors reverse often, where
+the smooth-friction stages mislead the fit (the rescue's case, docs/identification.md).
 
 Part 2 (``--starts-trial K``, K > 0): the log of trial 0 fitted from K random starts,
 each parameter within +-25% of its truth (uniform, seed S + 1000).
@@ -90,6 +96,21 @@ def make_independent(k: int, seed: int):
     return "independent model", p, list(FREE), dict(zip(FREE, f.tolist())), log
 
 
+def make_designed(k: int, seed: int):
+    """Trial ``designed k``: a log of the exact-law minimax design from a random parameter set."""
+    rng = np.random.default_rng(seed + 700 + k)
+    f = 1.0 + rng.choice([-1.0, 1.0], len(FREE)) * rng.uniform(0.05, 0.20, len(FREE))
+    table = mj.default_params()
+    p = table
+    for n, x in zip(FREE, f):
+        p = mj.set_value(p, n, float(mj.get_value(p, n)) * x)
+    coefficients = json.loads((ROOT / "benchmarks" / "results" / "design_minimax_exact.json").read_text())["coefficients"]
+    ref = idn.MultisineExcitation().reference(table, np.asarray(coefficients))
+    log = idn.synthesize(p, ref, seed=seed + 700 + k, friction="exact", label=f"robustness trial designed {k}")
+    log.path = f"designed{k}"
+    return "designed", p, list(FREE), dict(zip(FREE, f.tolist())), log
+
+
 def judge(res, truth):
     rows, worst = [], 0.0
     for n, v, se in zip(res.names, res.values, res.stderr):
@@ -123,8 +144,8 @@ def run_one(tag, log, start, truth, free) -> dict:
 
 
 def task(spec) -> dict:
-    """One fit of the trial, `spec` = (part, index, seed): ``"trial"`` i, ``"independent"`` k or
-    ``"start"`` k; run in its own process by :func:`main` (one process for many fits ran out
+    """One fit of the trial, `spec` = (part, index, seed): ``"trial"`` i, ``"independent"`` k,
+    ``"designed"`` k or ``"start"`` k; run in its own process by :func:`main` (one process for many fits ran out
     of memory for LLVM's code after ~9 fits: every fit compiles its own programs)."""
     part, k, seed = spec
     mj.enable_compilation_cache()
@@ -136,6 +157,9 @@ def task(spec) -> dict:
     elif part == "independent":
         kind, truth, free, factors, log = make_independent(k, seed)
         start, tag = table, f"independent {k} (paper-like, independent model)"
+    elif part == "designed":
+        kind, truth, free, factors, log = make_designed(k, seed)
+        start, tag = table, f"designed {k} (exact-law minimax design)"
     else:
         kind, truth, free, factors, log = make_trial(0, seed)
         rng = np.random.default_rng(seed + 1000)
@@ -167,6 +191,8 @@ def main(argv=None):
     ap.add_argument("--seed", type=int, default=100)
     ap.add_argument("--independent", type=int, default=4, help="paper-like logs of the independent model (part 1b)")
     ap.add_argument("--first-independent", type=int, default=0)
+    ap.add_argument("--designed", type=int, default=0, help="logs of the exact-law minimax design (part 1c)")
+    ap.add_argument("--first-designed", type=int, default=0)
     ap.add_argument("--starts-trial", type=int, default=0, help="fit the log of trial 0 from this many random starts (+-25%%)")
     ap.add_argument("--first-start", type=int, default=0, help="run the starts from this index on (the earlier ones drawn, not fitted)")
     ap.add_argument("--json", default=None)
@@ -174,6 +200,7 @@ def main(argv=None):
     args = ap.parse_args(argv)
     specs = ([("trial", i, args.seed) for i in range(args.first, args.first + args.n)]
              + [("independent", k, args.seed) for k in range(args.first_independent, args.first_independent + args.independent)]
+             + [("designed", k, args.seed) for k in range(args.first_designed, args.first_designed + args.designed)]
              + [("start", k, args.seed) for k in range(args.first_start, args.starts_trial)])
     out = []
     # each fit in a fresh process (spawned: no state of the parent's JAX), one at a time
