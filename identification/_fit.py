@@ -51,9 +51,10 @@ class Strategy:
     - `rescan`: a :class:`~identification._stages.CycleRescan` run at the kept estimates
       (logs without a ring-down): its stages run again from a lower minimum in EI, the
       lower loss kept; or None.
-    - `rescue`: a :class:`Strategy` run from the same start when the kept estimate, after
-      the retry and the rescan, still fails the misfit test (path 4; its own `retry`,
-      `rescan` and `rescue` are not followed), the lower loss kept; or None.
+    - `rescue`: a :class:`Strategy` run from the initial values (not the start stages'
+      point) when the kept estimate, after the retry and the rescan, still fails the
+      misfit test (path 4; its own `retry`, `rescan` and `rescue` are not followed), the
+      lower loss kept; or None.
     """
 
     stages: tuple = ()
@@ -70,9 +71,9 @@ class Strategy:
         closed loop of 10 steps first when the first path had none, else without it and
         15 observer steps. The rescan (`rescan`): :class:`CycleRescan` at the kept
         estimates, the final stage again from a lower minimum in EI. The rescue (with
-        `retry` and `exact`): ObserverReplay with exact friction for up to 30 steps, then
-        ExactFrictionReplay, from the start stages' point, where everything before
-        missed (a log whose motors reverse so often that the smooth law misleads the
+        `retry` and `exact`), from the initial values where everything before missed: ObserverReplay with exact friction at 3 times the controllers' gains, then
+        at their gains (up to 30 steps each), then ExactFrictionReplay, a continuation
+        from a tightly held replay to the plain one (a log whose motors reverse so often that the smooth law misleads the
         stages that use it: docs/identification.md, "When the smooth law misleads: the rescue")."""
         def path(cl, ob):
             return ((SpectralStart(),) if spectral else ()) + ((ClosedLoopFit(cl),) if cl else ()) + (ObserverReplay(ob),) + (
@@ -84,7 +85,7 @@ class Strategy:
         cycle = None
         if rescan:
             cycle = CycleRescan(then=(ExactFrictionReplay(),), friction="exact") if exact else CycleRescan(then=(SmoothReplay(),), friction="smooth")
-        rescue = cls((ObserverReplay(30, friction="exact"), ExactFrictionReplay())) if retry and exact else None
+        rescue = cls((ObserverReplay(30, gain=3.0, friction="exact"), ObserverReplay(30, friction="exact"), ExactFrictionReplay())) if retry and exact else None
         return cls(path(closed_loop_steps, observer_steps), retry=again, rescan=cycle, rescue=rescue)
 
     @classmethod
@@ -160,10 +161,11 @@ def _run_path(problem: FitProblem, stages, state: FitState, records: list, path:
     return state
 
 
-def _summarise(method, state: FitState, records, path) -> dict:
-    """initial loss, iterations, history and the method's description of one path."""
+def _summarise(method, state: FitState, records, path, lead: bool = True) -> dict:
+    """initial loss, iterations, history and the method's description of one path
+    (`lead`: it started from the start stages' point, path 0)."""
     fits = [n["result"] for n in state.notes if "result" in n]
-    parts = [r["what"] for r in records if r.get("ran") and r["path"] in (0, path)]
+    parts = [r["what"] for r in records if r.get("ran") and r["path"] in ((0, path) if lead else (path,))]
     return {"initial_loss": fits[0].initial_loss, "iterations": sum(f.iterations for f in fits),
             "history": [h for f in fits for h in f.history], "method": f"{method}: " + ", then ".join(parts)}
 
@@ -236,8 +238,10 @@ def fit(logs, params, *, free=DEFAULT_FREE, method: str = "lm", strategy: Strate
         if strategy.rescue is not None and not kept.result.misfit.get("passed", True):
             prog.line(f"reduced chi-square {kept.result.reduced_chi2:.4g} beyond {kept.result.misfit['bound']:.4g} (the misfit test) after "
                       f"{len(paths)} path(s): the rescue by {', '.join(s.name for s in strategy.rescue.stages)}")
-            state4 = _run_path(problem, strategy.rescue.stages, dataclasses.replace(start, notes=list(start.notes)), records, 4)
-            paths.append((4, state4, _summarise(method, state4, records, 4)))
+            # from the initial values, not the start stages' point: a ring-down's line read with
+            # the others 5% off put EI where the observers stalled (docs/identification.md)
+            state4 = _run_path(problem, strategy.rescue.stages, FitState(params=params), records, 4)
+            paths.append((4, state4, _summarise(method, state4, records, 4, lead=False)))
         n_best, best, info = min(paths, key=lambda a: a[1].result.loss)
         r = best.result
         warnings = list(r.warnings)

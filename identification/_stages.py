@@ -219,7 +219,8 @@ class ObserverReplay(Stage):
     where the motors reverse often the smooth law is far from the robot (measured on the
     minimax design of docs/design.md: at the truth the smooth observer's loss is 5.3
     times the exact one's) and leads the exact stage into another minimum; the exact
-    observer does not (the default strategy's rescue, :meth:`Strategy.default`).
+    observer, its gain lowered in steps (3, then 1), does not (the default strategy's
+    rescue, :meth:`Strategy.default`).
 
     **Needs:** ``V_w`` and ``V_a`` on every control tick, ``theta_w`` and ``theta_a``, in
     every log. **Changes:** the free parameters (V_f^S held with exact friction); `steps`

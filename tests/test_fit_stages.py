@@ -104,9 +104,11 @@ def test_default_strategy_and_its_retry_are_stage_objects():
     assert isinstance(idn.Strategy.default(exact=False).stages[-1], idn.SmoothReplay)
     assert isinstance(idn.Strategy.default(exact=False).rescan.then[-1], idn.SmoothReplay) and idn.Strategy.default(exact=False).rescan.friction == "smooth"
     assert idn.Strategy.default(rescan=False).rescan is None
-    # the rescue: the exact law's observer, then the exact replay, where everything before missed
-    assert [type(x).__name__ for x in s.rescue.stages] == ["ObserverReplay", "ExactFrictionReplay"]
-    assert s.rescue.stages[0] == idn.ObserverReplay(30, friction="exact") and s.rescue.retry is None and s.rescue.rescue is None
+    # the rescue, where everything before missed: the exact law's observer at 3x the gains, at
+    # the gains, then the exact replay
+    assert [type(x).__name__ for x in s.rescue.stages] == ["ObserverReplay", "ObserverReplay", "ExactFrictionReplay"]
+    assert s.rescue.stages[:2] == (idn.ObserverReplay(30, gain=3.0, friction="exact"), idn.ObserverReplay(30, friction="exact"))
+    assert s.rescue.retry is None and s.rescue.rescue is None
     assert idn.Strategy.default(retry=False).rescue is None and idn.Strategy.default(exact=False).rescue is None
 
 
