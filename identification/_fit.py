@@ -71,10 +71,12 @@ class Strategy:
         closed loop of 10 steps first when the first path had none, else without it and
         15 observer steps. The rescan (`rescan`): :class:`CycleRescan` at the kept
         estimates, the final stage again from a lower minimum in EI. The rescue (with
-        `retry` and `exact`), from the initial values where everything before missed: ObserverReplay with exact friction at 3 times the controllers' gains, then
-        at their gains (up to 30 steps each), then ExactFrictionReplay, a continuation
-        from a tightly held replay to the plain one (a log whose motors reverse so often that the smooth law misleads the
-        stages that use it: docs/identification.md, "When the smooth law misleads: the rescue")."""
+        `retry` and `exact`), from the initial values where everything before missed:
+        ObserverReplay with exact friction at 3 times the controllers' gains, then at
+        their gains (up to 30 steps each), then ExactFrictionReplay, a continuation from
+        a tightly held replay to the plain one (for a log whose motors reverse so often
+        that the smooth law misleads the stages that use it: docs/identification.md,
+        "When the smooth law misleads: the rescue")."""
         def path(cl, ob):
             return ((SpectralStart(),) if spectral else ()) + ((ClosedLoopFit(cl),) if cl else ()) + (ObserverReplay(ob),) + (
                 (ExactFrictionReplay(),) if exact else (SmoothReplay(),))

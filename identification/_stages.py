@@ -210,7 +210,7 @@ class ObserverReplay(Stage):
     V = V_logged + gain K_c (theta_logged - theta_sim) (``voltage_feedback`` of
     :func:`mrhs_jax.simulate`), an output-error observer: an open-loop replay far from
     the optimum drifts away from the log (a breakaway a tick early or late is never
-    corrected); this one cannot. Smooth friction.
+    corrected); this one cannot.
 
     `friction`: the law of the replay, ``"smooth"`` (default: residuals smooth in the
     parameters; its compiled programs are :class:`SmoothReplay`'s, the gain is data) or
@@ -235,6 +235,12 @@ class ObserverReplay(Stage):
     gain: float = 1.0
     friction: str = "smooth"
     optional = True
+
+    def __post_init__(self):
+        if self.friction not in ("smooth", "exact"):
+            raise ValueError(f"ObserverReplay(friction={self.friction!r}): 'smooth' or 'exact'")
+        if not self.gain > 0:
+            raise ValueError(f"ObserverReplay(gain={self.gain!r}): a positive multiple of the controllers' gains (SmoothReplay for none)")
 
     def needs(self, problem):
         return _voltages(problem.logs, problem.Ts) + [m for m in (lacks_encoders(lg) for lg in problem.logs) if m]

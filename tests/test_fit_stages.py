@@ -127,6 +127,10 @@ def test_the_exact_observer_holds_the_static_friction_levels(params1):
     assert abs(A / 11956.0 - 1) < 0.01, A
     assert st.result.loss < st.result.initial_loss
     assert "exact friction" in idn.ObserverReplay(friction="exact").describe(st)
+    with pytest.raises(ValueError, match="'smooth' or 'exact'"):
+        idn.ObserverReplay(friction="coulomb")
+    with pytest.raises(ValueError, match="positive multiple"):
+        idn.ObserverReplay(gain=0.0)
 
 
 def test_damping_is_one_shared_ratio(params):

@@ -19,9 +19,9 @@ modes, exact stick-slip located by events, DOP853 at rtol 1e-9), each from its o
 parameter set drawn as above (``default_rng(S + 500 + k)``), fitted from Tables II-III:
 the fit against a plant it did not simulate itself (20-40 s per log to make).
 
-Part 1c (``--designed K``, default 0): K logs of the exact-law minimax designed excitation
-(docs/design.md; ``benchmarks/results/design_minimax_exact.json``, the reference built at
-Tables II-III, as a lab would run it), each from its own random parameter set drawn as
+Part 1c (``--designed K``, default 0): K logs of the minimax designed excitation of the
+quantised exact law (docs/design.md; ``benchmarks/results/design_minimax_exact_q.json``,
+the reference built at Tables II-III, as a lab would run it), each from its own random parameter set drawn as
 above (``default_rng(S + 700 + k)``), exact stick-slip: the motors reverse often, where
 the smooth-friction stages mislead the fit (the rescue's case, docs/identification.md).
 
@@ -97,14 +97,14 @@ def make_independent(k: int, seed: int):
 
 
 def make_designed(k: int, seed: int):
-    """Trial ``designed k``: a log of the exact-law minimax design from a random parameter set."""
+    """Trial ``designed k``: a log of the quantised exact-law minimax design from a random parameter set."""
     rng = np.random.default_rng(seed + 700 + k)
     f = 1.0 + rng.choice([-1.0, 1.0], len(FREE)) * rng.uniform(0.05, 0.20, len(FREE))
     table = mj.default_params()
     p = table
     for n, x in zip(FREE, f):
         p = mj.set_value(p, n, float(mj.get_value(p, n)) * x)
-    coefficients = json.loads((ROOT / "benchmarks" / "results" / "design_minimax_exact.json").read_text())["coefficients"]
+    coefficients = json.loads((ROOT / "benchmarks" / "results" / "design_minimax_exact_q.json").read_text())["coefficients"]
     ref = idn.MultisineExcitation().reference(table, np.asarray(coefficients))
     log = idn.synthesize(p, ref, seed=seed + 700 + k, friction="exact", label=f"robustness trial designed {k}")
     log.path = f"designed{k}"
@@ -159,7 +159,7 @@ def task(spec) -> dict:
         start, tag = table, f"independent {k} (paper-like, independent model)"
     elif part == "designed":
         kind, truth, free, factors, log = make_designed(k, seed)
-        start, tag = table, f"designed {k} (exact-law minimax design)"
+        start, tag = table, f"designed {k} (minimax design, quantised exact law)"
     else:
         kind, truth, free, factors, log = make_trial(0, seed)
         rng = np.random.default_rng(seed + 1000)
