@@ -66,10 +66,7 @@ def main(argv=None):
         ref_d = exc.reference(p4, np.asarray(result["coefficients"]))
         ref_p = idn.paper_like_reference(p4, exc.duration)
         loop = idn.Replay(friction=result["friction"])
-        F = {"design": idn.fisher_information(p4, ref_d, names, loop=loop), "paper-like": idn.fisher_information(p4, ref_p, names, loop=loop)}
-        result["log_det"] = {k: float(np.linalg.slogdet(v)[1]) for k, v in F.items()}
-        result["predicted_stderr"] = {k: idn.predicted_stderr(v, names) for k, v in F.items()}
-        result["quantised"] = loop.quantised
+        result.update(_predictions(p4, {"design": ref_d, "paper-like": ref_p}, names, loop), quantised=loop.quantised)
         result["fits"] = []
         result["refit"] = dict(seeds=args.seeds, by="benchmarks/bench_design.py --refit", date=time.strftime("%Y-%m-%d"))
         return _fit_and_summarise(result, out, p4, names, ref_d, ref_p, args.seeds)
@@ -84,16 +81,20 @@ def main(argv=None):
     ref_p = idn.paper_like_reference(p4, exc.duration)
     Path(args.csv).write_text("# designed excitation (benchmarks/bench_design.py)\nt [s],p_b [m],theta_a [deg]\n" + "\n".join(
         f"{t:.6f},{p:.10g},{np.degrees(a):.10g}" for t, p, a in zip(np.asarray(ref_d.t), np.asarray(ref_d.p_b), np.asarray(ref_d.theta_a))) + "\n")
-    F = {"design": idn.fisher_information(p4, ref_d, names, loop=loop), "paper-like": idn.fisher_information(p4, ref_p, names, loop=loop)}
     result = dict(design_s=t_design, criterion=args.criterion, friction=args.friction, quantised=loop.quantised, start_from=args.start_from, learning_rate=args.learning_rate,
                   steps=args.steps, starts=args.starts, coefficients=des.coefficients.tolist(), history=des.history,
-                  limits_usage=des.limits_usage, names=names,
-                  log_det={k: float(np.linalg.slogdet(v)[1]) for k, v in F.items()},
-                  predicted_stderr={k: idn.predicted_stderr(v, names) for k, v in F.items()}, fits=[])
+                  limits_usage=des.limits_usage, names=names, **_predictions(p4, {"design": ref_d, "paper-like": ref_p}, names, loop), fits=[])
 
     out.write_text(json.dumps(result, indent=2, default=float))
     print(json.dumps(result["predicted_stderr"], indent=1), flush=True)
     _fit_and_summarise(result, out, p4, names, ref_d, ref_p, args.seeds)
+
+
+def _predictions(p4, refs, names, loop) -> dict:
+    """log det F and the predicted relative standard errors of each experiment in `refs`."""
+    F = {k: idn.fisher_information(p4, ref, names, loop=loop) for k, ref in refs.items()}
+    return dict(log_det={k: float(np.linalg.slogdet(v)[1]) for k, v in F.items()},
+                predicted_stderr={k: idn.predicted_stderr(v, names) for k, v in F.items()})
 
 
 def _fit_and_summarise(result, out, p4, names, ref_d, ref_p, seeds):

@@ -252,7 +252,7 @@ class ObserverReplay(Stage):
         if state.fitted:
             kw["starts"] = 1
         if self.friction == "exact":
-            kw["fixed"] = [n for n in dict.fromkeys(resolve_name(n) for n in problem.free) if n.endswith("_motor.VfS")]
+            kw["fixed"] = [n for n in map(resolve_name, problem.free) if n.endswith("_motor.VfS")]
         r = fit_stage(problem.logs, state.params, free=problem.free, method=problem.method, options=sim, feedback_gain=self.gain,
                       progress=problem.progress, final=final, report=False, **kw)
         return dataclasses.replace(state, params=r.params, result=r, sim=sim, fitted=True)

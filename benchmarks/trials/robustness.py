@@ -62,12 +62,18 @@ VERBOSE = "-v" in sys.argv
 KINDS = ("paper-like", "no-rest", "single-motion", "damped")
 
 
-def make_trial(i: int, seed: int):
-    rng = np.random.default_rng(seed + i)
+def _random_truth(rng):
+    """Tables II-III with each of the nine default free parameters independently 5-20% off,
+    random signs: (the parameters, the factors truth / table)."""
     f = 1.0 + rng.choice([-1.0, 1.0], len(FREE)) * rng.uniform(0.05, 0.20, len(FREE))
     p = mj.default_params()
     for n, x in zip(FREE, f):
         p = mj.set_value(p, n, float(mj.get_value(p, n)) * x)
+    return p, f
+
+
+def make_trial(i: int, seed: int):
+    p, f = _random_truth(np.random.default_rng(seed + i))
     kind = KINDS[i % len(KINDS)]
     free = list(FREE)
     if kind == "damped":
@@ -86,11 +92,7 @@ def make_independent(k: int, seed: int):
     sys.path.insert(0, str(ROOT / "tests"))
     from independent_log import independent_log
 
-    rng = np.random.default_rng(seed + 500 + k)
-    f = 1.0 + rng.choice([-1.0, 1.0], len(FREE)) * rng.uniform(0.05, 0.20, len(FREE))
-    p = mj.default_params()
-    for n, x in zip(FREE, f):
-        p = mj.set_value(p, n, float(mj.get_value(p, n)) * x)
+    p, f = _random_truth(np.random.default_rng(seed + 500 + k))
     log = independent_log(p, mj.reference_preset(p, "paper-like"), seed=seed + 500 + k)
     log.path = f"independent{k}"
     return "independent model", p, list(FREE), dict(zip(FREE, f.tolist())), log
@@ -98,12 +100,8 @@ def make_independent(k: int, seed: int):
 
 def make_designed(k: int, seed: int):
     """Trial ``designed k``: a log of the quantised exact-law minimax design from a random parameter set."""
-    rng = np.random.default_rng(seed + 700 + k)
-    f = 1.0 + rng.choice([-1.0, 1.0], len(FREE)) * rng.uniform(0.05, 0.20, len(FREE))
+    p, f = _random_truth(np.random.default_rng(seed + 700 + k))
     table = mj.default_params()
-    p = table
-    for n, x in zip(FREE, f):
-        p = mj.set_value(p, n, float(mj.get_value(p, n)) * x)
     coefficients = json.loads((ROOT / "benchmarks" / "results" / "design_minimax_exact_q.json").read_text())["coefficients"]
     ref = idn.MultisineExcitation().reference(table, np.asarray(coefficients))
     log = idn.synthesize(p, ref, seed=seed + 700 + k, friction="exact", label=f"robustness trial designed {k}")
