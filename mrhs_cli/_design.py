@@ -107,6 +107,22 @@ def _plot_design(ref, paper, se_d, se_p, names, path):
     save_figure(fig, path)
 
 
+def _say_moving_after(p, move, rows) -> None:
+    """A warning for each reference after which a motor still slips (its loop hunting):
+    the vibration after the move is then the lurches', not the reference's."""
+    import mrhs_jax as mj
+
+    end = move.duration + move.settle
+    for name, d in rows.items():
+        late = mj.moving_after_move(d, move, p)
+        for motor, dt in late.items():
+            at = d["last_slip_s"][motor]
+            when = "is still slipping when the run ends" if at >= end - p.Ts - 1e-9 else f"last slips at t = {at:.2f} s"
+            print(f"warning: with the {name} reference the {motor} motor {when}, {dt:.2f} s after the move: its position loop "
+                  "keeps correcting about the target (stick-slip lurches larger than its dead band), and those lurches, not the "
+                  "reference, set the vibration after the move (docs/design.md, \"Moves\")")
+
+
 def cmd_shape(args) -> int:
     import mrhs_jax as mj
 
@@ -157,6 +173,7 @@ def cmd_shape(args) -> int:
         print(f"{name:<10} {1e3 * d['w_tip_rms']:>14.4g} {1e3 * d['gamma_c_rms']:>19.4g}")
     q, s = rows["quintic"], rows["shaped"]
     print(f"shaped against quintic: w(L) {q['w_tip_rms'] / s['w_tip_rms']:.3g}x lower, Gamma_c {q['gamma_c_rms'] / s['gamma_c_rms']:.3g}x lower")
+    _say_moving_after(p, move, rows)
     print(f"reference -> {out} (mrhs simulate --reference {out})")
     if args.json:
         write_json(args.json, dict(move=vars(move), residual=rows, coefficients=sm.coefficients, history=sm.history,

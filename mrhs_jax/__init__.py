@@ -80,6 +80,7 @@ from ._shaping import SmoothLoop as SmoothLoop
 from ._shaping import check_motion_limits as check_motion_limits
 from ._shaping import first_mode as first_mode
 from ._shaping import first_mode_shaper as first_mode_shaper
+from ._shaping import moving_after_move as moving_after_move
 from ._shaping import quintic_move as quintic_move
 from ._shaping import residual_vibration as residual_vibration
 from ._shaping import shape_move as shape_move

@@ -229,11 +229,38 @@ def _window_rms(t, x, T, settle):
 
 def residual_vibration(params: Params, ref: Reference, move: Move, *, friction: str = "exact", quantization: bool = True, **sim_kw) -> dict:
     """RMS of w(L, t) (m) and of Gamma_c (N m, moment balance) over [T, T + settle], each about
-    its mean there, for the closed loop run on `ref`. Also returns the simulation (``"run"``)."""
+    its mean there, for the closed loop run on `ref`. Also returns the simulation (``"run"``)
+    and, with exact friction, ``"last_slip_s"``: per motor (``"wheel"``, ``"antenna"``) the
+    time (s) of the last control tick at which it slips, None where it never does (see
+    :func:`moving_after_move`)."""
     run = simulate(params, ref, friction=friction, quantization=quantization, **sim_kw)
     T = move.duration
-    return {"w_tip_rms": float(_window_rms(run.t, run.w_tip, T, move.settle)),
-            "gamma_c_rms": float(_window_rms(run.t, run.gamma_c_balance, T, move.settle)), "run": run}
+    out = {"w_tip_rms": float(_window_rms(run.t, run.w_tip, T, move.settle)),
+           "gamma_c_rms": float(_window_rms(run.t, run.gamma_c_balance, T, move.settle))}
+    if friction == "exact":
+        t = np.asarray(run.t)
+        slipping = ~np.asarray(run.stuck, dtype=bool)
+        out["last_slip_s"] = {m: (float(t[np.nonzero(slipping[:, i])[0][-1]]) if slipping[:, i].any() else None)
+                              for i, m in enumerate(("wheel", "antenna"))}
+    out["run"] = run
+    return out
+
+
+def moving_after_move(residual: dict, move: Move, params: Params) -> dict[str, float]:
+    """The motors still slipping after the move has ended: motor -> seconds after T of its
+    last slip (from ``residual["last_slip_s"]`` of :func:`residual_vibration`), for those
+    that slip later than one control period after T.
+
+    A motor whose reference has stopped but which keeps slipping is its position loop
+    correcting about the target: with Table II's wheel loop (a minimum push of 350 cu
+    against V_f^S = 340 and V_f^K = 18.6 cu, a 20 ms delay), a lurch from rest moves the
+    wheel about 3 encoder counts, more than the dead band of +-1 count, so a small error
+    starts a hunt that ends only where a lurch happens to land inside the band
+    (docs/design.md, "Moves"; ``benchmarks/trials/wheel_hunting.py``). The rod's vibration
+    after the move is then set by those lurches, whatever the reference before T."""
+    last = residual.get("last_slip_s") or {}
+    T = move.duration
+    return {m: tl - T for m, tl in last.items() if tl is not None and tl > T + params.Ts + 1e-9}
 
 
 class ChannelBasis(eqx.Module):

@@ -94,3 +94,48 @@ def test_shaped_move_beats_quintic_with_exact_friction(params1, loop):
         assert sm.before["w_tip_rms"] == pytest.approx(q["w_tip_rms"], rel=1e-9)
     th = np.asarray(sm.reference.theta_a)
     assert th[0] == 0.0 and th[-1] == pytest.approx(math.radians(10), abs=1e-15)
+
+
+def _wheel_step(params, counts, horizon):
+    """The wheel's reference stepped by `counts` encoder counts at t = 0.1 s and held; nothing else moves."""
+    from mrhs_jax._reference import Reference
+
+    t = np.asarray(mj._shaping.tick_times(params, horizon))
+    thw = np.where(t >= 0.1 - 1e-9, counts * float(params.wheel_motor.rad_per_count), 0.0)
+    z = np.zeros_like(t)
+    return Reference(t=t, p_b=z, theta_w=thw, theta_a=z)
+
+
+def test_residual_vibration_says_which_motor_still_slips_after_the_move(params1):
+    # Table II's wheel loop: a lurch from rest (about 3 counts) overshoots the dead band
+    # (+-1 count), so a 1.05-count error starts a hunt that is still going when the run ends
+    # (benchmarks/trials/wheel_hunting.py: 28 reversals in 2.9 s); with a dead band of
+    # 2 counts the same error is inside the band and the wheel never slips
+    mv = mj.Move(dp=1e-3, duration=0.2, settle=1.0)
+    ref = _wheel_step(params1, 1.05, 1.2)
+    d = mj.residual_vibration(params1, ref, mv, friction="exact", quantization=True)
+    t = np.asarray(d["run"].t)
+    assert d["last_slip_s"]["wheel"] == pytest.approx(float(t[-1]))
+    late = mj.moving_after_move(d, mv, params1)
+    assert late["wheel"] == pytest.approx(float(t[-1]) - 0.2)
+    reversals = np.sum(np.diff(np.sign(np.diff(np.asarray(d["run"].theta_w))[np.abs(np.diff(np.asarray(d["run"].theta_w))) > 1e-9])) != 0)
+    assert reversals >= 6  # a hunt, not one slow slide
+    wide = params1.replace(**{"wheel_control.e_min": 2.0 * float(params1.wheel_motor.rad_per_count)})
+    d2 = mj.residual_vibration(wide, ref, mv, friction="exact", quantization=True)
+    assert d2["last_slip_s"]["wheel"] is None and "wheel" not in mj.moving_after_move(d2, mv, wide)
+    # the smooth law has no rest: nothing to say
+    d3 = mj.residual_vibration(params1, ref, mv, friction="smooth", quantization=False)
+    assert "last_slip_s" not in d3 and mj.moving_after_move(d3, mv, params1) == {}
+
+
+def test_cli_shape_warns_where_a_motor_still_slips_after_the_move(params1, capsys):
+    from mrhs_cli._design import _say_moving_after
+
+    mv = mj.Move(dp=1e-3, duration=0.5, settle=1.0)
+    rows = {"quintic": {"last_slip_s": {"wheel": 1.5, "antenna": 0.51}},  # the wheel to the run's last tick
+            "shaped": {"last_slip_s": {"wheel": 0.9, "antenna": None}}}
+    _say_moving_after(params1, mv, rows)
+    out = capsys.readouterr().out.splitlines()
+    assert len(out) == 2  # the antenna's last slip one tick after T is the stop, not a hunt
+    assert out[0].startswith("warning: with the quintic reference the wheel motor is still slipping when the run ends, 1.00 s after")
+    assert out[1].startswith("warning: with the shaped reference the wheel motor last slips at t = 0.90 s, 0.40 s after the move")
