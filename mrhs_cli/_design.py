@@ -107,6 +107,21 @@ def _plot_design(ref, paper, se_d, se_p, names, path):
     save_figure(fig, path)
 
 
+def _say_if_not_better(history, rows) -> None:
+    """Warnings where the optimisation took no step, and where another reference leaves
+    less vibration in the check than the shaped one (by the objective's measure: the sum
+    of the squared RMS of w(L) and Gamma_c, each relative to the quintic's)."""
+    if len(history) < 2 or not history[-1] < history[0]:
+        print("warning: no Levenberg-Marquardt step lowered the objective: the shaped reference is the quintic "
+              "(docs/design.md, \"Moves\")")
+    q = rows["quintic"]
+    score = {name: (d["w_tip_rms"] / q["w_tip_rms"]) ** 2 + (d["gamma_c_rms"] / q["gamma_c_rms"]) ** 2 for name, d in rows.items()}
+    best = min(score, key=score.get)
+    if best != "shaped" and score[best] < score["shaped"]:
+        print(f"warning: the {best} reference leaves less vibration than the shaped one in the check "
+              f"((w/w_quintic)^2 + (Gamma/Gamma_quintic)^2: {score[best]:.3g} against {score['shaped']:.3g})")
+
+
 def _say_moving_after(p, move, rows) -> None:
     """A warning for each reference after which a motor still slips (its loop hunting):
     the vibration after the move is then the lurches', not the reference's."""
@@ -173,6 +188,7 @@ def cmd_shape(args) -> int:
         print(f"{name:<10} {1e3 * d['w_tip_rms']:>14.4g} {1e3 * d['gamma_c_rms']:>19.4g}")
     q, s = rows["quintic"], rows["shaped"]
     print(f"shaped against quintic: w(L) {q['w_tip_rms'] / s['w_tip_rms']:.3g}x lower, Gamma_c {q['gamma_c_rms'] / s['gamma_c_rms']:.3g}x lower")
+    _say_if_not_better(sm.history, rows)
     _say_moving_after(p, move, rows)
     print(f"reference -> {out} (mrhs simulate --reference {out})")
     if args.json:

@@ -139,3 +139,17 @@ def test_cli_shape_warns_where_a_motor_still_slips_after_the_move(params1, capsy
     assert len(out) == 2  # the antenna's last slip one tick after T is the stop, not a hunt
     assert out[0].startswith("warning: with the quintic reference the wheel motor is still slipping when the run ends, 1.00 s after")
     assert out[1].startswith("warning: with the shaped reference the wheel motor last slips at t = 0.90 s, 0.40 s after the move")
+
+
+def test_cli_shape_warns_where_the_shaped_reference_is_not_better(capsys):
+    from mrhs_cli._design import _say_if_not_better
+
+    rows = {"quintic": {"w_tip_rms": 2.0, "gamma_c_rms": 4.0}, "shaped": {"w_tip_rms": 2.0, "gamma_c_rms": 4.0},
+            "ZVD": {"w_tip_rms": 1.0, "gamma_c_rms": 4.0}}
+    _say_if_not_better([2.0, 2.0, 2.0], rows)  # every step rejected: the quintic, and ZVD below it
+    out = capsys.readouterr().out.splitlines()
+    assert len(out) == 2 and "no Levenberg-Marquardt step" in out[0]
+    assert out[1].startswith("warning: the ZVD reference leaves less vibration than the shaped one") and "1.25 against 2" in out[1]
+    rows["shaped"] = {"w_tip_rms": 0.2, "gamma_c_rms": 0.4}
+    _say_if_not_better([2.0, 0.02], rows)
+    assert capsys.readouterr().out == ""
