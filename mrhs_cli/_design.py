@@ -123,19 +123,22 @@ def _say_if_not_better(history, rows) -> None:
 
 
 def _say_moving_after(p, move, rows) -> None:
-    """A warning for each reference after which a motor still slips (its loop hunting):
+    """One warning, a line per reference after which a motor still slips (its loop hunting):
     the vibration after the move is then the lurches', not the reference's."""
     import mrhs_jax as mj
 
     end = move.duration + move.settle
+    lines = []
     for name, d in rows.items():
-        late = mj.moving_after_move(d, move, p)
-        for motor, dt in late.items():
+        for motor, dt in mj.moving_after_move(d, move, p).items():
             at = d["last_slip_s"][motor]
-            when = "is still slipping when the run ends" if at >= end - p.Ts - 1e-9 else f"last slips at t = {at:.2f} s"
-            print(f"warning: with the {name} reference the {motor} motor {when}, {dt:.2f} s after the move: its position loop "
-                  "keeps correcting about the target (stick-slip lurches larger than its dead band), and those lurches, not the "
-                  "reference, set the vibration after the move (docs/design.md, \"Moves\")")
+            when = "still slips when the run ends" if at >= end - p.Ts - 1e-9 else f"last slips at t = {at:.2f} s"
+            lines.append(f"  {name}: the {motor} motor {when}, {dt:.2f} s after the move")
+    if lines:
+        print("warning: a motor still slips after the move: its position loop keeps correcting about the target (stick-slip "
+              "lurches larger than its dead band), and those lurches, not the reference, set the vibration after the move "
+              "(docs/design.md, \"Moves\")")
+        print("\n".join(lines))
 
 
 def cmd_shape(args) -> int:

@@ -136,9 +136,12 @@ def test_cli_shape_warns_where_a_motor_still_slips_after_the_move(params1, capsy
             "shaped": {"last_slip_s": {"wheel": 0.9, "antenna": None}}}
     _say_moving_after(params1, mv, rows)
     out = capsys.readouterr().out.splitlines()
-    assert len(out) == 2  # the antenna's last slip one tick after T is the stop, not a hunt
-    assert out[0].startswith("warning: with the quintic reference the wheel motor is still slipping when the run ends, 1.00 s after")
-    assert out[1].startswith("warning: with the shaped reference the wheel motor last slips at t = 0.90 s, 0.40 s after the move")
+    assert len(out) == 3  # the antenna's last slip one tick after T is the stop, not a hunt
+    assert out[0].startswith("warning: a motor still slips after the move") and "lurches" in out[0]
+    assert out[1] == "  quintic: the wheel motor still slips when the run ends, 1.00 s after the move"
+    assert out[2] == "  shaped: the wheel motor last slips at t = 0.90 s, 0.40 s after the move"
+    _say_moving_after(params1, mv, {"shaped": {"last_slip_s": {"wheel": None, "antenna": 0.4}}})
+    assert capsys.readouterr().out == ""
 
 
 def test_cli_shape_warns_where_the_shaped_reference_is_not_better(capsys):
