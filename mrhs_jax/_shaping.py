@@ -350,7 +350,7 @@ class ShapedMove:
     """The result of :func:`shape_move`: the optimised `reference` (:class:`Reference`), its
     `coefficients`, the objective `history` (|r|^2 per Levenberg-Marquardt step, 2 = the quintic),
     and the residual vibration of the quintic (`before`) and of the result (`after`) in the
-    loop of the optimisation (dicts as :func:`residual_vibration` without the run)."""
+    loop of the optimisation (dicts of the RMS entries of :func:`residual_vibration`: ``"w_tip_rms"``, ``"gamma_c_rms"``)."""
 
     move: Move
     reference: Reference
