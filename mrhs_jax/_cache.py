@@ -14,10 +14,13 @@ from pathlib import Path
 ENV = "MRHS_JAX_CACHE"
 
 
+OFF = ("off", "0", "false", "no")  # the words that turn the cache off (MRHS_JAX_CACHE, or `path`)
+
+
 def default_cache_dir() -> Path:
     """``$MRHS_JAX_CACHE`` if it names a folder, else ``$XDG_CACHE_HOME/mrhs-jax/jax`` (``~/.cache/mrhs-jax/jax``)."""
     env = os.environ.get(ENV, "")
-    if env and env.lower() not in ("off", "0", "false", "no"):
+    if env and env.lower() not in OFF:
         return Path(env).expanduser()
     base = Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache")
     return base / "mrhs-jax" / "jax"
@@ -25,7 +28,7 @@ def default_cache_dir() -> Path:
 
 def cache_disabled_by_env() -> bool:
     """True when ``MRHS_JAX_CACHE`` is ``off`` (or 0, false, no)."""
-    return os.environ.get(ENV, "").lower() in ("off", "0", "false", "no")
+    return os.environ.get(ENV, "").lower() in OFF
 
 
 def enable_compilation_cache(path: str | Path | None = None, *, min_compile_time_s: float = 0.5) -> Path | None:
@@ -33,14 +36,19 @@ def enable_compilation_cache(path: str | Path | None = None, *, min_compile_time
 
     **Arguments:**
 
-    - `path`: the cache folder (created if missing).
+    - `path`: the cache folder (created if missing); the string ``"off"`` (or ``"0"``,
+      ``"false"``, ``"no"``), as in ``MRHS_JAX_CACHE``, turns the cache off instead
+      (:func:`disable_compilation_cache`) rather than naming a folder.
     - `min_compile_time_s`: programs that compiled faster than this are not stored.
 
-    **Returns:** the folder in use, or ``None`` when ``MRHS_JAX_CACHE=off`` or the folder
-    cannot be created (the run goes on without a cache).
+    **Returns:** the folder in use, or ``None`` when the cache is off (``MRHS_JAX_CACHE=off``,
+    ``path="off"``) or the folder cannot be created (the run goes on without a cache).
     """
     import jax
 
+    if isinstance(path, str) and path.strip().lower() in OFF:
+        disable_compilation_cache()
+        return None
     if path is None and cache_disabled_by_env():
         return None
     folder = Path(path) if path is not None else default_cache_dir()

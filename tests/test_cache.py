@@ -88,3 +88,18 @@ def test_a_second_process_reads_the_closed_loop_back(tmp_path):
     assert {f: (folder / f).stat().st_mtime_ns for f in runs} == before
     # MRHS_JAX_CACHE=off: no cache at all
     assert _child({"MRHS_JAX_CACHE": "off"}) == "None"
+
+
+def test_off_as_the_path_turns_the_cache_off_and_makes_no_folder(tmp_path, monkeypatch):
+    import jax
+
+    before = jax.config.jax_compilation_cache_dir
+    monkeypatch.chdir(tmp_path)
+    try:
+        assert mj.enable_compilation_cache("off") is None and mj.enable_compilation_cache(" No ") is None
+        assert jax.config.jax_compilation_cache_dir is None
+        assert list(tmp_path.iterdir()) == []  # no folder called "off"
+        assert mj.enable_compilation_cache(tmp_path / "c") == tmp_path / "c" and (tmp_path / "c").is_dir()
+        assert jax.config.jax_compilation_cache_dir == str(tmp_path / "c")
+    finally:
+        jax.config.update("jax_compilation_cache_dir", before)
