@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import time
 
 import equinox as eqx
 import jax
@@ -457,6 +458,13 @@ def shape_move(params: Params, move: Move, *, limits: MotionLimits = MotionLimit
     res = eqx.filter_jit(resid)
     jac = eqx.filter_jit(lambda c, *a: jax.jacfwd(resid)(c, *a))
     c = jnp.zeros(n_a + basis.platform.size)  # (the platform's coefficients, masked, where it does not move)
+    t_start = time.perf_counter()
+
+    def say(text):
+        if progress is not None:
+            print(f"  [{time.perf_counter() - t_start:6.1f} s] {text}", file=progress, flush=True)
+
+    say("the closed loop on the quintic (its first call compiles it)")
     w0, g0, _ = sig(c, arrs, settle, masks)
     scale = jnp.stack([jnp.linalg.norm(w0), jnp.linalg.norm(g0)])
     r = res(c, arrs, settle, masks, scale)
@@ -465,7 +473,13 @@ def shape_move(params: Params, move: Move, *, limits: MotionLimits = MotionLimit
     lam = 1e-3
     active = np.concatenate([np.full(n_a, True), np.full(basis.platform.size, n_p > 0)])
     for k in range(steps):
+        if k == 0:
+            say(f"the Jacobian of {int(active.sum())} coefficients by forward mode through the closed loop "
+                "(its first call compiles it)")
         J = np.asarray(jac(c, arrs, settle, masks, scale))[:, active]
+        if k == 0 and n_a and not np.any(J[:, :n_a]):
+            say("the antenna's terms do not move the residuals (its motor stays stuck: the corrections leave its error below "
+                "breakaway); only the platform's can")
         rn = np.asarray(r)
         JtJ, g = J.T @ J, J.T @ rn
         for _ in range(8):  # Marquardt's scaled damping; a rejected step raises it
@@ -480,8 +494,7 @@ def shape_move(params: Params, move: Move, *, limits: MotionLimits = MotionLimit
                 break
             lam *= 4.0
         history.append(cost)
-        if progress is not None:
-            print(f"  step {k:2d}  |r|^2 {cost:.5g} (quintic 2)  damping {lam:.2g}", file=progress, flush=True)
+        say(f"step {k:2d}  |r|^2 {cost:.5g} (quintic 2)  damping {lam:.2g}")
         if len(history) > 2 and history[-2] - history[-1] < 1e-4 * history[-1]:
             break
     w1, g1, _ = sig(c, arrs, settle, masks)

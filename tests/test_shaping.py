@@ -156,3 +156,18 @@ def test_cli_shape_warns_where_the_shaped_reference_is_not_better(capsys):
     rows["shaped"] = {"w_tip_rms": 0.2, "gamma_c_rms": 0.4}
     _say_if_not_better([2.0, 0.02], rows)
     assert capsys.readouterr().out == ""
+
+
+def test_shape_move_says_when_the_antenna_cannot_help(params1):
+    # a platform move that keeps the antenna's angle: the antenna rests stuck, a small
+    # correction leaves its error below breakaway (40 counts), so its terms' Jacobian is zero
+    import io
+
+    buf = io.StringIO()
+    mv = mj.Move(dp=0.01, duration=0.4, settle=0.4)
+    basis = mj.ShapedMoveBasis(antenna=mj.ChannelBasis(n_modes=1))
+    sm = mj.shape_move(params1, mv, basis=basis, steps=1, progress=buf)
+    text = buf.getvalue()
+    assert "its first call compiles it" in text and "step  0" in text
+    assert "the antenna's terms do not move the residuals" in text
+    assert np.all(sm.coefficients[: basis.antenna.size] == 0.0)  # the antenna's terms never moved
