@@ -239,12 +239,17 @@ def residual_vibration(params: Params, ref: Reference, move: Move, *, friction: 
     out = {"w_tip_rms": float(_window_rms(run.t, run.w_tip, T, move.settle)),
            "gamma_c_rms": float(_window_rms(run.t, run.gamma_c_balance, T, move.settle))}
     if friction == "exact":
-        t = np.asarray(run.t)
-        slipping = ~np.asarray(run.stuck, dtype=bool)
-        out["last_slip_s"] = {m: (float(t[np.nonzero(slipping[:, i])[0][-1]]) if slipping[:, i].any() else None)
-                              for i, m in enumerate(("wheel", "antenna"))}
+        out["last_slip_s"] = _last_slips(run)
     out["run"] = run
     return out
+
+
+def _last_slips(run) -> dict:
+    """Per motor (``"wheel"``, ``"antenna"``) the time (s) of the last control tick at
+    which it slips in `run` (exact friction), None where it never does."""
+    t = np.asarray(run.t)
+    slipping = ~np.asarray(run.stuck, dtype=bool)
+    return {m: (float(t[np.nonzero(slipping[:, i])[0][-1]]) if slipping[:, i].any() else None) for i, m in enumerate(("wheel", "antenna"))}
 
 
 def moving_after_move(residual: dict, move: Move, params: Params) -> dict[str, float]:

@@ -29,6 +29,7 @@ import numpy as np
 
 import mrhs_jax as mj
 from mrhs_jax._reference import Reference
+from mrhs_jax._shaping import _last_slips
 
 STEPS = (1.05, 1.3, 1.6, 2.0, 2.5, 3.0, 5.0, 10.0)  # counts
 T_STEP = 0.1  # s
@@ -57,8 +58,6 @@ def trial(p, horizon):
     for s in STEPS:
         r = run(s)
         th = np.asarray(r.theta_w) / cpr  # counts
-        slip = ~np.asarray(r.stuck[:, 0], dtype=bool)
-        tt = np.asarray(r.t)
         d = np.diff(th)
         moving = np.abs(d) > 1e-9
         sg = np.sign(d[moving])
@@ -66,9 +65,8 @@ def trial(p, horizon):
         first_rev = np.nonzero(sg[1:] != sg[:-1])[0]
         i_end = np.nonzero(moving)[0][first_rev[0]] if first_rev.size else len(th) - 1
         first = float(th[i_end + 1] - th[0]) if first_rev.size else float(th[-1] - th[0])
-        last = float(tt[np.nonzero(slip)[0][-1]]) if slip.any() else None
         rows.append(dict(step_counts=s, first_lurch_counts=first, final_error_counts=float(s - th[-1]), reversals=rev,
-                         last_slip_s=last, still_slipping_at_end=bool(slip[-1])))
+                         last_slip_s=_last_slips(r)["wheel"], still_slipping_at_end=not bool(r.stuck[-1, 0])))
     return rows
 
 
