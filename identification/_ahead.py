@@ -61,6 +61,13 @@ class CompileAhead:
                           + (f" (waited {waited:.1f} s for them)" if waited >= 0.05 else " (beside the steps before)"))
 
 
+    def done(self, key) -> bool:
+        """Whether the job `key` has finished (True for a key without a job): a step that
+        can go on without a program (the profile scans replay one point at a time until
+        their batched program is ready) asks instead of waiting."""
+        ev = self._done.get(key)
+        return ev is None or ev.is_set()
+
     def close(self, progress=None) -> None:
         """Wait for the jobs still running (a fit that ended, or failed, before a step it
         compiled for: a compilation must not be left running while the interpreter exits);

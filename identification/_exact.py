@@ -37,7 +37,7 @@ from ._uncertainty import channel_chi2, misfit_test, misfit_warning
 
 
 def exact_polish(logs, params, *, free=DEFAULT_FREE, options: SimOptions = DEFAULT_SIM, rounds: int = 2, steps: int = 12, propagate: bool = True,
-                 progress=None, sigma=None, channels=None, report: bool = True) -> FitResult:
+                 progress=None, sigma=None, channels=None, report: bool = True, batch_ready=None) -> FitResult:
     """The algorithm of the :class:`~identification.ExactFrictionReplay` stage: the replay with exact stick-slip friction.
 
     A smooth friction law is what makes gradients possible, but a robot sticks and slips
@@ -74,6 +74,8 @@ def exact_polish(logs, params, *, free=DEFAULT_FREE, options: SimOptions = DEFAU
     moves by one standard error (two short refits each), added in quadrature; the
     correlation matrix stays the conditional one. `report`: the per-channel RMSE of the
     exact replay at the estimates (:func:`fit` reports the closed loop's instead).
+    `batch_ready`: see :func:`profile_scan` (the stage's scans' batched program compiling
+    in the background).
     """
     t0 = time.perf_counter()
     names = [resolve_name(n) for n in free]
@@ -91,7 +93,7 @@ def exact_polish(logs, params, *, free=DEFAULT_FREE, options: SimOptions = DEFAU
 
     def scan_at(base, n, Q, **kw):
         prog.doing(f"  profile scan of {n}")
-        return profile_scan(logs, base, n, ex, free=names, sigma=sigma, channels=channels, s2=s2, basis=Q, progress=prog, **kw)
+        return profile_scan(logs, base, n, ex, free=names, sigma=sigma, channels=channels, s2=s2, basis=Q, batch_names=scan, batch_ready=batch_ready, progress=prog, **kw)
 
     def refit_at(base, n, v, show_against=None, long=False):
         """A short LM fit of the others with `n` set to `v` (a candidate, or a propagation

@@ -123,6 +123,9 @@ def _ahead_jobs(problem: FitProblem, strategy, lead: int, params, final_logs) ->
     ExactFrictionReplay compiled ahead, the report's closed loop with exact friction."""
     stages = [st for st in strategy.stages[lead:] if not st.needs(problem)]
     jobs = [(id(st), f"{st.name}'s programs", functools.partial(st.compile_ahead, problem, params)) for st in stages[1:]]
+    # the exact stage's scans' batch: a job of its own, which the stage does not wait for
+    jobs += [(("scans", id(st)), f"{st.name}'s batched scan replays", functools.partial(st.compile_scans_ahead, problem, params))
+             for st in stages[1:] if isinstance(st, ExactFrictionReplay) and st.ahead]
     if strategy.closed_loop_rmse and any(isinstance(st, ExactFrictionReplay) and st.ahead for st in stages):
         rsim = problem.sim.with_(loop="closed", friction="exact")
         jobs.append((("rmse", "exact"), "the closed-loop simulation's programs",
@@ -224,6 +227,7 @@ def fit(logs, params, *, free=DEFAULT_FREE, method: str = "lm", strategy: Strate
         start = FitState(params=params)
         # the later steps' programs compile in the background while the first stages run
         ahead = CompileAhead(_ahead_jobs(problem, strategy, lead, params, logs + exact_logs))
+        problem.ahead = ahead
         if lead:
             start = _run_starts(problem, strategy.stages[:lead], start, records)
         state = _run_path(problem, strategy.stages[lead:], dataclasses.replace(start, notes=list(start.notes)), records, 1, ahead)

@@ -22,7 +22,7 @@ from mrhs_jax._params import get_value, resolve_name, set_value, unit_of
 from ._data import prepare_all
 from ._freeset import FreeSet
 from ._progress import as_progress
-from ._residuals import _RES, _RJ, SimOptions
+from ._residuals import _RES, _RES_BATCH, _RJ, SimOptions
 
 # Stage 3: exact stick-slip
 # --------------------------------------------------------------------------------------
@@ -37,6 +37,10 @@ SCAN_FINAL = (0.94, 1.06, 25)  # the interval at the end
 SCAN_ROUND = (0.9, 1.1, 15)  # the scans after the start scan (the full window again where this one reaches its edge)
 # replays run at once by a scan (threads; each replay is one compiled program)
 SCAN_THREADS = max(1, min(4, os.cpu_count() or 1))
+# a scan's grid points replayed as one vmapped batch of this many (0: one replay at a time,
+# in threads); a round with fewer than SCAN_BATCH_MIN new points replays them one by one
+SCAN_BATCH = 16
+SCAN_BATCH_MIN = 3
 POLISH_ROUND = 4  # LM steps of a candidate fit in stage 3 (from near its optimum: converges in 2-3)
 
 
@@ -52,7 +56,7 @@ def at_once(fn, items) -> list:
 
 
 def profile_scan(logs, params, name, options: SimOptions, *, sigma=None, channels=None, s2: float = 1.0, basis=None,
-                 coarse=SCAN_COARSE, fine=SCAN_FINE, free=None, extend: bool = False, progress=None):
+                 coarse=SCAN_COARSE, fine=SCAN_FINE, free=None, extend: bool = False, batch_names=None, batch_ready=None, progress=None):
     """The profile of the exact stick-slip replay's loss in `name` (a V_f^S).
 
     With exact friction and held voltages, a motor breaks away on the tick at which
@@ -75,7 +79,12 @@ def profile_scan(logs, params, name, options: SimOptions, *, sigma=None, channel
     two neighbours with the same loss lies on their plateau and is not replayed). `free`:
     the free set whose compiled residuals evaluate the grid (at z = 0, `name` set in the
     base parameters; default `name` alone): the stage's own, so that a scan compiles
-    nothing new. `extend`: when the sparse first
+    nothing new. `batch_names`: the parameters that the batched replays of the grid
+    (:data:`SCAN_BATCH` at a time, one vmapped program) set per member, `name` among
+    them (default `name` alone): the exact stage passes all its V_f^S, so that the scans
+    of both motors share one program. `batch_ready`: a callable, false while that program
+    is still compiling in the background (the scan then replays one point at a time, the
+    same profile to rounding); default always ready. `extend`: when the sparse first
     points fall towards an edge of the window, move the window that way (by its own
     width, up to a factor 4 from the current value) before the full grid: a start far from
     the plateau that the data prefer (measured: smooth stages on a log that does not hold
@@ -88,12 +97,33 @@ def profile_scan(logs, params, name, options: SimOptions, *, sigma=None, channel
     data = prepare_all(logs, params, channels=channels, sigma=sigma, loop="replay")
     z0 = jnp.zeros(len(fs.names))
 
-    def loss_at(f):
-        r = np.asarray(_RES(z0, (fs, set_value(params, name, v0 * f), data, loop_opts, diffrax.ForwardMode())))
+    def loss_of(r):
         rr = float(r @ r)
         if basis is not None:
             rr -= float(np.sum((basis.T @ r) ** 2))
         return 0.5 * rr
+
+    def loss_at(f):
+        return loss_of(np.asarray(_RES(z0, (fs, set_value(params, name, v0 * f), data, loop_opts, diffrax.ForwardMode()))))
+
+    bnames = tuple(resolve_name(n) for n in (batch_names or [name]))
+    row0 = np.array([float(get_value(params, n)) for n in bnames])
+    col = bnames.index(resolve_name(name))
+
+    def losses_batched(factors):
+        """The losses at `factors`, :data:`SCAN_BATCH` replays per call of the vmapped
+        program (a short last batch padded with its last point)."""
+        out = []
+        for a in range(0, len(factors), SCAN_BATCH):
+            chunk = factors[a:a + SCAN_BATCH]
+            rows = np.tile(row0, (SCAN_BATCH, 1))
+            rows[:, col] = v0 * np.asarray(chunk + [chunk[-1]] * (SCAN_BATCH - len(chunk)))
+            R = np.asarray(_RES_BATCH(z0, (fs, params, data, loop_opts, diffrax.ForwardMode()), bnames, jnp.asarray(rows)))
+            out += [loss_of(R[k]) for k in range(len(chunk))]
+        return out
+
+    def batched():
+        return SCAN_BATCH > 1 and (batch_ready is None or batch_ready())
 
     cache = {}  # one replay per distinct factor (log rounded to 1e-9): (factor, loss)
     replays = [0]
@@ -102,16 +132,27 @@ def profile_scan(logs, params, name, options: SimOptions, *, sigma=None, channel
         return round(math.log(f), 9)
 
     def evaluate(factors):
-        """Replay the `factors` not yet known, several at once on the CPU's cores (the
-        replays are independent; each is one compiled program run, which releases Python's
-        lock: measured 1.4-1.9x on two cores, results bitwise equal)."""
+        """Replay the `factors` not yet known: :data:`SCAN_BATCH` at a time in one vmapped
+        program, or, fewer than :data:`SCAN_BATCH_MIN` of them (or no batching), several at
+        once on the CPU's cores (the replays are independent; each is one compiled program
+        run, which releases Python's lock: measured 1.4-1.9x on two cores, results bitwise
+        equal)."""
         new = list({key(f): float(f) for f in factors if key(f) not in cache}.values())
         if not new:
             return
         prog.status(f"profile scan of {name}: {replays[0]} replays, now {v0 * new[0]:.5g} {unit_of(name)}")
-        for f, L in zip(new, at_once(loss_at, new)):
+        losses = losses_batched(new) if len(new) >= SCAN_BATCH_MIN and batched() else at_once(loss_at, new)
+        for f, L in zip(new, losses):
             cache[key(f)] = (f, L)
         replays[0] += len(new)
+
+    def spread(lst, k):
+        """`k` points of the sorted run `lst`, evenly spaced (its middle for k = 1), and the
+        runs between them."""
+        k = max(1, min(k, len(lst)))
+        idx = sorted({int(i) for i in np.floor((np.arange(k) + 0.5) * len(lst) / k)})
+        cuts = [-1] + idx + [len(lst)]
+        return [lst[i] for i in idx], [lst[cuts[j] + 1:cuts[j + 1]] for j in range(len(cuts) - 1)]
 
     def fill(factors):
         """The losses at `factors`, replaying only where the plateau is not already known: a
@@ -120,7 +161,8 @@ def profile_scan(logs, params, name, options: SimOptions, *, sigma=None, channel
         with V_f^S, so equal replays at both ends are equal between) and takes their loss
         unreplayed. The others are replayed by bisection (the middle of each unsettled run
         first, all runs' middles at once), so that one replay can settle a run of points
-        on either side."""
+        on either side; with batching, each round replays up to a batch of points spread
+        over the unsettled runs (every point of them where they fit in one batch)."""
 
         def same(a, b):
             return abs(a - b) <= 1e-12 * max(abs(a), abs(b), 1.0)
@@ -128,7 +170,7 @@ def profile_scan(logs, params, name, options: SimOptions, *, sigma=None, channel
         runs = [sorted({key(f): float(f) for f in factors if key(f) not in cache}.values())]
         while runs:
             known = sorted(cache.values())
-            middles, nxt = [], []
+            open_runs = []
             for lst in runs:
                 if not lst:
                     continue
@@ -138,9 +180,19 @@ def profile_scan(logs, params, name, options: SimOptions, *, sigma=None, channel
                     for f in lst:
                         cache[key(f)] = (f, below[-1][1])
                     continue
-                m = len(lst) // 2
-                middles.append(lst[m])
-                nxt += [lst[:m], lst[m + 1:]]
+                open_runs.append(lst)
+            total = sum(len(lst) for lst in open_runs)
+            if total >= SCAN_BATCH_MIN and batched():
+                # the batch's points over the runs, in proportion to their lengths (one each at least)
+                budget = SCAN_BATCH * max(1, math.ceil(len(open_runs) / SCAN_BATCH))
+                ks = [len(lst) if total <= budget else max(1, (budget * len(lst)) // total) for lst in open_runs]
+            else:
+                ks = [1] * len(open_runs)
+            middles, nxt = [], []
+            for lst, k in zip(open_runs, ks):
+                pts, rest = spread(lst, k)
+                middles += pts
+                nxt += rest
             evaluate(middles)
             runs = nxt
         return [cache[key(f)] for f in factors]

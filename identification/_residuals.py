@@ -130,10 +130,29 @@ def residuals_and_jacobian(z, args):
     return jax.vmap(lambda t: jax.jvp(f, (z,), (t,)), out_axes=(None, 1))(jnp.eye(z.size, dtype=z.dtype))
 
 
-# The two compiled programs of a stage (one compilation per problem: free set, loop,
-# friction and log shapes), shared by its LM steps, covariance, profile scans and candidates
+def residual_batch(z, args, names, values):
+    """:func:`residual_vector` at `z` for each row of `values` (shape (B, len(names))): the
+    base parameters with the parameters `names` set to that row. The rows are independent
+    replays run as one vmapped program (the profile scans' grid points: a batch of 16
+    exact replays of the README's two logs costs about three single replays,
+    docs/performance.md); each row's result is that of :func:`residual_vector` to rounding."""
+    free, base, data, opts, adjoint = args
+
+    def one(row):
+        p = base
+        for k, n in enumerate(names):
+            p = mj.set_value(p, n, row[k])
+        return residual_vector(z, (free, p, data, opts, adjoint))
+
+    return jax.vmap(one)(values)
+
+
+# The compiled programs of a stage (one compilation per problem: free set, loop, friction
+# and log shapes), shared by its LM steps, covariance, profile scans and candidates; the
+# batch of the exact stage's scans (its names and batch size part of the key)
 _RES = eqx.filter_jit(residual_vector)
 _RJ = eqx.filter_jit(residuals_and_jacobian)
+_RES_BATCH = eqx.filter_jit(residual_batch)
 
 
 def replay_residuals(logs, params, free, options: SimOptions, sigma=None, channels=None) -> np.ndarray:

@@ -24,8 +24,9 @@ import diffrax
 import jax.numpy as jnp
 import numpy as np
 
-from mrhs_jax._params import resolve_name, set_value
+from mrhs_jax._params import get_value, resolve_name, set_value
 
+from . import _profile
 from ._data import lacks_encoders, lacks_voltages, prepare_all
 from ._errors import FitError
 from ._exact import exact_polish
@@ -33,7 +34,7 @@ from ._freeset import FreeSet, value_of
 from ._least_squares import fit_stage
 from ._profile import at_once
 from ._progress import Progress
-from ._residuals import _RES, _RJ, SimOptions, replay_loss
+from ._residuals import _RES, _RES_BATCH, _RJ, SimOptions, replay_loss
 from ._result import FitResult
 from ._spectral import MIN_MOTION_S, _lowest, ft_span, ring_window, spectral_stiffness
 
@@ -44,7 +45,8 @@ class FitProblem:
     `exact_logs` only the exact-friction one), the free names, the optimiser `method`,
     the base simulation options `sim` (smoothing, substeps), `channels`, `sigma`, the
     keyword arguments of :func:`~identification.fit_stage` (`fit_kw`: max_steps,
-    starts, seed, ...), the :class:`~identification._progress.Progress`, the control period `Ts` (s)."""
+    starts, seed, ...), the :class:`~identification._progress.Progress`, the control period `Ts` (s),
+    `ahead` the fit's :class:`~identification._ahead.CompileAhead` (None: none)."""
 
     logs: list
     exact_logs: list
@@ -56,6 +58,7 @@ class FitProblem:
     fit_kw: dict
     progress: Progress
     Ts: float = 0.01
+    ahead: object = None
 
     @property
     def all_logs(self) -> list:
@@ -406,6 +409,28 @@ class ExactFrictionReplay(Stage):
         np.asarray(_RJ(z, args)[1])
         return True
 
+    def compile_scans_ahead(self, problem, params):
+        """The program of the profile scans' batched replays (identification/_profile.py,
+        :data:`~identification._profile.SCAN_BATCH`), a job of its own after
+        :meth:`compile_ahead`'s: the stage does not wait for it, its scans replay one point
+        at a time until it is ready."""
+        fs = FreeSet.build(params, problem.free)
+        scan = tuple(n for n in fs.names if n.endswith("_motor.VfS"))
+        if not (self.ahead and scan and _profile.SCAN_BATCH > 1):
+            return False
+        ex = problem.sim.with_(friction="exact", loop="replay")
+        d = prepare_all(problem.all_logs, params, channels=problem.channels, sigma=problem.sigma, loop="replay")
+        rows = np.tile([float(get_value(params, n)) for n in scan], (_profile.SCAN_BATCH, 1))
+        np.asarray(_RES_BATCH(jnp.zeros(len(fs.names)), (fs, params, d, ex, diffrax.ForwardMode()), scan, jnp.asarray(rows)))
+        return True
+
+    def scans_ready(self, problem):
+        """Whether the scans' batched program is compiled (its background job done), as a
+        callable for :func:`~identification.exact_polish`; None without a background."""
+        if problem.ahead is None:
+            return None
+        return lambda: problem.ahead.done(("scans", id(self)))
+
     def run(self, problem, state, final):
         prog = problem.progress
         start = state.params
@@ -421,7 +446,7 @@ class ExactFrictionReplay(Stage):
         if problem.exact_logs:
             prog.line(f"  with the exact-only log(s) {', '.join(lg.path for lg in problem.exact_logs)}")
         r3 = exact_polish(all_logs, start, free=problem.free, options=problem.sim, rounds=self.rounds, steps=self.steps, propagate=self.propagate,
-                          progress=prog, sigma=problem.sigma, channels=problem.channels, report=False)
+                          progress=prog, sigma=problem.sigma, channels=problem.channels, report=False, batch_ready=self.scans_ready(problem))
         shared = {lg.path for lg in problem.logs}
         L_exact = 0.5 * sum(e["chi2"] * e["n"] for e in r3.channel_chi2 if e["log"] in shared)
         if L_exact < L_smooth or self.fallback is None:

@@ -48,6 +48,29 @@ def test_profile_scans_bound_the_static_friction_levels(params1, exact_log):
         assert 0.5 * float(r @ r) == pytest.approx(loss, rel=1e-12, abs=1e-12), v
 
 
+def test_batched_scan_equals_one_replay_at_a_time(params1, exact_log, monkeypatch):
+    """The scan's grid replayed in vmapped batches (the default) gives the grid, losses and
+    estimate of the scan that replays one point at a time."""
+    from identification import _profile
+
+    opts = SimOptions(friction="exact", loop="replay")
+    antenna = mj.set_value(params1, "antenna_motor.VfS", 18.0 * 1.08)
+    assert _profile.SCAN_BATCH > 1
+    batched = profile_scan([exact_log], antenna, "antenna_motor.VfS", opts)
+    # the batched program not ready yet (compiling in the background): one point at a time
+    waiting = profile_scan([exact_log], antenna, "antenna_motor.VfS", opts, batch_ready=lambda: False)
+    monkeypatch.setattr(_profile, "SCAN_BATCH", 0)
+    alone = profile_scan([exact_log], antenna, "antenna_motor.VfS", opts)
+    assert waiting["grid"] == alone["grid"] and waiting["loss"] == alone["loss"] and waiting["replays"] == alone["replays"]
+    np.testing.assert_allclose(batched["grid"], alone["grid"], rtol=1e-12)
+    np.testing.assert_allclose(batched["loss"], alone["loss"], rtol=1e-12, atol=1e-12)
+    assert batched["value"] == pytest.approx(alone["value"], rel=1e-12)
+    assert batched["interval"] == pytest.approx(alone["interval"], rel=1e-12)
+    assert batched["interval_2sigma"] == pytest.approx(alone["interval_2sigma"], rel=1e-12)
+    # the batches replay more points than the bisection (a batch's slots are filled), none twice
+    assert alone["replays"] <= batched["replays"] <= len(batched["grid"])
+
+
 def test_exact_polish_recovers_the_antenna_motor(params1, exact_log):
     start = mj.set_value(mj.set_value(params1, "antenna_motor.A", 11956.0 * 1.03), "antenna_motor.VfS", 18.0 * 0.92)
     r = idn.exact_polish([exact_log], start, free=["antenna_motor.A", "antenna_motor.VfS"], rounds=2)
@@ -59,7 +82,9 @@ def test_exact_polish_recovers_the_antenna_motor(params1, exact_log):
     # the estimate is the middle of its profile's lowest plateau (the same replay throughout)
     prof = r.profiles["antenna_motor.VfS"]
     g, L = np.asarray(prof["grid"]), np.asarray(prof["loss"])
-    on = g[np.abs(L - L.min()) <= 1e-9 * L.min()]
+    # (equal replays: the scan's own test, 1e-12 relative, absolute below a loss of 1; a
+    # point replayed in a batch and one replayed alone differ by rounding)
+    on = g[np.abs(L - L.min()) <= 1e-12 * max(L.min(), 1.0)]
     assert VfS == pytest.approx(math.sqrt(on.min() * on.max()), rel=1e-9)
     js = r.to_json(params1)
     assert js["friction"] == "exact" and "antenna_motor.VfS" in js["profiles"]

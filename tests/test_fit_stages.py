@@ -208,10 +208,12 @@ def test_compile_ahead_says_what_it_waits_for_when_closed():
 
     gate = threading.Event()
     ahead = CompileAhead([("k", "the probe's programs", lambda: gate.wait(10.0))])
+    assert not ahead.done("k") and ahead.done("no such job")  # a step may ask instead of waiting
     threading.Timer(0.3, gate.set).start()
     stream = io.StringIO()
     prog = idn.Progress(stream)
     ahead.close(prog)
+    assert ahead.done("k")
     assert gate.is_set() and "waiting for the probe's programs, compiling in the background" in stream.getvalue()
     again = io.StringIO()
     ahead.close(idn.Progress(again))  # every job done: nothing to say
