@@ -44,6 +44,12 @@ SCAN_BATCH_MIN = 3
 POLISH_ROUND = 4  # LM steps of a candidate fit in stage 3 (from near its optimum: converges in 2-3)
 
 
+def batch_rows(params, names) -> np.ndarray:
+    """The rows of one batch of scan replays at `params`: :data:`SCAN_BATCH` copies of the
+    current values of `names` (the batched program's argument; a scan sets its own column)."""
+    return np.tile([float(get_value(params, n)) for n in names], (SCAN_BATCH, 1))
+
+
 def at_once(fn, items) -> list:
     """``[fn(x) for x in items]``, run at once on up to :data:`SCAN_THREADS` threads: for
     independent computations that are loops in Python around compiled programs (which
@@ -107,7 +113,6 @@ def profile_scan(logs, params, name, options: SimOptions, *, sigma=None, channel
         return loss_of(np.asarray(_RES(z0, (fs, set_value(params, name, v0 * f), data, loop_opts, diffrax.ForwardMode()))))
 
     bnames = tuple(resolve_name(n) for n in (batch_names or [name]))
-    row0 = np.array([float(get_value(params, n)) for n in bnames])
     col = bnames.index(resolve_name(name))
 
     def losses_batched(factors):
@@ -116,7 +121,7 @@ def profile_scan(logs, params, name, options: SimOptions, *, sigma=None, channel
         out = []
         for a in range(0, len(factors), SCAN_BATCH):
             chunk = factors[a:a + SCAN_BATCH]
-            rows = np.tile(row0, (SCAN_BATCH, 1))
+            rows = batch_rows(params, bnames)
             rows[:, col] = v0 * np.asarray(chunk + [chunk[-1]] * (SCAN_BATCH - len(chunk)))
             R = np.asarray(_RES_BATCH(z0, (fs, params, data, loop_opts, diffrax.ForwardMode()), bnames, jnp.asarray(rows)))
             out += [loss_of(R[k]) for k in range(len(chunk))]

@@ -24,7 +24,7 @@ import diffrax
 import jax.numpy as jnp
 import numpy as np
 
-from mrhs_jax._params import get_value, resolve_name, set_value
+from mrhs_jax._params import resolve_name, set_value
 
 from . import _profile
 from ._data import lacks_encoders, lacks_voltages, prepare_all
@@ -400,28 +400,31 @@ class ExactFrictionReplay(Stage):
         arguments built as it builds them."""
         if not self.ahead:
             return False
-        fs = FreeSet.build(params, problem.free)
-        ex = problem.sim.with_(friction="exact", loop="replay")
-        d = prepare_all(problem.all_logs, params, channels=problem.channels, sigma=problem.sigma, loop="replay")
-        args = (fs, params, d, ex, diffrax.ForwardMode())
+        fs, args = self._exact_args(problem, params)
         z = jnp.zeros(len(fs.names))
         np.asarray(_RES(z, args))
         np.asarray(_RJ(z, args)[1])
         return True
+
+    @staticmethod
+    def _exact_args(problem, params):
+        """The free set and the arguments of the exact replay's programs over every log,
+        built as :func:`~identification.exact_polish` builds them."""
+        fs = FreeSet.build(params, problem.free)
+        ex = problem.sim.with_(friction="exact", loop="replay")
+        d = prepare_all(problem.all_logs, params, channels=problem.channels, sigma=problem.sigma, loop="replay")
+        return fs, (fs, params, d, ex, diffrax.ForwardMode())
 
     def compile_scans_ahead(self, problem, params):
         """The program of the profile scans' batched replays (identification/_profile.py,
         :data:`~identification._profile.SCAN_BATCH`), a job of its own after
         :meth:`compile_ahead`'s: the stage does not wait for it, its scans replay one point
         at a time until it is ready."""
-        fs = FreeSet.build(params, problem.free)
-        scan = tuple(n for n in fs.names if n.endswith("_motor.VfS"))
+        scan = tuple(n for n in map(resolve_name, problem.free) if n.endswith("_motor.VfS"))
         if not (self.ahead and scan and _profile.SCAN_BATCH > 1):
             return False
-        ex = problem.sim.with_(friction="exact", loop="replay")
-        d = prepare_all(problem.all_logs, params, channels=problem.channels, sigma=problem.sigma, loop="replay")
-        rows = np.tile([float(get_value(params, n)) for n in scan], (_profile.SCAN_BATCH, 1))
-        np.asarray(_RES_BATCH(jnp.zeros(len(fs.names)), (fs, params, d, ex, diffrax.ForwardMode()), scan, jnp.asarray(rows)))
+        fs, args = self._exact_args(problem, params)
+        np.asarray(_RES_BATCH(jnp.zeros(len(fs.names)), args, scan, jnp.asarray(_profile.batch_rows(params, scan))))
         return True
 
     def scans_ready(self, problem):
