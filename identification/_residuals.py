@@ -13,7 +13,9 @@ points and scans; :data:`_RJ`: the residuals and their forward-mode Jacobian, fo
 Levenberg-Marquardt steps, the covariance and the scans' projection basis). They are
 keyed by the free set, the :class:`SimOptions` and the shapes of the prepared data, so
 every stage that shares those shares the programs (the observer replay and the plain
-replay differ only in a traced gain, and share them).
+replay differ only in a traced gain, and share them). They are
+:class:`~mrhs_jax._programs.StoredProgram`: with the compilation cache on, a later process
+reads them back traced as well as compiled.
 """
 
 from __future__ import annotations
@@ -27,6 +29,7 @@ import jax.numpy as jnp
 import numpy as np
 
 import mrhs_jax as mj
+from mrhs_jax._programs import StoredProgram
 
 from ._data import K_FINE, REPORT_UNITS, LogData, _Stacked, prepare, prepare_all
 from ._freeset import DEFAULT_FREE, FreeSet
@@ -149,10 +152,11 @@ def residual_batch(z, args, names, values):
 
 # The compiled programs of a stage (one compilation per problem: free set, loop, friction
 # and log shapes), shared by its LM steps, covariance, profile scans and candidates; the
-# batch of the exact stage's scans (its names and batch size part of the key)
-_RES = eqx.filter_jit(residual_vector)
-_RJ = eqx.filter_jit(residuals_and_jacobian)
-_RES_BATCH = eqx.filter_jit(residual_batch)
+# batch of the exact stage's scans (its names and batch size part of the key); kept traced
+# on disk between processes where the compilation cache is on
+_RES = StoredProgram(residual_vector)
+_RJ = StoredProgram(residuals_and_jacobian)
+_RES_BATCH = StoredProgram(residual_batch)
 
 
 def replay_residuals(logs, params, free, options: SimOptions, sigma=None, channels=None) -> np.ndarray:

@@ -2,14 +2,19 @@
 
 Compiling a closed-loop simulation, or a fit's residual and Jacobian programs, takes
 seconds to tens of seconds; the same program compiled again in a later process is read
-back from the cache instead. :func:`enable_compilation_cache` turns it on (the ``mrhs``
-command line does so by default; ``--no-cache`` or ``MRHS_JAX_CACHE=off`` turn it off).
+back from the cache instead. The closed loop and the fit's programs are also kept traced
+(:mod:`mrhs_jax._programs`, the folder's ``programs`` subfolder), which spares a later
+process their tracing as well. :func:`enable_compilation_cache` turns both on (the
+``mrhs`` command line does so by default; ``--no-cache`` or ``MRHS_JAX_CACHE=off`` turn
+them off).
 """
 
 from __future__ import annotations
 
 import os
 from pathlib import Path
+
+from ._programs import set_program_folder
 
 ENV = "MRHS_JAX_CACHE"
 
@@ -32,7 +37,8 @@ def cache_disabled_by_env() -> bool:
 
 
 def enable_compilation_cache(path: str | Path | None = None, *, min_compile_time_s: float = 0.5) -> Path | None:
-    """Keep compiled programs on disk in `path` (default :func:`default_cache_dir`).
+    """Keep compiled programs on disk in `path` (default :func:`default_cache_dir`), and
+    the traced programs (the closed loop, the fit's residuals) in its ``programs`` subfolder (:mod:`mrhs_jax._programs`).
 
     **Arguments:**
 
@@ -59,11 +65,13 @@ def enable_compilation_cache(path: str | Path | None = None, *, min_compile_time
     jax.config.update("jax_compilation_cache_dir", str(folder))
     jax.config.update("jax_persistent_cache_min_compile_time_secs", float(min_compile_time_s))
     jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
+    set_program_folder(folder / "programs")
     return folder
 
 
 def disable_compilation_cache() -> None:
-    """Stop reading and writing the persistent cache in this process."""
+    """Stop reading and writing the persistent cache (and the traced programs) in this process."""
     import jax
 
     jax.config.update("jax_compilation_cache_dir", None)
+    set_program_folder(None)

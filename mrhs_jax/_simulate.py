@@ -58,6 +58,7 @@ from ._modal import (
     tip_deflection,
 )
 from ._params import Params
+from ._programs import StoredProgram
 from ._reference import Reference
 from ._solver import RK4, FixedStep
 
@@ -423,7 +424,7 @@ def _record(params: Params, m, cfg: _Config, smoothing, y, V, mode):
 TRACE_COUNT = [0]  # incremented each time the closed loop is traced (tests check no retrace)
 
 
-@eqx.filter_jit
+@StoredProgram  # jitted; kept traced on disk where the compilation cache is on (mrhs_jax/_programs.py)
 def _run(params: Params, ref: Reference, cfg: _Config, smoothing, y_init, voltages, feedback=None):
     TRACE_COUNT[0] += 1
     check_memory_maps()  # a new program is about to be compiled (Linux: warn near vm.max_map_count)

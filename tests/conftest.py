@@ -36,7 +36,10 @@ def _release_compiled_programs():
     yield
     import gc
 
+    from mrhs_jax._programs import clear_programs
+
     jax.clear_caches()
+    clear_programs()
     gc.collect()
 
 

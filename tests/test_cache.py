@@ -8,6 +8,9 @@ derivative without a linear solve, so that the closed loop and the replays'
 Jacobians are compiled once per machine, not once per process. Checked on
 the lowered programs (no ``python_cpu_callback`` custom call), on the cache folder of a
 fresh process (the programs are written, then read back), and on the cache switches.
+The fit's programs are also kept traced (``mrhs_jax._programs.StoredProgram``): a second
+process reads the replay's Jacobian back without tracing it, with the same result; the
+key separates what the trace depends on and nothing else.
 """
 
 import os
@@ -17,6 +20,7 @@ from pathlib import Path
 
 import diffrax
 import jax.numpy as jnp
+import numpy as np
 import pytest
 
 import identification as idn
@@ -24,7 +28,7 @@ import mrhs_jax as mj
 from identification._data import prepare_all
 from identification._freeset import FreeSet
 from identification._residuals import _RJ
-from mrhs_jax import _simulate
+from mrhs_jax import _programs, _simulate
 
 ROOT = Path(__file__).parent.parent
 
@@ -81,11 +85,14 @@ def test_a_second_process_reads_the_closed_loop_back(tmp_path):
     assert _child({"MRHS_JAX_CACHE": str(folder)}) == str(folder)
     runs = sorted(f.name for f in folder.iterdir() if f.name.startswith("jit__run-"))
     assert runs, sorted(f.name for f in folder.iterdir())
-    before = {f: (folder / f).stat().st_mtime_ns for f in runs}
+    stored = sorted((folder / "programs").glob("*.jaxexport"))  # the closed loop kept traced as well
+    assert len(stored) == 1, stored
+    before = {f: (folder / f).stat().st_mtime_ns for f in runs + [stored[0].relative_to(folder)]}
     _child({"MRHS_JAX_CACHE": str(folder)})
     # read back, not written again: the same entries, none new
     assert sorted(f.name for f in folder.iterdir() if f.name.startswith("jit__run-")) == runs
-    assert {f: (folder / f).stat().st_mtime_ns for f in runs} == before
+    assert sorted((folder / "programs").glob("*.jaxexport")) == stored
+    assert {f: (folder / f).stat().st_mtime_ns for f in before} == before
     # MRHS_JAX_CACHE=off: no cache at all
     assert _child({"MRHS_JAX_CACHE": "off"}) == "None"
 
@@ -94,6 +101,7 @@ def test_off_as_the_path_turns_the_cache_off_and_makes_no_folder(tmp_path, monke
     import jax
 
     before = jax.config.jax_compilation_cache_dir
+    programs_before = _programs.program_folder()
     monkeypatch.chdir(tmp_path)
     try:
         assert mj.enable_compilation_cache("off") is None and mj.enable_compilation_cache(" No ") is None
@@ -101,5 +109,87 @@ def test_off_as_the_path_turns_the_cache_off_and_makes_no_folder(tmp_path, monke
         assert list(tmp_path.iterdir()) == []  # no folder called "off"
         assert mj.enable_compilation_cache(tmp_path / "c") == tmp_path / "c" and (tmp_path / "c").is_dir()
         assert jax.config.jax_compilation_cache_dir == str(tmp_path / "c")
+        assert _programs.program_folder() == tmp_path / "c" / "programs"
+        mj.disable_compilation_cache()
+        assert _programs.program_folder() is None
     finally:
         jax.config.update("jax_compilation_cache_dir", before)
+        _programs.set_program_folder(programs_before)
+
+
+_STORED_CHILD = """
+import sys, jax
+jax.config.update("jax_enable_x64", True)
+import diffrax, numpy as np, jax.numpy as jnp
+import identification as idn, mrhs_jax as mj
+import identification._residuals as R
+from identification._data import prepare_all
+from identification._freeset import FreeSet
+mj.enable_compilation_cache(sys.argv[1])
+traces = []
+fn = R._RJ._fn
+R._RJ._fn = lambda *a: (traces.append(1), fn(*a))[1]  # counts the traces of the stored program
+p = mj.default_params(n_modes=1)
+log = idn.synthesize(p, mj.reference_preset(p, "paper-like", duration=0.3), seed=1, friction="smooth")
+fs = FreeSet.build(p, ["antenna_motor.A", "antenna.EI"])
+args = (fs, p, prepare_all([log], p, loop="replay"), idn.SimOptions(loop="replay"), diffrax.ForwardMode())
+r, J = R._RJ(jnp.zeros(2), args)
+r2, J2 = R._RJ._jit(jnp.zeros(2), args)  # the plain program, traced here
+np.save(sys.argv[2], np.asarray(J))
+print(len(traces), float(np.max(np.abs(np.asarray(J) - np.asarray(J2)))), float(np.max(np.abs(np.asarray(r) - np.asarray(r2)))),
+      R._RJ.key(jnp.zeros(2), args))
+"""
+
+
+def _stored_child(folder, out):
+    run = subprocess.run([sys.executable, "-c", _STORED_CHILD, str(folder), str(out)], env={**os.environ, "PYTHONPATH": str(ROOT)},
+                         capture_output=True, text=True, timeout=600)
+    assert run.returncode == 0, run.stderr[-2000:]
+    return run.stdout.strip().splitlines()[-1].split()
+
+
+def test_a_second_process_reads_the_replays_jacobian_back_untraced(tmp_path):
+    folder = tmp_path / "cache"
+    traces, dJ, dr, key = _stored_child(folder, tmp_path / "J1.npy")
+    assert int(traces) == 1 and float(dJ) == 0.0 and float(dr) == 0.0  # stored as traced: the plain program's result
+    stored = folder / "programs" / f"{key}.jaxexport"  # (beside it, the closed loop that made the log)
+    files = sorted((folder / "programs").glob("*.jaxexport"))
+    assert stored in files, files
+    traces, dJ, dr, key2 = _stored_child(folder, tmp_path / "J2.npy")
+    assert int(traces) == 0 and float(dJ) == 0.0 and float(dr) == 0.0 and key2 == key  # read back: not traced again
+    assert np.array_equal(np.load(tmp_path / "J1.npy"), np.load(tmp_path / "J2.npy"))
+    assert sorted((folder / "programs").glob("*.jaxexport")) == files
+    # a damaged file is exported again, and the result is still the plain program's
+    stored.write_bytes(b"not a program")
+    traces, dJ, dr, _ = _stored_child(folder, tmp_path / "J3.npy")
+    assert int(traces) == 1 and float(dJ) == 0.0
+    assert stored.stat().st_size > 1000
+
+
+def _stored_fn(x, options):
+    return x * options.smoothing[0] if options.friction == "smooth" else -x
+
+
+def test_the_stored_programs_key(params1, tmp_path, monkeypatch):
+    import jax
+
+    monkeypatch.setattr(_programs, "_FOLDER", [tmp_path])
+    prog = _programs.StoredProgram(_stored_fn)
+    x = jnp.arange(3.0)
+    smooth, exact = idn.SimOptions(), idn.SimOptions(friction="exact")
+    k = prog.key(x, smooth)
+    assert k is not None and k == prog.key(x + 1.0, idn.SimOptions())  # values traced, equal options equal
+    assert k != prog.key(x, exact) and k != prog.key(jnp.arange(4.0), smooth)  # static values and shapes part of it
+    assert k != prog.key(x.astype(jnp.float32), smooth)
+    assert k != prog.key(x, idn.SimOptions(smoothing=(5.0 + 1e-12, 100.0)))  # floats exactly
+    # the free set's starting values (reports only, not compared) are not part of it
+    a, b = FreeSet.build(params1, ["antenna.EI"]), FreeSet.build(mj.set_value(params1, "antenna.EI", 0.2), ["antenna.EI"])
+    assert a == b and prog.key(x, a) == prog.key(x, b)
+    # what cannot be keyed is not stored, and runs as the plain program
+    assert prog.key(x, lambda: 0) is None
+    assert float(jax.grad(lambda y: prog(y, smooth).sum())(x)[0]) == 5.0  # inside a transformation: tracers, the plain path
+    assert list(tmp_path.iterdir()) == []
+    assert np.asarray(prog(x, exact)).tolist() == [-0.0, -1.0, -2.0]
+    assert len(list(tmp_path.glob("*.jaxexport"))) == 1
+    assert np.asarray(prog(x + 2.0, exact)).tolist() == [-2.0, -3.0, -4.0]  # the same program, new values
+    assert len(list(tmp_path.glob("*.jaxexport"))) == 1

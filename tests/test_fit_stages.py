@@ -232,7 +232,7 @@ def test_the_exact_stage_is_compiled_ahead(params1, monkeypatch):
     import jax
 
     from identification import _fit, _stages
-    from mrhs_jax import _simulate
+    from mrhs_jax import _programs, _simulate
 
     class Traces(list):
         """_simulate.TRACE_COUNT that also notes which thread traced."""
@@ -247,6 +247,8 @@ def test_the_exact_stage_is_compiled_ahead(params1, monkeypatch):
 
     traces = Traces()
     monkeypatch.setattr(_simulate, "TRACE_COUNT", traces)
+    # the traces are counted: the replays' programs are not read back traced from an earlier run
+    monkeypatch.setattr(_programs, "_FOLDER", [None])
     truth = params1.replace(**{"antenna.EI": 0.95 * params1.antenna.EI})
     log = idn.synthesize(truth, mj.reference_preset(truth, "paper-like", duration=0.6), seed=4, friction="exact")
     traced = {}

@@ -1,0 +1,258 @@
+"""Traced programs kept on disk: a later process skips the tracing as well as the compilation.
+
+The persistent compilation cache (:mod:`mrhs_jax._cache`) keeps XLA's compiled programs,
+but JAX looks a program up only after tracing the Python function again, and tracing
+is not cached: in a process whose compilation cache is warm, the exact replay's
+residuals with their Jacobian over the README's two logs still trace for about 10 s
+before the cache is read (about 3 s). :class:`StoredProgram` is ``equinox.filter_jit``
+with one more level: the first call of a program exports it (``jax.export``: the traced
+and lowered StableHLO, serialized, a fraction of a megabyte), writes it to the programs
+folder, and calls it; a later process with the same program deserializes it (about 0.5 s
+to lower) and compiles it, from the compilation cache where that is warm. The results
+are bit for bit those of the traced function (tests/test_cache.py).
+
+Used for the closed loop (``mrhs_jax._simulate._run``) and the fit's residual programs
+(``identification._residuals``). A program's key is everything its trace depends on: the
+function's name and the text of its file, the source of ``mrhs_jax`` and
+``identification`` (a hash of every module's text), the versions of JAX and of the
+libraries it traces through, the 64-bit flag, the backend and its device count, the static arguments (dataclasses by their
+compared fields, tuples, numbers, strings), the structure of the array arguments and
+their shapes, dtypes and weak types. An argument that cannot be written stably (a function, an
+object without a value representation), an array argument that is a tracer (the call
+inside another transformation) or spread over several devices, or a store that is off
+all make the call the plain ``equinox.filter_jit`` one: nothing is stored and the result
+is the same. The store is on where the compilation cache is (:func:`enable_compilation_cache`,
+its folder's ``programs`` subfolder); ``MRHS_JAX_CACHE=off`` turns both off.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import enum
+import hashlib
+import importlib.metadata
+import importlib.util
+import inspect
+import os
+import threading
+import weakref
+from pathlib import Path
+
+import equinox as eqx
+import jax
+import numpy as np
+
+_FOLDER: list[Path | None] = [None]  # the programs folder in use (set by _cache.enable_compilation_cache)
+_SOURCE_HASH: list[str | None] = [None]
+_LIBRARIES = ("jax", "jaxlib", "equinox", "diffrax", "lineax", "optimistix", "numpy")
+
+
+def set_program_folder(folder: Path | None) -> None:
+    """Keep exported programs in `folder` (None: store nothing). Without the ``flatbuffers``
+    package (a dependency, which JAX needs to serialize a program) nothing is stored."""
+    _FOLDER[0] = folder if folder is not None and importlib.util.find_spec("flatbuffers") is not None else None
+
+
+def program_folder() -> Path | None:
+    """The folder of the exported programs, or None when the store is off."""
+    return _FOLDER[0]
+
+
+def _source_hash() -> str:
+    """A hash of the text of every module of ``mrhs_jax`` and ``identification``: a changed
+    model is a different program."""
+    if _SOURCE_HASH[0] is None:
+        h = hashlib.sha256()
+        root = Path(__file__).resolve().parent.parent
+        for pkg in ("mrhs_jax", "identification"):
+            for f in sorted((root / pkg).rglob("*.py")):
+                h.update(str(f.relative_to(root)).encode())
+                h.update(f.read_bytes())
+        for lib in _LIBRARIES:
+            try:
+                h.update(f"{lib}={importlib.metadata.version(lib)}".encode())
+            except importlib.metadata.PackageNotFoundError:
+                h.update(f"{lib}=none".encode())
+        _SOURCE_HASH[0] = h.hexdigest()
+    return _SOURCE_HASH[0]
+
+
+# marks of a repr that is not the value (an object's address, a truncated array, a function)
+_UNSTABLE_REPR = ("<", "...", "array(", "Array(")
+
+
+def _file_hash(fn) -> str | None:
+    """A hash of the text of the file that defines `fn` (None where it has none, e.g. a
+    function typed at the prompt: such a program is not stored)."""
+    try:
+        path = inspect.getsourcefile(fn)
+        return hashlib.sha256(Path(path).read_bytes()).hexdigest() if path else None
+    except (TypeError, OSError):
+        return None
+
+
+class _NotStable(Exception):
+    pass
+
+
+def _stable(x) -> str:
+    """A text for a static argument that is the same in every process for equal values
+    (equal under the ``==`` that ``jax.jit`` keys static arguments by); raises
+    :class:`_NotStable` for anything else."""
+    if x is None or isinstance(x, (bool, int, str)):
+        return repr(x)
+    if isinstance(x, float):
+        return float.hex(x)
+    if isinstance(x, (np.integer, np.floating, np.bool_)):
+        return f"{type(x).__name__}({_stable(x.item())})"
+    if isinstance(x, enum.Enum):
+        return f"{type(x).__module__}.{type(x).__qualname__}.{x.name}"
+    if isinstance(x, (tuple, list)):
+        return f"{type(x).__name__}({','.join(map(_stable, x))})"
+    if isinstance(x, dict):
+        return "dict(" + ",".join(f"{_stable(k)}:{_stable(v)}" for k, v in sorted(x.items(), key=lambda kv: repr(kv[0]))) + ")"
+    if isinstance(x, np.dtype):
+        return f"dtype({x.str})"
+    if dataclasses.is_dataclass(x) and not isinstance(x, type):
+        t = type(x)
+        if "<locals>" in t.__qualname__:
+            raise _NotStable(t.__qualname__)
+        fields = [f for f in dataclasses.fields(x) if f.compare]
+        return f"{t.__module__}.{t.__qualname__}(" + ",".join(f"{f.name}={_stable(getattr(x, f.name))}" for f in fields) + ")"
+    raise _NotStable(type(x).__qualname__)
+
+
+def _on_one_device(x) -> bool:
+    if isinstance(x, np.ndarray) or np.isscalar(x):
+        return True
+    try:
+        return len(x.sharding.device_set) == 1
+    except AttributeError:
+        return False
+
+
+class StoredProgram:
+    """``equinox.filter_jit(fn)`` whose traced program is kept on disk between processes
+    (module docstring). Array leaves of the arguments are traced, everything else is
+    static; the results are those of ``equinox.filter_jit(fn)``."""
+
+    def __init__(self, fn):
+        self._fn = fn
+        self._jit = eqx.filter_jit(fn)
+        self._name = f"{fn.__module__}.{fn.__qualname__}"
+        self._file_hash = _file_hash(fn)
+        self._calls: dict[str, object] = {}  # key -> the jitted program of this process
+        self._making: dict[str, threading.Lock] = {}
+        self._lock = threading.Lock()
+        self.__wrapped__ = fn
+        self.__doc__ = fn.__doc__
+        _INSTANCES.add(self)
+
+    def clear(self) -> None:
+        """Forget this process's programs (as ``jax.clear_caches`` does for jitted functions);
+        the files stay."""
+        with self._lock:
+            self._calls.clear()
+            self._making.clear()
+
+    def lower(self, *args, **kwargs):
+        """The lowered program of ``equinox.filter_jit(fn)`` (for inspection)."""
+        return self._jit.lower(*args, **kwargs)
+
+    def key(self, *args) -> str | None:
+        """The program's key for these arguments (a hex digest), or None when they cannot be
+        keyed stably (see the module docstring)."""
+        return self._split(args)[0]
+
+    def _split(self, args):
+        dyn, static = eqx.partition(args, eqx.is_array)
+        leaves, treedef = jax.tree_util.tree_flatten(dyn)
+        if self._file_hash is None or any(isinstance(x, jax.core.Tracer) for x in leaves) or not all(map(_on_one_device, leaves)):
+            return None, leaves, treedef, static
+        td = str(treedef)  # the structure, and the static fields of modules by their repr
+        if any(mark in td for mark in _UNSTABLE_REPR):
+            return None, leaves, treedef, static
+        try:
+            st = _stable(jax.tree_util.tree_leaves(static))
+        except _NotStable:
+            return None, leaves, treedef, static
+        h = hashlib.sha256()
+        for part in (self._name, self._file_hash, _source_hash(), str(jax.config.jax_enable_x64), jax.default_backend(), str(jax.device_count()), td, st,
+                     ",".join(f"{tuple(x.shape)}{np.dtype(x.dtype)}{'w' if getattr(x, 'weak_type', False) else ''}" for x in leaves)):
+            h.update(part.encode())
+            h.update(b"\0")
+        return h.hexdigest(), leaves, treedef, static
+
+    def __call__(self, *args):
+        folder = program_folder()
+        if folder is None:
+            return self._jit(*args)
+        key, leaves, treedef, static = self._split(args)
+        if key is None:
+            return self._jit(*args)
+        with self._lock:
+            call = self._calls.get(key)
+            once = self._making.setdefault(key, threading.Lock()) if call is None else None
+        if call is None:
+            with once:  # one thread reads or exports a program; another that needs it waits for it
+                call = self._calls.get(key)
+                if call is None:
+                    call = self._load(folder, key, leaves) or self._export(folder, key, leaves, treedef, static)
+                    self._calls[key] = call
+        return call(*leaves)
+
+    def _load(self, folder: Path, key: str, leaves):
+        path = folder / f"{key}.jaxexport"
+        try:
+            exp = jax.export.deserialize(bytearray(path.read_bytes()))
+        except FileNotFoundError:
+            return None
+        except Exception:  # noqa: BLE001 - a damaged or foreign file: exported again below
+            return None
+        if [(tuple(a.shape), np.dtype(a.dtype)) for a in exp.in_avals] != [(tuple(x.shape), np.dtype(x.dtype)) for x in leaves]:
+            return None
+        return self._jit_exported(exp)
+
+    def _export(self, folder: Path, key: str, leaves, treedef, static):
+        fn = self._fn
+
+        def flat(*lv):
+            return fn(*eqx.combine(jax.tree_util.tree_unflatten(treedef, lv), static))
+
+        try:
+            exp = jax.export.export(jax.jit(flat))(*leaves)
+            data = exp.serialize()
+        except Exception:  # noqa: BLE001 - a program that cannot be exported (a host callback): the plain one
+            return self._jit_flat(treedef, static)
+        try:
+            folder.mkdir(parents=True, exist_ok=True)
+            tmp = folder / f".{key}.{os.getpid()}.{threading.get_ident()}.tmp"
+            tmp.write_bytes(data)
+            os.replace(tmp, folder / f"{key}.jaxexport")
+        except OSError:
+            pass  # a read-only or full disk: this process still runs the program
+        return self._jit_exported(exp)
+
+    def _jit_exported(self, exp):
+        """The exported program as a jitted function named as `fn` (the compilation cache's
+        entries are named after it: ``jit_<name>-<hash>``)."""
+
+        def run(*lv):
+            return exp.call(*lv)
+
+        run.__name__ = run.__qualname__ = self._fn.__name__
+        return jax.jit(run)
+
+    def _jit_flat(self, treedef, static):
+        jit = self._jit
+        return lambda *lv: jit(*eqx.combine(jax.tree_util.tree_unflatten(treedef, lv), static))
+
+
+_INSTANCES: weakref.WeakSet = weakref.WeakSet()
+
+
+def clear_programs() -> None:
+    """:meth:`StoredProgram.clear` for every stored program (with ``jax.clear_caches``: frees
+    the compiled programs of this process)."""
+    for prog in list(_INSTANCES):
+        prog.clear()
