@@ -1,8 +1,9 @@
 """Compilation ahead: the programs of the later steps of a fit compiled in a background thread.
 
 A fit's steps run one after the other, and each compiles its programs when it first runs
-them (or, with the persistent compilation cache, traces them and reads them back: the
-exact replay's Jacobian over two logs traces for about 9 s even then). Tracing and
+them (or, with the persistent compilation cache, reads them back: traced, for the programs
+kept traced (mrhs_jax/_programs.py), else after tracing them again, which for the exact
+replay's Jacobian over two logs takes about 10 s). Tracing and
 compiling hold one core; the stages before run their own compiled programs, which
 release Python's lock. So while they run, :class:`CompileAhead` runs the jobs of the
 later steps in a daemon thread, one after the other in the order given (each stage's
