@@ -123,12 +123,9 @@ def _stable(x) -> str:
 
 
 def _on_one_device(x) -> bool:
-    if isinstance(x, np.ndarray) or np.isscalar(x):
-        return True
-    try:
-        return len(x.sharding.device_set) == 1
-    except AttributeError:
-        return False
+    """A NumPy array, or a JAX array on one device (not sharded over several)."""
+    sharding = getattr(x, "sharding", None)
+    return sharding is None or len(sharding.device_set) == 1
 
 
 class StoredProgram:
@@ -178,7 +175,7 @@ class StoredProgram:
             return None, leaves, treedef, static
         h = hashlib.sha256()
         for part in (self._name, self._file_hash, _source_hash(), str(jax.config.jax_enable_x64), jax.default_backend(), str(jax.device_count()), td, st,
-                     ",".join(f"{tuple(x.shape)}{np.dtype(x.dtype)}{'w' if getattr(x, 'weak_type', False) else ''}" for x in leaves)):
+                     ",".join(f"{x.shape}{x.dtype.str}{'w' if getattr(x, 'weak_type', False) else ''}" for x in leaves)):
             h.update(part.encode())
             h.update(b"\0")
         return h.hexdigest(), leaves, treedef, static
@@ -205,9 +202,7 @@ class StoredProgram:
         path = folder / f"{key}.jaxexport"
         try:
             exp = jax.export.deserialize(bytearray(path.read_bytes()))
-        except FileNotFoundError:
-            return None
-        except Exception:  # noqa: BLE001 - a damaged or foreign file: exported again below
+        except Exception:  # noqa: BLE001 - none yet, or a damaged or foreign file: exported (again) by the caller
             return None
         if [(tuple(a.shape), np.dtype(a.dtype)) for a in exp.in_avals] != [(tuple(x.shape), np.dtype(x.dtype)) for x in leaves]:
             return None
