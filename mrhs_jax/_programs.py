@@ -23,6 +23,14 @@ inside another transformation) or spread over several devices, or a store that i
 all make the call the plain ``equinox.filter_jit`` one: nothing is stored and the result
 is the same. The store is on where the compilation cache is (:func:`enable_compilation_cache`,
 its folder's ``programs`` subfolder); ``MRHS_JAX_CACHE=off`` turns both off.
+
+The folder is kept small: a file's name starts with the source hash of the code that
+traced it, and the first export of a process deletes the programs of every source but
+the current one and the :data:`KEEP_SOURCES` - 1 used most recently (a file's access time is
+set when it is read back). Each edit of the packages' source is a new source, so
+without this a developer's folder grew by every program of every edit (about 0.3 MB per
+program, some 150 for a run of the test suite); two checkouts of different versions that
+share one cache folder keep each other's programs.
 """
 
 from __future__ import annotations
@@ -35,6 +43,7 @@ import importlib.util
 import inspect
 import os
 import threading
+import time
 import weakref
 from pathlib import Path
 
@@ -44,6 +53,8 @@ import numpy as np
 
 _FOLDER: list[Path | None] = [None]  # the programs folder in use (set by _cache.enable_compilation_cache)
 _SOURCE_HASH: list[str | None] = [None]
+KEEP_SOURCES = 3  # the sources whose programs the folder keeps (the current one and the latest others)
+_PRUNED: list[Path | None] = [None]  # the folder this process has pruned
 _LIBRARIES = ("jax", "jaxlib", "equinox", "diffrax", "lineax", "optimistix", "numpy")
 
 
@@ -199,13 +210,17 @@ class StoredProgram:
         return call(*leaves)
 
     def _load(self, folder: Path, key: str, leaves):
-        path = folder / f"{key}.jaxexport"
+        path = folder / _file_name(key)
         try:
             exp = jax.export.deserialize(bytearray(path.read_bytes()))
         except Exception:  # noqa: BLE001 - none yet, or a damaged or foreign file: exported (again) by the caller
             return None
         if [(tuple(a.shape), np.dtype(a.dtype)) for a in exp.in_avals] != [(tuple(x.shape), np.dtype(x.dtype)) for x in leaves]:
             return None
+        try:
+            os.utime(path, ns=(time.time_ns(), path.stat().st_mtime_ns))  # in use (its access time): kept by the pruning
+        except OSError:
+            pass
         return self._jit_exported(exp)
 
     def _export(self, folder: Path, key: str, leaves, treedef, static):
@@ -221,9 +236,12 @@ class StoredProgram:
             return self._jit_flat(treedef, static)
         try:
             folder.mkdir(parents=True, exist_ok=True)
+            if _PRUNED[0] != folder:  # once per process and folder
+                _PRUNED[0] = folder
+                prune(folder)
             tmp = folder / f".{key}.{os.getpid()}.{threading.get_ident()}.tmp"
             tmp.write_bytes(data)
-            os.replace(tmp, folder / f"{key}.jaxexport")
+            os.replace(tmp, folder / _file_name(key))
         except OSError:
             pass  # a read-only or full disk: this process still runs the program
         return self._jit_exported(exp)
@@ -241,6 +259,43 @@ class StoredProgram:
     def _jit_flat(self, treedef, static):
         jit = self._jit
         return lambda *lv: jit(*eqx.combine(jax.tree_util.tree_unflatten(treedef, lv), static))
+
+
+def _file_name(key: str) -> str:
+    """``<source hash, 16 digits>-<key>.jaxexport``: the programs of one source share a prefix."""
+    return f"{_source_hash()[:16]}-{key}.jaxexport"
+
+
+def prune(folder: Path, keep: int | None = None) -> list[Path]:
+    """Delete the programs in `folder` of every source but the current one and the
+    ``keep - 1`` (default :data:`KEEP_SOURCES` - 1) others used most recently (by the
+    newest access or modification time of their files); files of the older naming, without a source prefix, count
+    as one source. The temporary files of writes older than an hour (a process killed while
+    writing) go as well. A process runs it on the folder of its first export; returns the
+    files deleted."""
+    keep = KEEP_SOURCES if keep is None else keep
+    current = _source_hash()[:16]
+    groups: dict[str, list[tuple[Path, float]]] = {}
+    try:
+        stale = [f for f in folder.glob(".*.tmp") if f.stat().st_mtime < time.time() - 3600]
+        for f in folder.glob("*.jaxexport"):
+            prefix = f.name.split("-", 1)[0] if "-" in f.name else ""
+            try:
+                st = f.stat()
+                groups.setdefault(prefix, []).append((f, max(st.st_atime, st.st_mtime)))
+            except OSError:
+                continue  # deleted meanwhile by another process
+    except OSError:
+        return []
+    others = sorted((p for p in groups if p != current), key=lambda p: max(t for _, t in groups[p]), reverse=True)
+    deleted = []
+    for f in stale + [f for prefix in others[max(keep - 1, 0):] for f, _ in groups[prefix]]:
+        try:
+            f.unlink()
+            deleted.append(f)
+        except OSError:
+            pass  # another process's deletion, or a read-only folder
+    return deleted
 
 
 _INSTANCES: weakref.WeakSet = weakref.WeakSet()

@@ -16,6 +16,7 @@ key separates what the trace depends on and nothing else.
 import os
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import diffrax
@@ -152,7 +153,7 @@ def test_a_second_process_reads_the_replays_jacobian_back_untraced(tmp_path):
     folder = tmp_path / "cache"
     traces, dJ, dr, key = _stored_child(folder, tmp_path / "J1.npy")
     assert int(traces) == 1 and float(dJ) == 0.0 and float(dr) == 0.0  # stored as traced: the plain program's result
-    stored = folder / "programs" / f"{key}.jaxexport"  # (beside it, the closed loop that made the log)
+    stored = folder / "programs" / _programs._file_name(key)  # (beside it, the closed loop that made the log)
     files = sorted((folder / "programs").glob("*.jaxexport"))
     assert stored in files, files
     traces, dJ, dr, key2 = _stored_child(folder, tmp_path / "J2.npy")
@@ -193,3 +194,35 @@ def test_the_stored_programs_key(params1, tmp_path, monkeypatch):
     assert len(list(tmp_path.glob("*.jaxexport"))) == 1
     assert np.asarray(prog(x + 2.0, exact)).tolist() == [-2.0, -3.0, -4.0]  # the same program, new values
     assert len(list(tmp_path.glob("*.jaxexport"))) == 1
+
+
+def test_the_programs_folder_keeps_the_latest_sources(tmp_path, monkeypatch):
+    """The programs of old sources are deleted, those of the current source and of the
+    latest others (by their newest file) kept; a stale temporary file goes."""
+    monkeypatch.setattr(_programs, "_SOURCE_HASH", ["c" * 64])
+    now = time.time()
+
+    def made(name, age_s):
+        f = tmp_path / name
+        f.write_bytes(b"x")
+        os.utime(f, (now - age_s, now - age_s))
+        return f
+
+    current = [made(f"{'c' * 16}-k{i}.jaxexport", 9e6) for i in range(2)]  # the current source, however old
+    recent = [made(f"{'a' * 16}-k0.jaxexport", 5e6), made(f"{'a' * 16}-k1.jaxexport", 10.0)]  # used 10 s ago
+    second = [made(f"{'b' * 16}-k0.jaxexport", 100.0)]
+    old = [made(f"{'d' * 16}-k0.jaxexport", 200.0), made("0123abcd.jaxexport", 300.0)]  # the older naming counts as one source
+    stale, fresh = made(".k.1.2.tmp", 7200.0), made(".k.3.4.tmp", 60.0)
+    deleted = _programs.prune(tmp_path, keep=3)
+    assert sorted(deleted) == sorted(old + [stale])
+    assert sorted(tmp_path.iterdir()) == sorted(current + recent + second + [fresh])
+    assert sorted(_programs.prune(tmp_path, keep=1)) == sorted(recent + second)
+    assert sorted(tmp_path.iterdir()) == sorted(current + [fresh])
+    # a process's first export prunes its folder (the default: the current source and two others)
+    for k, age in (("a", 30.0), ("b", 20.0), ("d", 10.0)):
+        made(f"{k * 16}-k.jaxexport", age)
+    monkeypatch.setattr(_programs, "_FOLDER", [tmp_path])
+    monkeypatch.setattr(_programs, "_PRUNED", [None])
+    assert np.asarray(_programs.StoredProgram(_stored_fn)(jnp.arange(2.0), idn.SimOptions(friction="exact"))).tolist() == [-0.0, -1.0]
+    names = sorted(f.name.split("-")[0] for f in tmp_path.glob("*.jaxexport"))
+    assert names == ["b" * 16, "c" * 16, "c" * 16, "c" * 16, "d" * 16], names  # the oldest other source went
