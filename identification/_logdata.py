@@ -14,6 +14,8 @@ same for all of them:
 - every value plausible for its channel whatever the unit written (:data:`PLAUSIBLE_SI`);
   a value in an SI unit that would be plausible in the usual smaller unit gets the hint;
 - no channel without a single sample;
+- the tip about the rod's length from the antenna's axle where the platform and the tip
+  are both captured (:func:`check_tip_distance`: a unit mistake on the positions);
 - metadata: ``format`` must be ``mrhs-log 1``; ``control`` must be JSON that
   :func:`mrhs_jax.with_control` accepts.
 """
@@ -242,4 +244,46 @@ def build_log(names: list[str], units: list[str], values: np.ndarray, loc: Locat
                 raise LogError(f"{loc.cell(r, j, n)}: value {x[r]:g} {u} (= {si[r]:.4g} {si_unit}) is implausible for {n} "
                                f"(|{n}| <= {lim:g} {si_unit}); check the value and the unit written")
             out[n] = si
+    check_tip_distance(out, dict(zip(names, units)), loc, params)
     return ExperimentLog(t=t, data=out, units=dict(zip(names, units)), meta=meta, comments=list(comments or []), path=loc.source)
+
+
+TIP_RATIO = (0.5, 2.0)  # the tip's distance from the axle over the rod's length L: beyond it, the log is refused
+
+
+def _tip_distance(pb, hb, pt, ht, params) -> float:
+    """The median distance (m) of the tip from the antenna's axle, eqs. (4)-(5)."""
+    pl = params.platform
+    pa = pb + float(pl.d) * np.cos(float(pl.alpha))
+    ha = hb + float(pl.d) * np.sin(float(pl.alpha))
+    return float(np.median(np.hypot(pt - pa, ht - ha)))
+
+
+def check_tip_distance(data: dict, units: dict, loc: Locator, params) -> None:
+    """The motion capture's platform and tip against each other: by eq. (5) the tip is
+    sqrt(L^2 + w_tip^2), about L, from the antenna's axle r_b + d [cos alpha, sin alpha]
+    (eq. (4)), whatever the origin of the capture. A median distance beyond
+    :data:`TIP_RATIO` times L (wide enough for a rod of half or twice the length read with
+    the shipped parameters) is a unit written wrongly (metres under a 'mm' header) or a
+    marker in the wrong column; raises :class:`LogError` naming the columns."""
+    pos = ("p_b", "h_b", "p_t", "h_t")
+    if params is None or not all(n in data for n in pos):
+        return
+    x = [np.asarray(data[n]) for n in pos]
+    ok = np.logical_and.reduce([np.isfinite(v) for v in x])
+    if np.count_nonzero(ok) < 3:
+        return
+    x = [v[ok] for v in x]
+    L = float(params.antenna.L)
+    dist = _tip_distance(*x, params)
+    if TIP_RATIO[0] <= dist / L <= TIP_RATIO[1]:
+        return
+    msg = (f"{loc.source}: columns p_b, h_b, p_t, h_t: the tip is {dist * 1e3:.4g} mm from the antenna's axle (the median over "
+           f"{np.count_nonzero(ok)} rows with all four; eqs. (4)-(5)), but the rod is {L * 1e3:.4g} mm long (antenna.L of the parameters "
+           "given to the reader: pass the robot's own)")
+    as_m = _tip_distance(*(1e3 * v for v in x), params) / L
+    if all(units[n] == "mm" for n in pos) and TIP_RATIO[0] <= as_m <= TIP_RATIO[1]:
+        msg += "; read as metres they fit: write their units in the header as 'p_b [m]', 'h_b [m]', 'p_t [m]', 'h_t [m]'"
+    else:
+        msg += "; check the positions' units and which marker each column records"
+    raise LogError(msg)

@@ -144,6 +144,13 @@ def log_cases():
     ):
         col = unit.split(" [")[0]
         c.append(_log(f"log/implausible-{name}", f"t [s],{unit}\n0.0,0\n0.01,{v}\n", f":{line}:", f"column 2 ({col})", *words))
+    # the platform and the tip captured: the tip about L = 474 mm from the axle (eqs. (4)-(5));
+    # tests/test_log.py reads the same rows in the right units
+    pos = "t [s],p_b [mm],h_b [mm],p_t [mm],h_t [mm]\n"
+    rows_m = "0.00,0.0,0.0222,0.6161,0.0822\n0.01,0.0001,0.0222,0.6162,0.0823\n0.02,0.0002,0.0223,0.6164,0.0821\n"
+    c.append(_log("log/positions-m-under-mm", pos + rows_m, "p_b, h_b, p_t, h_t", "474 mm long", "read as metres", "'p_t [m]'"))
+    c.append(_log("log/positions-tip-is-the-platform", pos + "0.00,0.0,22.2,0.0,22.2\n0.01,0.1,22.2,0.1,22.2\n0.02,0.2,22.3,0.2,22.3\n",
+                  "p_b, h_b, p_t, h_t", "156 mm from the antenna's axle", "which marker"))
     for name, unit, v in (("theta_a", "theta_a [count]", "12.5"), ("theta_w", "theta_w [count]", "0.3"), ("theta_a_ref", "theta_a_ref [count]", "-7.25")):
         c.append(_log(f"log/fractional-count-{name}", f"t [s],{unit}\n0.0,0\n0.01,{v}\n", ":3:", f"column 2 ({name})", "whole number"))
     # metadata

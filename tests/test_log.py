@@ -38,8 +38,8 @@ def test_synthetic_log_is_labelled_and_round_trips(tmp_path, short_log, params1)
     np.testing.assert_allclose(counts, np.round(counts), atol=1e-6)
 
 
-def _write(tmp_path, text):
-    f = tmp_path / "bad.csv"
+def _write(tmp_path, text, name="bad.csv"):
+    f = tmp_path / name
     f.write_text(text)
     return f
 
@@ -81,3 +81,24 @@ def test_missing_samples_and_missing_channel(tmp_path):
         lg.channel("p_b")
     with pytest.raises(LogError, match="theta_a_ref"):
         lg.ticks(0.01)
+
+
+def test_the_tip_is_about_the_rods_length_from_the_axle(tmp_path, params1):
+    """The motion capture's platform and tip in the right units, millimetres or metres, read
+    alike; the same numbers in metres under a 'mm' header are refused with the hint
+    (tests/bad_input_corpus.py), and so is another robot's rod unless its parameters are
+    given."""
+    rows = [(0.0, 0.0, 22.2, 616.1, 82.2), (0.01, 0.1, 22.2, 616.2, 82.3), (0.02, 0.2, 22.3, 616.4, 82.1)]
+    mm = _write(tmp_path, "t [s],p_b [mm],h_b [mm],p_t [mm],h_t [mm]\n" + "".join(",".join(map(str, r)) + "\n" for r in rows), "mm.csv")
+    m = _write(tmp_path, "t [s],p_b [m],h_b [m],p_t [m],h_t [m]\n" + "".join(",".join(str(x if j == 0 else x / 1e3) for j, x in enumerate(r)) + "\n"
+                                                                          for r in rows), "m.csv")
+    a, b = read_log(mm, params1), read_log(m, params1)
+    for k in ("p_b", "h_b", "p_t", "h_t"):
+        np.testing.assert_allclose(a.data[k], b.data[k], rtol=1e-12)
+    # a rod three times as long (the tip three times as far from the axle): refused with the
+    # shipped parameters, read with the robot's own
+    far = [(t, pb, hb, 3 * (pt - 142.3) + 142.3, 3 * (ht - 86.1) + 86.1) for t, pb, hb, pt, ht in rows]
+    f = _write(tmp_path, "t [s],p_b [mm],h_b [mm],p_t [mm],h_t [mm]\n" + "".join(",".join(map(str, r)) + "\n" for r in far), "far.csv")
+    with pytest.raises(LogError, match="pass the robot's own"):
+        read_log(f, params1)
+    assert read_log(f, mj.set_value(params1, "antenna.L", 3 * 0.474)).data["p_t"].size == 3
