@@ -99,8 +99,14 @@ class ExperimentLog:
         bad = np.abs(dt - Ts) > 1e-6 * Ts + 1e-9
         if np.any(bad):
             i = int(np.argmax(bad))
-            raise LogError(f"{self.path}: references are not on a {Ts * 1e3:g} ms grid (model.Ts of the parameters): "
-                           f"step of {dt[i] * 1e3:.4g} ms after t = {t[i]:.4f} s")
+            msg = (f"{self.path}: references are not on a {Ts * 1e3:g} ms grid (model.Ts of the parameters): "
+                   f"step of {dt[i] * 1e3:.4g} ms after t = {t[i]:.4f} s")
+            step = float(np.median(dt))
+            if abs(step / (1e3 * Ts) - 1) < 1e-3:
+                msg += f"; every step is {step:g} s, a thousand times Ts: the times look like milliseconds, write the header as 't [ms]'"
+            elif abs(step / (2 * Ts) - 1) < 1e-3 or abs(step / (5 * Ts) - 1) < 1e-3:
+                msg += f"; the references are logged every {step * 1e3:g} ms: log them at every control tick ({Ts * 1e3:g} ms)"
+            raise LogError(msg)
         return t
 
 

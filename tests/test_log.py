@@ -102,3 +102,16 @@ def test_the_tip_is_about_the_rods_length_from_the_axle(tmp_path, params1):
     with pytest.raises(LogError, match="pass the robot's own"):
         read_log(f, params1)
     assert read_log(f, mj.set_value(params1, "antenna.L", 3 * 0.474)).data["p_t"].size == 3
+
+
+def test_references_off_the_control_grid_say_why(tmp_path):
+    """References every 10 s (milliseconds under an 's' header) or every 20 ms: refused by
+    the fit's tick grid with the likely cause."""
+    rows = "".join(f"{k * 10},{k},0.0\n" for k in range(5))
+    lg = read_log(_write(tmp_path, "t [s],theta_a [count],theta_a_ref [rad]\n" + rows, "ms.csv"))
+    with pytest.raises(LogError, match=r"look like milliseconds, write the header as 't \[ms\]'"):
+        lg.ticks(0.01)
+    assert read_log(_write(tmp_path, "t [ms],theta_a [count],theta_a_ref [rad]\n" + rows, "ms2.csv")).ticks(0.01).size == 5
+    rows = "".join(f"{k * 0.02},{k},0.0\n" for k in range(5))
+    with pytest.raises(LogError, match=r"logged every 20 ms: log them at every control tick \(10 ms\)"):
+        read_log(_write(tmp_path, "t [s],theta_a [count],theta_a_ref [rad]\n" + rows, "t20.csv")).ticks(0.01)
