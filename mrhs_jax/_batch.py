@@ -97,9 +97,15 @@ def _run_per_device(run_chunk, pb, rb, batched_reference, shard):
         return run_chunk(pb, rb)
     devices = [s.device for s in leaves[0].addressable_shards]
 
+    def shard_on(dev, a):
+        shards = {s.device: s.data for s in a.addressable_shards}
+        if dev not in shards:  # seen once in the test suite under load, not reproduced: say what was there
+            raise RuntimeError(f"batch_simulate: an input of shape {a.shape} has no shard on {dev} (its shards: {sorted(map(str, shards))}; "
+                               f"sharding {a.sharding}; the chunk's devices: {[str(d) for d in devices]})")
+        return shards[dev]
+
     def on(dev, tree):
-        return jax.tree_util.tree_map(
-            lambda a: next(s.data for s in a.addressable_shards if s.device == dev) if isinstance(a, jax.Array) else a, tree)
+        return jax.tree_util.tree_map(lambda a: shard_on(dev, a) if isinstance(a, jax.Array) else a, tree)
 
     def run_on(dev):
         r = on(dev, rb) if batched_reference else jax.device_put(rb, dev)
