@@ -99,7 +99,7 @@ def _run_per_device(run_chunk, pb, rb, batched_reference, shard):
 
     def shard_on(dev, a):
         shards = {s.device: s.data for s in a.addressable_shards}
-        if dev not in shards:  # seen once in the test suite under load, not reproduced: say what was there
+        if dev not in shards:  # seen once in the test suite under load (when the threads took the shards), not reproduced
             raise RuntimeError(f"batch_simulate: an input of shape {a.shape} has no shard on {dev} (its shards: {sorted(map(str, shards))}; "
                                f"sharding {a.sharding}; the chunk's devices: {[str(d) for d in devices]})")
         return shards[dev]
@@ -107,9 +107,14 @@ def _run_per_device(run_chunk, pb, rb, batched_reference, shard):
     def on(dev, tree):
         return jax.tree_util.tree_map(lambda a: shard_on(dev, a) if isinstance(a, jax.Array) else a, tree)
 
+    # each device's inputs taken here, in one thread, before the threads start: the threads
+    # then only dispatch and wait (two threads reading the same arrays' shards at once is
+    # the one difference from a sequential run that could explain the failure above)
+    inputs = {dev: (on(dev, pb), on(dev, rb) if batched_reference else jax.device_put(rb, dev)) for dev in devices}
+
     def run_on(dev):
-        r = on(dev, rb) if batched_reference else jax.device_put(rb, dev)
-        return jax.block_until_ready(run_chunk(on(dev, pb), r))
+        p_dev, r_dev = inputs[dev]
+        return jax.block_until_ready(run_chunk(p_dev, r_dev))
 
     # one host thread per device: dispatched from one thread, the per-device programs of
     # the simulation were measured to run one after the other (1.05 of 2 CPU cores busy;
