@@ -12,7 +12,7 @@ from mrhs_jax._params import MODEL_OPTIONS, SPEC, unit_of
 
 from ._data import REPORT_UNITS
 from ._log import ExperimentLog
-from ._residuals import SimOptions, log_residuals, simulate_log
+from ._residuals import SimOptions, _weigh_jit, simulate_log
 
 
 def params_from_meta(log: ExperimentLog):
@@ -111,7 +111,7 @@ def plot_fit(result, logs, options: SimOptions, outdir: Path):
         chans = list(d.channels)
         fig, ax = plt.subplots(len(chans), 1, figsize=(11, 1.8 * len(chans)), sharex=True)
         ax = np.atleast_1d(ax)
-        r, _ = log_residuals(result.params, d, options)
+        r = _weigh_jit(sim, d.channels)  # the residuals of the simulation above (not a second run)
         for a, c in zip(ax, chans):
             ch = d.channels[c]
             tf = np.asarray(sim.t)

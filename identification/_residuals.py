@@ -62,18 +62,25 @@ class SimOptions:
 DEFAULT_SIM = SimOptions()
 
 
-def _simulate_log(p, d: LogData, opts: SimOptions, adjoint):
-    p = eqx.tree_at(lambda q: (q.wheel_control, q.antenna_control), p, d.control)  # the experiment's controllers
-    V = None if d.voltages is None else (d.voltages[:, 0], d.voltages[:, 1])
-    qd0 = jnp.zeros_like(d.q0)
+@eqx.filter_jit  # one small program, not each operation compiled apart when called outside a jit (reports, validation)
+def _log_inputs(p, control, voltages, q0, meas, fb_gain):
+    """The log's simulation inputs: the parameters with its controllers, voltages, initial state, observer."""
+    p = eqx.tree_at(lambda q: (q.wheel_control, q.antenna_control), p, control)  # the experiment's controllers
+    V = None if voltages is None else (voltages[:, 0], voltages[:, 1])
+    qd0 = jnp.zeros_like(q0)
     # rod in static equilibrium for the current parameters
-    q0 = jnp.concatenate([d.q0[:2], mj.static_modal_state(p, d.q0[1])])
+    q0 = jnp.concatenate([q0[:2], mj.static_modal_state(p, q0[1])])
     fb = None
-    if d.meas is not None and d.voltages is not None:
-        # the controllers' own proportional gains, in cu/rad, times d.fb_gain (0: plain replay)
+    if meas is not None and voltages is not None:
+        # the controllers' own proportional gains, in cu/rad, times fb_gain (0: plain replay)
         k_w = p.wheel_control.Kc * p.motor_unit_per_rad(p.wheel_motor)
         k_a = p.antenna_control.Kc * p.motor_unit_per_rad(p.antenna_motor)
-        fb = (d.meas[:, 0], d.meas[:, 1], d.fb_gain * jnp.stack([k_w, k_a]))
+        fb = (meas[:, 0], meas[:, 1], fb_gain * jnp.stack([k_w, k_a]))
+    return p, V, q0, qd0, fb
+
+
+def _simulate_log(p, d: LogData, opts: SimOptions, adjoint):
+    p, V, q0, qd0, fb = _log_inputs(p, d.control, d.voltages, d.q0, d.meas, d.fb_gain)
     return mj.simulate(p, d.reference, friction=opts.friction, smoothing=opts.smoothing, substeps=opts.substeps, output_substeps=K_FINE,
                        initial_state=(q0, qd0), voltages=V, voltage_feedback=fb, adjoint=adjoint, quantization=opts.quantization,
                        check=False).fine

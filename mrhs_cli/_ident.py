@@ -168,7 +168,11 @@ def cmd_fit(args) -> int:
     write_json(args.out, out)  # after the estimates are printed: a failure here loses nothing on screen
     if args.report:
         ropts = SimOptions(loop="replay" if args.loop == "replay" else "closed", friction=res.friction)
+        if progress is not None:
+            progress.doing(f"report: {'report.md' if args.no_plots else f'report.md and the plots of {len(logs)} log(s)'} -> {args.report}")
         files = write_report(res, logs, ropts, args.report, reference, ref_label, validation, plots=not args.no_plots)
+        if progress is not None:
+            progress.doing(None)
         write_json(Path(args.report) / "fit.json", out)
         print(f"report -> {args.report} ({', '.join(Path(f).name for f in files)})")
     if progress is not None:

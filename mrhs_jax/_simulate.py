@@ -584,13 +584,23 @@ def simulate(
         fb = (meas, jnp.asarray(gains, dtype=jnp.float64))
     outs, status, fail_index = _run(params, reference, cfg, jnp.asarray(smoothing, dtype=jnp.float64), y_init, V_seq, fb)
     k = output_substeps
-    t_fine = (reference.t[:, None] + params.Ts / k * jnp.arange(k)[None, :]).reshape(-1)
     traced = isinstance(status, jax.core.Tracer)
     if check and not traced and int(status) != 0:
         i = int(fail_index)
-        raise SimulationError(f"simulation failed: {STATUS[int(status)]} at t = {float(t_fine[i]):.4f} s (sample {i}); no result returned")
+        t_i = float(np.asarray(reference.t)[i // k]) + float(params.Ts) / k * (i % k)
+        raise SimulationError(f"simulation failed: {STATUS[int(status)]} at t = {t_i:.4f} s (sample {i}); no result returned")
     if check and traced:
         outs = eqx.error_if(outs, status != 0, "simulation failed: non-finite state, too many stick-slip events or a failed solve")
+    return _results(outs, status, fail_index, reference, params.Ts, k, friction)
+
+
+# One small program per output layout for the slicing of the run's outputs into a
+# SimulationResult: done op by op, a first run of a new shape compiled each of its dozens
+# of operations apart, each too quick to compile for the persistent cache to keep it, so
+# every process paid them again (docs/performance.md, "Eager operations")
+@eqx.filter_jit
+def _results(outs, status, fail_index, reference, Ts, k, friction):
+    t_fine = (reference.t[:, None] + Ts / k * jnp.arange(k)[None, :]).reshape(-1)
 
     def build(sel, t):
         o = {kk: v[sel] for kk, v in outs.items() if kk != "fail"}
@@ -601,8 +611,7 @@ def simulate(
             p_b_ref=rep(reference.p_b), status=status, fail_index=fail_index, friction=friction,
         )
 
-    ticks = slice(None, None, k)
-    res = build(ticks, reference.t)
+    res = build(slice(None, None, k), reference.t)
     if k > 1:
         res = eqx.tree_at(lambda r: r.fine, res, build(slice(None), t_fine), is_leaf=lambda x: x is None)
     return res

@@ -93,8 +93,9 @@ def test_fit_cli_writes_json_and_report(tmp_path, params1, clean_log, capsys):
     ov.write_text("[model]\nn_modes = 1\n")
     out = tmp_path / "fit.json"
     rc = main(["fit", str(f), "--params", str(ov), "--free", "EI,rho", "--loop", "replay", "--max-steps", "20", "--out", str(out),
-               "--report", str(tmp_path / "rep"), "--quiet"])
+               "--report", str(tmp_path / "rep")])
     assert rc == 0
+    assert "report: report.md and the plots of 1 log(s) ->" in capsys.readouterr().err  # the report's step has its progress line
     import json
 
     js = json.loads(out.read_text())

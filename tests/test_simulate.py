@@ -239,6 +239,21 @@ def test_exact_friction_vmaps(params1):
     np.testing.assert_allclose(jax.vmap(run)(As), jnp.stack([run(a) for a in As]), rtol=1e-12, atol=1e-15)
 
 
+def test_failure_time_is_that_of_the_first_bad_sample(params):
+    """The error names the time and index of the first bad sample of the fine output (the
+    result's slicing is a compiled program of its own; the message is built beside it)."""
+    ref = mj.reference_preset(params, "paper-like", duration=1.0)
+    kw = dict(friction="smooth", substeps=4, solver=mj.RK4(), output_substeps=2)  # 2 steps per half period: omega_4 h = 5.4, unstable
+    r = mj.simulate(params, ref, check=False, **kw)
+    i = int(r.fail_index)
+    assert i > 0 and int(r.status) == 1
+    f = r.fine
+    ok = np.isfinite(np.asarray(f.theta_w)) & np.isfinite(np.asarray(f.theta_a)) & np.all(np.isfinite(np.asarray(f.phi)), axis=1)
+    assert ok[:i].all() and not ok[i]
+    with pytest.raises(mj.SimulationError, match=rf"non-finite state at t = {float(r.fine.t[i]):.4f} s \(sample {i}\)"):
+        mj.simulate(params, ref, **kw)
+
+
 def test_failures_say_what_and_when(params):
     ref = mj.reference_preset(params, "paper-like", duration=1.0)
     with pytest.raises(mj.SimulationError, match=r"non-finite state at t = [0-9.]+ s"):
