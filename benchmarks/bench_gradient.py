@@ -39,6 +39,21 @@ import numpy as np
 
 import mrhs_jax as mj
 
+X0 = jnp.array([0.08671, 5.3e-3, 11956.0, 200.0])  # (EI, rho, A_a, B_a) of Tables II-III
+
+
+def gradient_loss(p, ref, solver=None):
+    """The benchmark's loss of x = (EI, rho, A_a, B_a): mean Gamma_c^2 (scaled) plus the mean
+    squared theta_a tracking error over `ref`, smooth friction, unquantised feedback;
+    ``loss(x, adjoint=None)``."""
+
+    def loss(x, adjoint=None):
+        q = p.replace(EI=x[0], rho=x[1], **{"antenna_motor.A": x[2], "antenna_motor.B": x[3]})
+        r = mj.simulate(q, ref, friction="smooth", quantization=False, solver=solver, adjoint=adjoint)
+        return jnp.mean(r.gamma_c_balance**2) * 1e4 + jnp.mean((r.theta_a - r.theta_a_ref) ** 2) * 1e3
+
+    return loss
+
 
 def main(argv=None):
     ap = argparse.ArgumentParser()
@@ -52,12 +67,8 @@ def main(argv=None):
     ref = mj.reference_preset(p, "paper-like", duration=args.duration)
     solver = None if args.defaults else mj.ModalRK4() if args.solver == "modal" else mj.RK4()
 
-    def loss(x, adjoint=None):
-        q = p.replace(EI=x[0], rho=x[1], **{"antenna_motor.A": x[2], "antenna_motor.B": x[3]})
-        r = mj.simulate(q, ref, friction="smooth", quantization=False, solver=solver, adjoint=adjoint)
-        return jnp.mean(r.gamma_c_balance**2) * 1e4 + jnp.mean((r.theta_a - r.theta_a_ref) ** 2) * 1e3
-
-    x0 = jnp.array([0.08671, 5.3e-3, 11956.0, 200.0])
+    loss = gradient_loss(p, ref, solver)
+    x0 = X0
     variants = (
         ("forward", jax.jit(loss)),
         ("gradient", jax.jit(jax.grad(loss))),  # the default: TickAdjoint

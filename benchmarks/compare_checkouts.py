@@ -76,14 +76,11 @@ def _worker(names, cache):
         cases["replay_res"] = lambda k: res(jnp.full(n, 1e-3 * k), args)
         cases["replay_jac"] = lambda k: jac(jnp.full(n, 1e-3 * k), args)
     if "gradient" in names:
-        def loss(x):
-            q = p.replace(EI=x[0], rho=x[1], **{"antenna_motor.A": x[2], "antenna_motor.B": x[3]})
-            r = mj.simulate(q, ref, friction="smooth", quantization=False, check=False)
-            return jnp.mean(r.gamma_c_balance**2) * 1e4 + jnp.mean((r.theta_a - r.theta_a_ref) ** 2) * 1e3
+        sys.path.insert(0, str(ROOT / "benchmarks"))
+        from bench_gradient import X0, gradient_loss  # this folder's benchmark, the checkout's package
 
-        grad = jax.jit(jax.grad(loss))
-        x0 = jnp.array([0.08671, 5.3e-3, 11956.0, 200.0])
-        cases["gradient"] = lambda k: grad(x0 * (1.0 + 1e-4 * k))
+        grad = jax.jit(jax.grad(gradient_loss(p, ref)))
+        cases["gradient"] = lambda k: grad(X0 * (1.0 + 1e-4 * k))
     for name in names:
         jax.block_until_ready(cases[name](0))
     print("ready", flush=True)

@@ -169,7 +169,8 @@ def cmd_fit(args) -> int:
     if args.report:
         ropts = SimOptions(loop="replay" if args.loop == "replay" else "closed", friction=res.friction)
         if progress is not None:
-            progress.doing(f"report: {'report.md' if args.no_plots else f'report.md and the plots of {len(logs)} log(s)'} -> {args.report}")
+            what = "report.md" if args.no_plots else f"report.md and the plots of {len(logs)} log(s)"
+            progress.doing(f"report: {what} -> {args.report}")
         files = write_report(res, logs, ropts, args.report, reference, ref_label, validation, plots=not args.no_plots)
         if progress is not None:
             progress.doing(None)
