@@ -154,11 +154,13 @@ def prepare(log: ExperimentLog, params, *, channels=None, sigma=None, loop: str 
 
 class _Stacked(eqx.Module):
     """Several logs' data padded to one shape and stacked on a leading axis: the residuals
-    run one compiled simulation over them in turn (``jax.lax.map``), so that a fit of
-    several logs compiles the simulation once. Measured (two 10 s logs, exact friction,
-    residuals and Jacobian): 14.1 s to compile against 22.3 s for one simulation per log,
-    1.42 against 1.23 s to run; ``jax.vmap`` over the logs compiled no faster (29.9 s)
-    and ran slower (1.58 s): its batched event loops run every member's branches."""
+    run one compiled simulation over them at once (``jax.vmap``), so that a fit of several
+    logs compiles the simulation once. Measured (the README's two 10 s logs, exact
+    friction, nine free parameters, docs/performance.md "Fit"): against ``jax.lax.map``
+    (one log after the other) the residuals take 0.86 and the Jacobian 0.88 of the time
+    (the compiled loops are bound by their kernel count, which a batch shares), and the
+    Jacobian compiles in 31-32 s against 35-36 s. (With the fixed-step RK4 of 2026-12-15,
+    compute-bound, ``lax.map`` had been the faster, 1.42 s against 1.58 s.)"""
 
     d: LogData
     n_logs: int = eqx.field(static=True)

@@ -13,7 +13,12 @@ Python (a few microseconds per step against ~0.2-0.5 s per simulation) around
   (one ``jax.jvp`` per parameter, vmapped: one compiled program that also gives the
   Gauss-Newton covariance and the profile scans' projection basis),
 
-so that every stage of a fit compiles two programs that the rest of the fit shares.
+so that every stage of a fit compiles two programs that the rest of the fit shares. After
+an accepted step (and at the first) the trial point is evaluated by the second program
+alone: the steps of a fit are mostly accepted, and the Jacobian there is then already at
+hand (one call of about 2.6 residual evaluations instead of two of 3.6 together; measured
+with the README's main command, docs/performance.md, "Fit"); after a rejected step the
+residuals alone.
 
 The algorithm is Marquardt's with Nielsen's damping update (K. Madsen, H. B. Nielsen,
 O. Tingleff, *Methods for non-linear least squares problems*, 2nd ed., DTU 2004,
@@ -93,12 +98,18 @@ def levenberg_marquardt(residuals: Callable, residuals_and_jacobian: Callable, z
         pred = -(g @ h + 0.5 * h @ A @ h)
         zt = z.copy()
         zt[idx] += h
-        rt = np.asarray(residuals(zt), dtype=float)
+        if rejects == 0:
+            # after an accepted step the next is accepted too, mostly: the trial point's
+            # Jacobian comes with its residuals in one call (a rejected trial then costs a
+            # Jacobian instead of a residual vector)
+            rt, Jn = (np.asarray(a, dtype=float) for a in residuals_and_jacobian(zt))
+        else:
+            rt, Jn = np.asarray(residuals(zt), dtype=float), None
         lt = 0.5 * float(rt @ rt) if np.all(np.isfinite(rt)) else math.inf
         rho = (loss - lt) / pred if pred > 0 else -1.0
         ok = math.isfinite(lt) and rho > 0
         if ok:
-            rn, Jn = (np.asarray(a, dtype=float) for a in residuals_and_jacobian(zt))
+            rn, Jn = (rt, Jn) if Jn is not None else (np.asarray(a, dtype=float) for a in residuals_and_jacobian(zt))
             Jna = Jn[:, idx]
             with np.errstate(over="ignore", invalid="ignore"):
                 An, gn = Jna.T @ Jna, Jna.T @ rn

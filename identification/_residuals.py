@@ -119,7 +119,7 @@ def residual_vector(z, args):
             r, _ = log_residuals(p, d, opts, adjoint)
             return jnp.concatenate([r[c] for c in sorted(r)])
 
-        r = jax.lax.map(one, data.d).reshape(-1)  # one compiled simulation, run log after log
+        r = jax.vmap(one)(data.d).reshape(-1)  # one compiled simulation over the logs at once
     else:
         rs = []
         for d in data:

@@ -230,7 +230,7 @@ def test_cycle_rescan_finds_the_frequency_at_the_other_estimates():
 
 
 def test_several_logs_stack_into_one_simulation(params1):
-    """Logs of one kind are padded and stacked (one compiled simulation, run log after log):
+    """Logs of one kind are padded and stacked (one compiled simulation over the logs at once):
     the same residuals as one simulation per log, the padding not counted."""
     import diffrax
     import jax.numpy as jnp
@@ -251,9 +251,11 @@ def test_several_logs_stack_into_one_simulation(params1):
     assert r2.size > r1.size  # the shorter log is padded ...
     assert D.n_samples(st) == D.n_samples(tup) == r1.size  # ... and the padding is not counted
     keep = np.abs(r2) > 0
-    np.testing.assert_allclose(np.sort(r2[keep]), np.sort(r1[np.abs(r1) > 0]), rtol=1e-12)
-    np.testing.assert_allclose(J2.T @ r2, J1.T @ r1, rtol=1e-10)
-    np.testing.assert_allclose(J2.T @ J2, J1.T @ J1, rtol=1e-10)
+    np.testing.assert_allclose(np.sort(r2[keep]), np.sort(r1[np.abs(r1) > 0]), rtol=1e-12, atol=1e-12)  # in units of sigma
+    # to rounding relative to the largest entry (an entry near zero is a cancellation)
+    g1, A1 = J1.T @ r1, J1.T @ J1
+    np.testing.assert_allclose(J2.T @ r2, g1, rtol=1e-10, atol=1e-12 * np.abs(g1).max())
+    np.testing.assert_allclose(J2.T @ J2, A1, rtol=1e-10, atol=1e-12 * np.abs(A1).max())
 
 
 def test_fit_stage_holds_the_fixed_names(params1, clean_log):

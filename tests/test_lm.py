@@ -86,3 +86,28 @@ def test_linear_least_squares_any_damping(mu0):
     res = lambda z: A @ z - b
     out = levenberg_marquardt(res, lambda z: (res(z), A), np.zeros(4), mu0=mu0, max_steps=200, ftol=1e-15, xtol=1e-15)
     np.testing.assert_allclose(out.z, np.linalg.lstsq(A, b, rcond=None)[0], rtol=1e-7, atol=1e-9)
+
+
+def test_a_trial_point_after_an_accepted_step_is_evaluated_with_its_jacobian():
+    """After an accepted step (and at the first) a trial point is evaluated by the residuals
+    with the Jacobian alone, in one call; after a rejected one by the residuals alone, and
+    again with the Jacobian only where it is accepted. Rosenbrock from the classical start
+    rejects some steps on its way."""
+    res0, rj0 = _rosenbrock()
+    calls = []
+    res = lambda z: (calls.append(("r", tuple(z))), res0(z))[1]
+    rj = lambda z: (calls.append(("rj", tuple(z))), rj0(z))[1]
+    out = levenberg_marquardt(res, rj, [-1.2, 1.0], max_steps=200, ftol=1e-12, xtol=1e-12)
+    assert out.converged
+    np.testing.assert_allclose(out.z, [1.0, 1.0], atol=1e-8)
+    flags = [h["accepted"] for h in out.history[1:]]
+    assert any(flags) and not all(flags)
+    expected = ["rj"]  # the start
+    for k, accepted in enumerate(flags):
+        after_accepted = k == 0 or flags[k - 1]
+        expected += ["rj"] if after_accepted else ["r", "rj"] if accepted else ["r"]
+    assert [kind for kind, _ in calls] == expected
+    # a point is evaluated twice only as a rejected step's successor: residuals, then Jacobian
+    for (k1, z1), (k2, z2) in zip(calls, calls[1:]):
+        assert z1 != z2 or (k1, k2) == ("r", "rj")
+    assert sum(k == "r" for k, _ in calls) < sum(k == "rj" for k, _ in calls)
