@@ -43,7 +43,7 @@ def child(case: str, cache: str, scipy: bool, scipy_max_nfev: int) -> dict:
     import mrhs_jax as mj
     from identification._data import prepare_all
     from identification._freeset import FreeSet
-    from identification._residuals import _RES, _RJ
+    from identification._residuals import _RES, _RJ, by_log
 
     mj.enable_compilation_cache(cache)
     base = mj.load_params()
@@ -74,16 +74,16 @@ def child(case: str, cache: str, scipy: bool, scipy_max_nfev: int) -> dict:
         fs = FreeSet.build(start, cont)
         d = prepare_all(logs, start, loop="replay")
         args_r = (fs, start, d, ex, diffrax.ForwardMode())
-        np.asarray(_RES(jnp.zeros(len(cont)), args_r))  # compiled already by fit_stage: SciPy's clock starts after
+        np.asarray(by_log(_RES, jnp.zeros(len(cont)), args_r))  # compiled already by fit_stage: SciPy's clock starts after
         nfev = [0, 0]
 
         def fun(z):
             nfev[0] += 1
-            return np.asarray(_RES(jnp.asarray(z), args_r))
+            return np.asarray(by_log(_RES, jnp.asarray(z), args_r))
 
         def jac(z):
             nfev[1] += 1
-            return np.asarray(_RJ(jnp.asarray(z), args_r)[1])
+            return np.asarray(by_log(_RJ, jnp.asarray(z), args_r)[1])
 
         t3 = time.perf_counter()
         sp = least_squares(fun, np.zeros(len(cont)), jac="2-point", method="trf", max_nfev=scipy_max_nfev, xtol=1e-10, ftol=1e-10)

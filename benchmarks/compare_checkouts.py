@@ -20,7 +20,9 @@ checkout since 2026-12-18):
   defaults with exact (stick-slip events) or smooth friction;
 - ``replay_res``, ``replay_jac``: the exact-friction replay of the README's two shipped
   logs, its residual vector and its forward-mode Jacobian over the nine default free
-  parameters (the programs of the fit's ExactFrictionReplay stage);
+  parameters (the programs of the fit's ExactFrictionReplay stage, called as the fit
+  calls them: ``identification._residuals.by_log`` where the checkout has it, one call
+  per log in threads, else the stacked logs' program);
 - ``gradient``: the reverse-mode gradient of bench_gradient.py's loss (smooth friction,
   unquantised, 10 s), with `simulate`'s default adjoint.
 """
@@ -71,10 +73,16 @@ def _worker(names, cache):
         logs = [read_log(ROOT / "data/logs/paper_like_synthetic.csv"), read_log(ROOT / "data/logs/breakaway_synthetic.csv")]
         fs = FreeSet.build(p, list(DEFAULT_FREE))
         args = (fs, p, prepare_all(logs, p, loop="replay"), SimOptions(friction="exact", loop="replay"), diffrax.ForwardMode())
-        res, jac = eqx.filter_jit(residual_vector), eqx.filter_jit(residuals_and_jacobian)
         n = len(fs.names)
-        cases["replay_res"] = lambda k: res(jnp.full(n, 1e-3 * k), args)
-        cases["replay_jac"] = lambda k: jac(jnp.full(n, 1e-3 * k), args)
+        from identification import _residuals as R
+
+        if hasattr(R, "by_log"):  # as the fit calls them: one call per log, in threads
+            cases["replay_res"] = lambda k: R.by_log(R._RES, jnp.full(n, 1e-3 * k), args)
+            cases["replay_jac"] = lambda k: R.by_log(R._RJ, jnp.full(n, 1e-3 * k), args)
+        else:  # checkouts before 2026-12-21: the stacked logs' program
+            res, jac = eqx.filter_jit(residual_vector), eqx.filter_jit(residuals_and_jacobian)
+            cases["replay_res"] = lambda k: res(jnp.full(n, 1e-3 * k), args)
+            cases["replay_jac"] = lambda k: jac(jnp.full(n, 1e-3 * k), args)
     if "gradient" in names:
         sys.path.insert(0, str(ROOT / "benchmarks"))
         from bench_gradient import X0, gradient_loss  # this folder's benchmark, the checkout's package

@@ -153,18 +153,28 @@ def prepare(log: ExperimentLog, params, *, channels=None, sigma=None, loop: str 
 
 
 class _Stacked(eqx.Module):
-    """Several logs' data padded to one shape and stacked on a leading axis: the residuals
-    run one compiled simulation over them at once (``jax.vmap``), so that a fit of several
-    logs compiles the simulation once. Measured (the README's two 10 s logs, exact
+    """Several logs' data padded to one shape and stacked on a leading axis, so that a fit
+    of several logs compiles the simulation once. The fit calls its programs log by log
+    (:func:`~identification._residuals.by_log`: the same single-log program for each of
+    :meth:`parts`, in threads); inside a compiled program the residuals run over the
+    stacked logs at once (``jax.vmap``). Measured (the README's two 10 s logs, exact
     friction, nine free parameters, docs/performance.md "Fit"): against ``jax.lax.map``
-    (one log after the other) the residuals take 0.86 and the Jacobian 0.88 of the time
-    (the compiled loops are bound by their kernel count, which a batch shares), and the
-    Jacobian compiles in 31-32 s against 35-36 s. (With the fixed-step RK4 of 2026-12-15,
-    compute-bound, ``lax.map`` had been the faster, 1.42 s against 1.58 s.)"""
+    (one log after the other) the vmapped residuals take 0.86 and the Jacobian 0.88 of the
+    time (the compiled loops are bound by their kernel count, which a batch shares), and
+    the Jacobian compiles in 31-32 s against 35-36 s. (With the fixed-step RK4 of
+    2026-12-15, compute-bound, ``lax.map`` had been the faster, 1.42 s against 1.58 s.)"""
 
     d: LogData
     n_logs: int = eqx.field(static=True)
     n_samples: int = eqx.field(static=True)
+
+    def parts(self) -> tuple:
+        """The padded logs, one :class:`LogData` each (the same shapes and static fields, so
+        one compiled program serves them all): the stacked arrays' rows copied out on the
+        host, with no compiled operation."""
+        leaves, treedef = jax.tree_util.tree_flatten(self.d)
+        host = [np.asarray(a) for a in leaves]
+        return tuple(jax.tree_util.tree_unflatten(treedef, [jax.device_put(a[i]) for a in host]) for i in range(self.n_logs))
 
 
 def _pad(a, n, mode):

@@ -21,7 +21,7 @@ from ._errors import FitError
 from ._freeset import DEFAULT_FREE, SEARCH_FACTOR, FreeSet
 from ._optim import adam, host_lm, optimistix_lm
 from ._progress import as_progress
-from ._residuals import _RES, _RJ, DEFAULT_SIM, SimOptions, channel_rmse
+from ._residuals import _RES, _RJ, DEFAULT_SIM, SimOptions, by_log, channel_rmse
 from ._result import FitResult
 from ._uncertainty import channel_chi2, gauss_newton, misfit_test, misfit_warning
 
@@ -72,8 +72,8 @@ def fit_stage(logs, params, *, free=DEFAULT_FREE, fixed=(), method: str = "lm", 
     n_free = len(fs.names)
     args_fwd = (fs, params, data, options, diffrax.ForwardMode())
     args_rev = (fs, params, data, options, None)
-    res = lambda z: np.asarray(_RES(jnp.asarray(z), args_fwd))
-    rj = lambda z: tuple(map(np.asarray, _RJ(jnp.asarray(z), args_fwd)))
+    res = lambda z: np.asarray(by_log(_RES, jnp.asarray(z), args_fwd))
+    rj = lambda z: tuple(map(np.asarray, by_log(_RJ, jnp.asarray(z), args_fwd)))
     history: list[dict] = []
     z0 = np.zeros(n_free)
     last = {}  # the residuals and Jacobian at the LM estimate (the covariance reuses them)

@@ -22,7 +22,7 @@ from mrhs_jax._params import get_value, resolve_name, set_value, unit_of
 from ._data import prepare_all
 from ._freeset import FreeSet
 from ._progress import as_progress
-from ._residuals import _RES, _RES_BATCH, _RJ, SimOptions
+from ._residuals import _RES, _RES_BATCH, _RJ, SimOptions, by_log
 
 # Stage 3: exact stick-slip
 # --------------------------------------------------------------------------------------
@@ -110,7 +110,7 @@ def profile_scan(logs, params, name, options: SimOptions, *, sigma=None, channel
         return 0.5 * rr
 
     def loss_at(f):
-        return loss_of(np.asarray(_RES(z0, (fs, set_value(params, name, v0 * f), data, loop_opts, diffrax.ForwardMode()))))
+        return loss_of(np.asarray(by_log(_RES, z0, (fs, set_value(params, name, v0 * f), data, loop_opts, diffrax.ForwardMode()))))
 
     bnames = tuple(resolve_name(n) for n in (batch_names or [name]))
     col = bnames.index(resolve_name(name))
@@ -123,7 +123,7 @@ def profile_scan(logs, params, name, options: SimOptions, *, sigma=None, channel
             chunk = factors[a:a + SCAN_BATCH]
             rows = batch_rows(params, bnames)
             rows[:, col] = v0 * np.asarray(chunk + [chunk[-1]] * (SCAN_BATCH - len(chunk)))
-            R = np.asarray(_RES_BATCH(z0, (fs, params, data, loop_opts, diffrax.ForwardMode()), bnames, jnp.asarray(rows)))
+            R = np.asarray(by_log(_RES_BATCH, z0, (fs, params, data, loop_opts, diffrax.ForwardMode()), bnames, jnp.asarray(rows), axis=1))
             out += [loss_of(R[k]) for k in range(len(chunk))]
         return out
 
@@ -261,7 +261,7 @@ def projection_basis(logs, params, free, cols, options, sigma, channels):
     (exact replay), from the compiled Jacobian of the free set `free`."""
     fs = FreeSet.build(params, free)
     data = prepare_all(logs, params, channels=channels, sigma=sigma, loop="replay")
-    _, J = _RJ(jnp.zeros(len(fs.names)), (fs, params, data, options, diffrax.ForwardMode()))
+    _, J = by_log(_RJ, jnp.zeros(len(fs.names)), (fs, params, data, options, diffrax.ForwardMode()))
     J = np.asarray(J)[:, [fs.names.index(resolve_name(n)) for n in cols]]
     if not np.all(np.isfinite(J)):
         return None

@@ -21,6 +21,8 @@ reads them back traced as well as compiled.
 from __future__ import annotations
 
 import dataclasses
+import os
+from concurrent.futures import ThreadPoolExecutor
 
 import diffrax
 import equinox as eqx
@@ -165,12 +167,36 @@ _RES = StoredProgram(residual_vector)
 _RJ = StoredProgram(residuals_and_jacobian)
 _RES_BATCH = StoredProgram(residual_batch)
 
+# stacked logs run as one call per log, at once on up to this many threads (1: the stacked
+# program, its logs vmapped)
+LOG_THREADS = max(1, min(4, os.cpu_count() or 1))
+_LOG_POOL: list = []
+
+
+def by_log(program, z, args, *rest, axis: int = 0):
+    """``program(z, args, *rest)`` (one of :data:`_RES`, :data:`_RJ`, :data:`_RES_BATCH`) as
+    the fit calls it: for stacked logs (:class:`~identification._data._Stacked`) one call per
+    log of the same compiled program (the logs are padded to one shape), at once in threads
+    (a compiled program releases Python's lock), the results joined along the residual axis
+    `axis` (0; 1 for the batch's rows). The residuals are those of the stacked program in
+    its order, to rounding. Why: the exact replay's loops are bound by their kernels per
+    step, and a batch of logs runs every log's event branches; measured (the README's two
+    10 s logs, the Jacobian, 7 alternating rounds, docs/performance.md "Fit"): 0.64 s in two
+    threads against 0.97 s vmapped and 1.06 s one log after the other. NumPy arrays out."""
+    free, base, data, opts, adjoint = args
+    if not isinstance(data, _Stacked) or LOG_THREADS < 2:
+        return program(z, args, *rest)
+    if not _LOG_POOL:
+        _LOG_POOL.append(ThreadPoolExecutor(LOG_THREADS, thread_name_prefix="mrhs-log"))
+    outs = list(_LOG_POOL[0].map(lambda part: program(z, (free, base, (part,), opts, adjoint), *rest), data.parts()))
+    return jax.tree_util.tree_map(lambda *xs: np.concatenate([np.asarray(x) for x in xs], axis=axis), *outs)
+
 
 def replay_residuals(logs, params, free, options: SimOptions, sigma=None, channels=None) -> np.ndarray:
     """The residual vector of the plain replay at `params` (z = 0 for the free set `free`)."""
     fs = FreeSet.build(params, free)
     data = prepare_all(logs, params, channels=channels, sigma=sigma, loop="replay")
-    return np.asarray(_RES(jnp.zeros(len(fs.names)), (fs, params, data, dataclasses.replace(options, loop="replay"), diffrax.ForwardMode())))
+    return np.asarray(by_log(_RES, jnp.zeros(len(fs.names)), (fs, params, data, dataclasses.replace(options, loop="replay"), diffrax.ForwardMode())))
 
 
 def replay_loss(logs, params, *, free=DEFAULT_FREE, options: SimOptions = DEFAULT_SIM, sigma=None, channels=None) -> float:
@@ -184,7 +210,7 @@ def observer_replay_loss(logs, params, *, gain: float = 1.0, options: SimOptions
     :class:`~identification.ObserverReplay`, `gain` times the controllers' gains) at `params`."""
     fs = FreeSet.build(params, ["antenna.EI"])  # a free set is the program's argument; z = 0 is `params`
     data = prepare_all(logs, params, loop="feedback", feedback_gain=gain)
-    r = np.asarray(_RES(jnp.zeros(1), (fs, params, data, dataclasses.replace(options, loop="replay"), diffrax.ForwardMode())))
+    r = np.asarray(by_log(_RES, jnp.zeros(1), (fs, params, data, dataclasses.replace(options, loop="replay"), diffrax.ForwardMode())))
     return 0.5 * float(r @ r)
 
 

@@ -34,7 +34,7 @@ from ._freeset import FreeSet, value_of
 from ._least_squares import fit_stage
 from ._profile import at_once
 from ._progress import Progress
-from ._residuals import _RES, _RES_BATCH, _RJ, SimOptions, replay_loss
+from ._residuals import _RES, _RES_BATCH, _RJ, SimOptions, by_log, replay_loss
 from ._result import FitResult
 from ._spectral import MIN_MOTION_S, _lowest, ft_span, ring_window, spectral_stiffness
 
@@ -402,8 +402,8 @@ class ExactFrictionReplay(Stage):
             return False
         fs, args = self._exact_args(problem, params)
         z = jnp.zeros(len(fs.names))
-        np.asarray(_RES(z, args))
-        np.asarray(_RJ(z, args)[1])
+        np.asarray(by_log(_RES, z, args))
+        np.asarray(by_log(_RJ, z, args)[1])
         return True
 
     @staticmethod
@@ -424,7 +424,7 @@ class ExactFrictionReplay(Stage):
         if not (self.ahead and scan and _profile.SCAN_BATCH > 1):
             return False
         fs, args = self._exact_args(problem, params)
-        np.asarray(_RES_BATCH(jnp.zeros(len(fs.names)), args, scan, jnp.asarray(_profile.batch_rows(params, scan))))
+        np.asarray(by_log(_RES_BATCH, jnp.zeros(len(fs.names)), args, scan, jnp.asarray(_profile.batch_rows(params, scan)), axis=1))
         return True
 
     def scans_ready(self, problem):
@@ -443,7 +443,7 @@ class ExactFrictionReplay(Stage):
         fs = FreeSet.build(start, problem.free)
         prog.doing("  the smooth replay's loss at the start")
         d = prepare_all(problem.logs, start, channels=problem.channels, sigma=problem.sigma, loop="replay")
-        rs = np.asarray(_RES(jnp.zeros(len(fs.names)), (fs, start, d, sim_s, diffrax.ForwardMode())))
+        rs = np.asarray(by_log(_RES, jnp.zeros(len(fs.names)), (fs, start, d, sim_s, diffrax.ForwardMode())))
         L_smooth = 0.5 * float(rs @ rs)
         all_logs = problem.all_logs
         if problem.exact_logs:

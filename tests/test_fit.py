@@ -229,7 +229,7 @@ def test_cycle_rescan_finds_the_frequency_at_the_other_estimates():
     assert cand2 is None or f1(cand2) == pytest.approx(f1(truth), rel=0.003)
 
 
-def test_several_logs_stack_into_one_simulation(params1):
+def test_several_logs_stack_into_one_simulation(params1, monkeypatch):
     """Logs of one kind are padded and stacked (one compiled simulation over the logs at once):
     the same residuals as one simulation per log, the padding not counted."""
     import diffrax
@@ -252,6 +252,12 @@ def test_several_logs_stack_into_one_simulation(params1):
     assert D.n_samples(st) == D.n_samples(tup) == r1.size  # ... and the padding is not counted
     keep = np.abs(r2) > 0
     np.testing.assert_allclose(np.sort(r2[keep]), np.sort(r1[np.abs(r1) > 0]), rtol=1e-12, atol=1e-12)  # in units of sigma
+    # as the fit calls it: one call per log of one program (the logs padded alike), in threads
+    monkeypatch.setattr(R, "LOG_THREADS", 2)
+    r3, J3 = R.by_log(R._RJ, z, (fs, params1, st, opts, diffrax.ForwardMode()))
+    np.testing.assert_allclose(r3, r2, rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(J3, J2, rtol=1e-10, atol=1e-12 * np.abs(J2).max())
+    assert [p.reference.t.shape for p in st.parts()] == [st.d.reference.t.shape[1:]] * 2
     # to rounding relative to the largest entry (an entry near zero is a cancellation)
     g1, A1 = J1.T @ r1, J1.T @ J1
     np.testing.assert_allclose(J2.T @ r2, g1, rtol=1e-10, atol=1e-12 * np.abs(g1).max())
