@@ -170,7 +170,6 @@ _RES_BATCH = StoredProgram(residual_batch)
 # stacked logs run as one call per log, at once on up to this many threads (1: the stacked
 # program, its logs vmapped)
 LOG_THREADS = max(1, min(4, os.cpu_count() or 1))
-_LOG_POOL: list = []
 
 
 def by_log(program, z, args, *rest, axis: int = 0):
@@ -186,9 +185,12 @@ def by_log(program, z, args, *rest, axis: int = 0):
     free, base, data, opts, adjoint = args
     if not isinstance(data, _Stacked) or LOG_THREADS < 2:
         return program(z, args, *rest)
-    if not _LOG_POOL:
-        _LOG_POOL.append(ThreadPoolExecutor(LOG_THREADS, thread_name_prefix="mrhs-log"))
-    outs = list(_LOG_POOL[0].map(lambda part: program(z, (free, base, (part,), opts, adjoint), *rest), data.parts()))
+    # threads of this call's own (a pool shared between callers would queue a stage's call
+    # behind another's: measured, cold, the exact stage's first Jacobian waited 35 s behind
+    # the background compilation of the scans' batch)
+    parts = data.parts()
+    with ThreadPoolExecutor(min(LOG_THREADS, len(parts)), thread_name_prefix="mrhs-log") as pool:
+        outs = list(pool.map(lambda part: program(z, (free, base, (part,), opts, adjoint), *rest), parts))
     return jax.tree_util.tree_map(lambda *xs: np.concatenate([np.asarray(x) for x in xs], axis=axis), *outs)
 
 
