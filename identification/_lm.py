@@ -16,8 +16,8 @@ Python (a few microseconds per step against ~0.2-0.5 s per simulation) around
 so that every stage of a fit compiles two programs that the rest of the fit shares. After
 an accepted step (and at the first) the trial point is evaluated by the second program
 alone: the steps of a fit are mostly accepted, and the Jacobian there is then already at
-hand (one call of about 2.6 residual evaluations instead of two of 3.6 together; measured
-with the README's main command, docs/performance.md, "Fit"); after a rejected step the
+hand (the exact replay's Jacobian costs about 2.6 residual evaluations, so an accepted
+step costs that instead of 3.6; docs/performance.md, "Fit"); after a rejected step the
 residuals alone.
 
 The algorithm is Marquardt's with Nielsen's damping update (K. Madsen, H. B. Nielsen,

@@ -186,7 +186,7 @@ def by_log(program, z, args, *rest, axis: int = 0):
     if not isinstance(data, _Stacked) or LOG_THREADS < 2:
         return program(z, args, *rest)
     # threads of this call's own (a pool shared between callers would queue a stage's call
-    # behind another's: measured, cold, the exact stage's first Jacobian waited 35 s behind
+    # behind another's: measured, cold, the exact stage's first Jacobian waited 37 s behind
     # the background compilation of the scans' batch)
     parts = data.parts()
     with ThreadPoolExecutor(min(LOG_THREADS, len(parts)), thread_name_prefix="mrhs-log") as pool:
