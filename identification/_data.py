@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import json
 import math
+import weakref
 
 import equinox as eqx
 import jax
@@ -171,10 +172,20 @@ class _Stacked(eqx.Module):
     def parts(self) -> tuple:
         """The padded logs, one :class:`LogData` each (the same shapes and static fields, so
         one compiled program serves them all): the stacked arrays' rows copied out on the
-        host, with no compiled operation."""
-        leaves, treedef = jax.tree_util.tree_flatten(self.d)
-        host = [np.asarray(a) for a in leaves]
-        return tuple(jax.tree_util.tree_unflatten(treedef, [jax.device_put(a[i]) for a in host]) for i in range(self.n_logs))
+        host, with no compiled operation, once per stacked object (a fit calls its programs
+        a hundred times on one; the copy takes about 3 ms for the README's two logs)."""
+        key = id(self)
+        got = _PARTS.get(key)
+        if got is None:
+            leaves, treedef = jax.tree_util.tree_flatten(self.d)
+            host = [np.asarray(a) for a in leaves]
+            got = tuple(jax.tree_util.tree_unflatten(treedef, jax.device_put([a[i] for a in host])) for i in range(self.n_logs))
+            _PARTS[key] = got
+            weakref.finalize(self, _PARTS.pop, key, None)
+        return got
+
+
+_PARTS: dict[int, tuple] = {}  # id of a live _Stacked -> its parts (dropped with it)
 
 
 def _pad(a, n, mode):
