@@ -79,7 +79,8 @@ def fit_stage(logs, params, *, free=DEFAULT_FREE, fixed=(), method: str = "lm", 
     last = {}  # the residuals and Jacobian at the LM estimate (the covariance reuses them)
     kw = dict(act=act, max_steps=max_steps, rtol=rtol, progress=prog, history=history)
     runners = {
-        "lm": lambda zs: host_lm(res, rj, zs, last=last, **kw),
+        # an intermediate fit has no use for the Jacobian at its end point
+        "lm": lambda zs: host_lm(res, rj, zs, last=last, jacobian_at_end=final, **kw),
         "optimistix": lambda zs: optimistix_lm(res, args_fwd, zs, atol=atol, round_steps=round_steps, round_rtol=round_rtol, **kw),
         "adam": lambda zs: adam(args_rev, zs, atol=atol, learning_rate=learning_rate, **kw),
     }
@@ -111,7 +112,9 @@ def fit_stage(logs, params, *, free=DEFAULT_FREE, fixed=(), method: str = "lm", 
                          unidentifiable=[], rmse=[], elapsed_s=time.perf_counter() - t_start, reduced_chi2=2.0 * float(loss) / max(N - na, 1),
                          warnings=[], **common)
     # uncertainty: Gauss-Newton at the optimum
-    r, J = last[tuple(z)] if tuple(z) in last else rj(z)
+    r, J = last.get(tuple(z), (None, None))
+    if J is None:
+        r, J = rj(z)
     J = J[:, aidx]
     s2 = float(r @ r) / max(N - na, 1)
     if not np.all(np.isfinite(J)):

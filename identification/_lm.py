@@ -18,7 +18,10 @@ an accepted step (and at the first) the trial point is evaluated by the second p
 alone: the steps of a fit are mostly accepted, and the Jacobian there is then already at
 hand (the exact replay's Jacobian costs about 2.6 residual evaluations, so an accepted
 step costs that instead of 3.6; docs/performance.md, "Fit"); after a rejected step the
-residuals alone.
+residuals alone. A caller that has no use for the Jacobian at the end (an intermediate
+fit: ``jacobian_at_end=False``) gets the residuals alone at a trial point that ends the
+run if accepted (the last iteration, or a step whose predicted decrease or length is
+already below the tolerance), and the Jacobian only where the run goes on after all.
 
 The algorithm is Marquardt's with Nielsen's damping update (K. Madsen, H. B. Nielsen,
 O. Tingleff, *Methods for non-linear least squares problems*, 2nd ed., DTU 2004,
@@ -48,11 +51,13 @@ class LMResult:
     jacobian: np.ndarray  # at `z`, all columns (held ones included)
     reason: str
     history: list
+    # jacobian: None where the run ended at a point whose Jacobian was not asked for
+    # (``jacobian_at_end=False``)
 
 
 def levenberg_marquardt(residuals: Callable, residuals_and_jacobian: Callable, z0, *, active=None, max_steps: int = 60,
                         ftol: float = 1e-6, xtol: float = 1e-6, gtol: float = 1e-10, mu0: float = 1e-3, max_rejects: int = 6,
-                        show: Callable | None = None) -> LMResult:
+                        show: Callable | None = None, jacobian_at_end: bool = True) -> LMResult:
     """Minimise 1/2 |r(z)|^2 over the entries of `z` marked `active` (default all).
 
     **Arguments:** `residuals(z)` -> r (NumPy or JAX array); `residuals_and_jacobian(z)`
@@ -63,10 +68,13 @@ def levenberg_marquardt(residuals: Callable, residuals_and_jacobian: Callable, z
     change); `gtol`: or the scaled gradient is below this; `max_rejects`: stop after this
     many rejected steps in a row (the damping has grown by 2^21: a non-smooth minimum,
     reported converged when the predicted decrease there is below `ftol`); `show(k,
-    loss, mu, accepted)` is called after every iteration.
+    loss, mu, accepted)` is called after every iteration; `jacobian_at_end`: False where
+    the caller does not use the Jacobian at the end point (the result's ``jacobian`` is
+    then None when the run ends on an accepted step that did not need it).
 
     A non-finite residual vector at a trial point is a rejected step, and so is a trial
-    point whose Jacobian is not finite or overflows J^T J.
+    point whose Jacobian is not finite or overflows J^T J (where it is computed: with
+    ``jacobian_at_end=False`` the end point's Jacobian is not, nor checked).
     """
     z = np.array(z0, dtype=float)
     act = np.ones(z.size, bool) if active is None else np.asarray(active, bool)
@@ -98,7 +106,13 @@ def levenberg_marquardt(residuals: Callable, residuals_and_jacobian: Callable, z
         pred = -(g @ h + 0.5 * h @ A @ h)
         zt = z.copy()
         zt[idx] += h
-        if rejects == 0:
+        small = float(np.max(np.abs(h))) <= xtol * (1.0 + float(np.max(np.abs(zt[idx]))))
+        # accepted, this trial point ends the run (for certain, or likely: a predicted
+        # decrease below ftol is mostly the actual one): no Jacobian there, if not wanted
+        ends = not jacobian_at_end and (k == max_steps or small or pred <= ftol * loss)
+        if ends:
+            rt, Jn = np.asarray(residuals(zt), dtype=float), None
+        elif rejects == 0:
             # after an accepted step the next is accepted too, mostly: the trial point's
             # Jacobian comes with its residuals in one call (a rejected trial then costs a
             # Jacobian instead of a residual vector)
@@ -108,7 +122,13 @@ def levenberg_marquardt(residuals: Callable, residuals_and_jacobian: Callable, z
         lt = 0.5 * float(rt @ rt) if np.all(np.isfinite(rt)) else math.inf
         rho = (loss - lt) / pred if pred > 0 else -1.0
         ok = math.isfinite(lt) and rho > 0
-        if ok:
+        decrease = loss - lt
+        done = ok and ((decrease <= ftol * lt and pred <= ftol * lt) or small)
+        if ok and ends and (done or k == max_steps):
+            # the run ends here and the caller has no use for the Jacobian
+            z, r, J, Ja, A, g = zt, rt, None, None, None, None
+            loss = lt
+        elif ok:
             rn, Jn = (rt, Jn) if Jn is not None else (np.asarray(a, dtype=float) for a in residuals_and_jacobian(zt))
             Jna = Jn[:, idx]
             with np.errstate(over="ignore", invalid="ignore"):
@@ -118,11 +138,11 @@ def levenberg_marquardt(residuals: Callable, residuals_and_jacobian: Callable, z
             # step is rejected rather than taken to a point whose J would give NaN steps and
             # a meaningless covariance
             ok = bool(np.all(np.isfinite(rn)) and np.all(np.isfinite(An)) and np.all(np.isfinite(gn)))
+            if ok:
+                z, r, J, Ja, A, g = zt, rn, Jn, Jna, An, gn
+                loss = 0.5 * float(r @ r)
+                D = np.maximum(D, np.diag(A))
         if ok:
-            decrease = loss - lt
-            z, r, J, Ja, A, g = zt, rn, Jn, Jna, An, gn
-            loss = 0.5 * float(r @ r)
-            D = np.maximum(D, np.diag(A))
             mu *= max(1.0 / 3.0, 1.0 - (2.0 * rho - 1.0) ** 3)
             nu = 2.0
             accepted += 1
@@ -133,7 +153,7 @@ def levenberg_marquardt(residuals: Callable, residuals_and_jacobian: Callable, z
         history.append({"iteration": k, "loss": loss, "damping": mu, "accepted": bool(ok)})
         if show is not None:
             show(k, loss, mu, accepted)
-        if ok and ((decrease <= ftol * loss and pred <= ftol * loss) or float(np.max(np.abs(h))) <= xtol * (1.0 + float(np.max(np.abs(z[idx]))))):
+        if ok and done:
             converged, reason = True, "relative decrease below tolerance" if decrease <= ftol * loss else "step below tolerance"
             break
         if rejects >= max_rejects:

@@ -70,9 +70,11 @@ def iteration_printer(progress, what: str = "damping"):
     return show
 
 
-def host_lm(res, rj, zinit, *, act, max_steps, rtol, progress, history, last):
-    """Levenberg-Marquardt from the host; keeps the residuals and Jacobian at its end in `last`."""
-    out = levenberg_marquardt(res, rj, zinit, active=act, max_steps=max_steps, ftol=rtol, xtol=rtol, show=iteration_printer(progress))
+def host_lm(res, rj, zinit, *, act, max_steps, rtol, progress, history, last, jacobian_at_end=True):
+    """Levenberg-Marquardt from the host; keeps the residuals and Jacobian at its end in `last`
+    (the Jacobian None where `jacobian_at_end` is False and the run did not need it)."""
+    out = levenberg_marquardt(res, rj, zinit, active=act, max_steps=max_steps, ftol=rtol, xtol=rtol, show=iteration_printer(progress),
+                              jacobian_at_end=jacobian_at_end)
     if out.history:
         last.setdefault("loss0", out.history[0]["loss"])
     history.extend(out.history[1:])

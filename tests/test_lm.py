@@ -111,3 +111,53 @@ def test_a_trial_point_after_an_accepted_step_is_evaluated_with_its_jacobian():
     for (k1, z1), (k2, z2) in zip(calls, calls[1:]):
         assert z1 != z2 or (k1, k2) == ("r", "rj")
     assert sum(k == "r" for k, _ in calls) < sum(k == "rj" for k, _ in calls)
+
+
+def _counted(res0, rj0):
+    calls = []
+    res = lambda z: (calls.append(("r", tuple(np.asarray(z, dtype=float)))), res0(z))[1]
+    rj = lambda z: (calls.append(("rj", tuple(np.asarray(z, dtype=float)))), rj0(z))[1]
+    return res, rj, calls
+
+
+@pytest.mark.parametrize("max_steps", [5, 200])
+def test_without_a_jacobian_at_the_end_the_last_trial_point_costs_residuals_only(max_steps):
+    """An intermediate fit (``jacobian_at_end=False``): the same iterates, losses and
+    stop as with the Jacobian at the end, one Jacobian call fewer, the last call the
+    residuals alone, and no Jacobian returned (Rosenbrock, stopped by the step limit or by
+    the step tolerance)."""
+    runs = {}
+    for jae in (True, False):
+        res, rj, calls = _counted(*_rosenbrock())
+        runs[jae] = (levenberg_marquardt(res, rj, [-1.2, 1.0], max_steps=max_steps, ftol=1e-12, xtol=1e-12, jacobian_at_end=jae), calls)
+    (a, ca), (b, cb) = runs[True], runs[False]
+    np.testing.assert_array_equal(a.z, b.z)
+    assert [h["loss"] for h in a.history] == [h["loss"] for h in b.history]
+    assert (a.reason, a.converged, a.steps) == (b.reason, b.converged, b.steps)
+    assert a.jacobian is not None and b.jacobian is None
+    assert a.history[-1]["accepted"] and cb[-1][0] == "r" and ca[-1][0] == "rj"
+    assert sum(k == "rj" for k, _ in cb) == sum(k == "rj" for k, _ in ca) - 1
+    np.testing.assert_array_equal(a.residuals, b.residuals)
+
+
+def test_a_trial_point_expected_to_end_the_run_that_does_not_gets_its_jacobian():
+    """A step whose predicted decrease is below ftol is evaluated by the residuals alone;
+    where it is accepted and the run goes on after all (the actual decrease larger), the
+    Jacobian follows at that point, and the run is the same as with the Jacobian at the end.
+    (An exponential fit with noise, a loose ftol: found by a search of seeds.)"""
+    t = np.linspace(0.0, 3.0, 40)
+    rng = np.random.default_rng(21)
+    y = 2.0 * np.exp(-1.3 * t) + 0.5 + rng.uniform(0.01, 0.5) * rng.normal(size=40)
+    for _ in range(4):  # the fourth start of the search's draws
+        z0 = [rng.uniform(0.5, 4), rng.uniform(0.2, 3), rng.uniform(-1, 1)]
+    res0 = lambda z: z[0] * np.exp(-z[1] * t) + z[2] - y
+    rj0 = lambda z: (res0(z), np.stack([np.exp(-z[1] * t), -z[0] * t * np.exp(-z[1] * t), np.ones_like(t)], 1))
+    res, rj, calls = _counted(res0, rj0)
+    b = levenberg_marquardt(res, rj, z0, max_steps=50, ftol=0.03, xtol=1e-9, jacobian_at_end=False)
+    a = levenberg_marquardt(res0, rj0, z0, max_steps=50, ftol=0.03, xtol=1e-9)
+    np.testing.assert_array_equal(a.z, b.z)
+    assert a.reason == b.reason == "relative decrease below tolerance"
+    assert all(h["accepted"] for h in b.history[1:])
+    kinds = [k for k, _ in calls]
+    assert kinds == ["rj", "rj", "r", "rj", "r"]
+    assert calls[2][1] == calls[3][1]  # the Jacobian at the accepted point that did not end the run
