@@ -197,6 +197,32 @@ def _pad(a, n, mode):
     return jnp.concatenate([a, tail])
 
 
+def _compatible(d: LogData, d0: LogData) -> bool:
+    """Whether `d` can be padded to the shapes of `d0` (or stacked with it): the same
+    channels, loop and voltages, initial-state size and channel noise levels."""
+    return (set(d.channels) == set(d0.channels) and (d.voltages is None) == (d0.voltages is None) and (d.meas is None) == (d0.meas is None)
+            and (d.fb_gain is None) == (d0.fb_gain is None) and d.q0.shape == d0.q0.shape
+            and all(d.channels[c].sigma == d0.channels[c].sigma and d.channels[c].offset_free == d0.channels[c].offset_free for c in d0.channels))
+
+
+def _padded(d: LogData, K: int, sizes: dict, n_samples: int) -> LogData:
+    """`d` padded to `K` ticks and `sizes[c]` samples per channel: references and measured
+    angles held at their last value, voltages zero, samples masked out."""
+    r = d.reference
+    k = K - int(r.t.shape[0])
+    t = jnp.concatenate([r.t, r.t[-1] + float(r.t[1] - r.t[0]) * jnp.arange(1, k + 1)]) if k else r.t
+    ref = mj.Reference(t=t, p_b=_pad(r.p_b, K, "edge"), theta_w=_pad(r.theta_w, K, "edge"), theta_a=_pad(r.theta_a, K, "edge"))
+    chans = {c: _Channel(i0=_pad(ch.i0, sizes[c], "zero"), w=_pad(ch.w, sizes[c], "zero"), y=_pad(ch.y, sizes[c], "zero"),
+                         mask=_pad(ch.mask, sizes[c], "zero"), sigma=ch.sigma, offset_free=ch.offset_free) for c, ch in d.channels.items()}
+    return LogData(reference=ref, voltages=None if d.voltages is None else _pad(d.voltages, K, "zero"),
+                   meas=None if d.meas is None else _pad(d.meas, K, "edge"), fb_gain=d.fb_gain, control=d.control, q0=d.q0,
+                   channels=chans, n_samples=n_samples)
+
+
+def _ticks(d: LogData) -> int:
+    return int(d.reference.t.shape[0])
+
+
 def stack_data(data):
     """One :class:`_Stacked` for several prepared logs of one kind (same channels, loop
     and voltages), else the tuple unchanged. Shorter logs are padded: references and
@@ -206,32 +232,31 @@ def stack_data(data):
     if len(data) < 2:
         return data
     d0 = data[0]
-    same = all(set(d.channels) == set(d0.channels) and (d.voltages is None) == (d0.voltages is None) and (d.meas is None) == (d0.meas is None)
-               and (d.fb_gain is None) == (d0.fb_gain is None) and d.q0.shape == d0.q0.shape
-               and all(d.channels[c].sigma == d0.channels[c].sigma and d.channels[c].offset_free == d0.channels[c].offset_free for c in d0.channels)
-               for d in data)
-    if not same:
+    if not all(_compatible(d, d0) for d in data):
         return data
-    K = max(int(d.reference.t.shape[0]) for d in data)
-    Ts = float(d0.reference.t[1] - d0.reference.t[0])
-
-    def pad_ref(r):
-        k = K - int(r.t.shape[0])
-        t = jnp.concatenate([r.t, r.t[-1] + Ts * jnp.arange(1, k + 1)]) if k else r.t
-        return mj.Reference(t=t, p_b=_pad(r.p_b, K, "edge"), theta_w=_pad(r.theta_w, K, "edge"), theta_a=_pad(r.theta_a, K, "edge"))
-
-    padded = []
-    for d in data:
-        chans = {}
-        for c, ch in d.channels.items():
-            n = max(int(e.channels[c].y.shape[0]) for e in data)
-            chans[c] = _Channel(i0=_pad(ch.i0, n, "zero"), w=_pad(ch.w, n, "zero"), y=_pad(ch.y, n, "zero"), mask=_pad(ch.mask, n, "zero"),
-                                sigma=ch.sigma, offset_free=ch.offset_free)
-        padded.append(LogData(reference=pad_ref(d.reference), voltages=None if d.voltages is None else _pad(d.voltages, K, "zero"),
-                               meas=None if d.meas is None else _pad(d.meas, K, "edge"), fb_gain=d.fb_gain, control=d.control, q0=d.q0,
-                               channels=chans, n_samples=0))
+    K = max(_ticks(d) for d in data)
+    sizes = {c: max(int(e.channels[c].y.shape[0]) for e in data) for c in d0.channels}
+    padded = [_padded(d, K, sizes, 0) for d in data]
     stacked = jax.tree_util.tree_map(lambda *xs: jnp.stack(xs), *padded)
     return _Stacked(d=stacked, n_logs=len(data), n_samples=sum(d.n_samples for d in data))
+
+
+def pad_like(d: LogData, shapes) -> LogData:
+    """`d` padded (as :func:`stack_data` pads: the padding masked out, its residuals
+    exactly zero) to the shapes of the shortest of `shapes` (prepared logs) that holds it,
+    so that its simulation runs the program already compiled for them (the validation
+    logs after a fit, when no longer than the fitted ones); `d` itself where none has its
+    kind (:func:`stack_data`'s rule) and is at least as long in ticks and in every
+    channel's samples. A closed loop is causal: the simulation of the log's own ticks is
+    the same, the padded ticks run on with the references held."""
+    fits = [e for e in shapes if _compatible(d, e) and _ticks(e) >= _ticks(d)
+            and all(int(e.channels[c].y.shape[0]) >= int(ch.y.shape[0]) for c, ch in d.channels.items())]
+    if not fits:
+        return d
+    e = min(fits, key=_ticks)
+    if _ticks(e) == _ticks(d) and all(e.channels[c].y.shape == ch.y.shape for c, ch in d.channels.items()):
+        return d
+    return _padded(d, _ticks(e), {c: int(e.channels[c].y.shape[0]) for c in d.channels}, d.n_samples)
 
 
 def n_samples(data) -> int:

@@ -33,7 +33,7 @@ import numpy as np
 import mrhs_jax as mj
 from mrhs_jax._programs import StoredProgram
 
-from ._data import K_FINE, REPORT_UNITS, LogData, _Stacked, prepare, prepare_all
+from ._data import K_FINE, REPORT_UNITS, LogData, _Stacked, pad_like, prepare, prepare_all
 from ._freeset import DEFAULT_FREE, FreeSet
 from ._log import ExperimentLog
 
@@ -217,10 +217,13 @@ def observer_replay_loss(logs, params, *, gain: float = 1.0, options: SimOptions
 
 
 
-def channel_rmse(p, data, logs, options: SimOptions) -> list[dict]:
-    """Per-log, per-channel RMSE (FT offset removed) in the paper's units."""
+def channel_rmse(p, data, logs, options: SimOptions, like=()) -> list[dict]:
+    """Per-log, per-channel RMSE (FT offset removed) in the paper's units. `like`: prepared
+    logs whose compiled simulation a log no longer than one of them reuses, padded to its
+    shapes (:func:`~identification._data.pad_like`; the RMSE over the log's own samples)."""
     out = []
     for d, lg in zip(data, logs):
+        d = pad_like(d, like)
         # eager around the simulator's own compiled run: the report's and the spectral
         # start's simulations of the same kind reuse it
         r = _weigh_jit(_simulate_log(p, d, options, None), d.channels)

@@ -140,7 +140,9 @@ def cmd_fit(args) -> int:
         if progress is not None:
             progress.doing(f"validation: {vloop} simulation of {len(vlogs)} log(s) with the estimates")
         vdata = [prepare(v, res.params, channels=list(MEASURED), loop=vloop) for v in vlogs]
-        validation = channel_rmse(res.params, vdata, vlogs, SimOptions(loop=vloop, friction=res.friction))
+        # a validation log no longer than a fitted one reuses the fit's compiled simulation (padded to its shapes)
+        fitted = [prepare(lg, res.params, channels=list(MEASURED), loop=vloop) for lg in logs]
+        validation = channel_rmse(res.params, vdata, vlogs, SimOptions(loop=vloop, friction=res.friction), like=fitted)
         out["validation_rmse"] = validation
         # the replay of the validation logs' voltages: free of the closed loop's sensitivity (a
         # 0.03% change of the wheel's A moved the closed-loop p_b RMSE from 0.20 to 0.34 mm)

@@ -247,3 +247,36 @@ def _init(tmp_path):
     init = tmp_path / "init.toml"
     init.write_text("[antenna_motor]\nA = 12314.7\nVfS = 16.56\n")  # +3%, -8%
     return init
+
+
+def test_a_shorter_log_padded_to_a_longer_ones_shapes_has_the_same_rmse(params1, exact_log):
+    """`mrhs fit --validate`: a validation log no longer than a fitted one is padded to its
+    shapes (identification._data.pad_like), so its closed loop runs the program compiled
+    for the fit; the padding is masked out and the loop is causal, so the RMSE per channel
+    is that of the unpadded log, over its own samples."""
+    from identification._data import pad_like, prepare
+    from identification._log import MEASURED
+    from identification._residuals import channel_rmse
+
+    short = idn.synthesize(params1, mj.reference_preset(params1, "paper-like", duration=1.5), seed=4, sensors=QUIET, friction="exact")
+    like = [prepare(exact_log, params1, channels=list(MEASURED), loop="closed")]
+    d = prepare(short, params1, channels=list(MEASURED), loop="closed")
+    padded = pad_like(d, like)
+    assert padded.reference.t.shape == like[0].reference.t.shape
+    assert all(padded.channels[c].y.shape == like[0].channels[c].y.shape for c in d.channels)
+    assert padded.n_samples == d.n_samples and float(sum(np.sum(ch.mask) for ch in padded.channels.values())) == d.n_samples
+    np.testing.assert_array_equal(padded.reference.t[: d.reference.t.shape[0]], d.reference.t)
+    assert pad_like(like[0], [d]) is like[0]  # longer than every shape offered: itself
+    assert pad_like(d, [prepare(exact_log, params1, channels=["theta_a"], loop="closed")]) is d  # other channels: itself
+    opts = SimOptions(loop="closed", friction="exact")
+    # simulated 5% off the log's parameters: RMSE well above rounding
+    off = mj.set_value(mj.set_value(params1, "antenna.EI", 1.05 * float(mj.get_value(params1, "antenna.EI"))),
+                       "antenna_motor.A", 0.95 * float(mj.get_value(params1, "antenna_motor.A")))
+    plain, = channel_rmse(off, [d], [short], opts)
+    reused, = channel_rmse(off, [d], [short], opts, like=like)
+    assert plain["gamma_c"]["rmse"] > 0.1 * plain["gamma_c"]["noise"] and plain["theta_a"]["rmse"] > 0.1 * plain["theta_a"]["noise"]
+    assert set(plain) == set(reused)
+    for c, v in plain.items():
+        if c != "log":
+            assert reused[c]["samples"] == v["samples"]
+            assert reused[c]["rmse"] == pytest.approx(v["rmse"], rel=1e-12, abs=1e-15)
