@@ -118,11 +118,12 @@ def _report_rmse(params, logs, rsim: SimOptions, sigma) -> list[dict]:
 
 
 def _ahead_jobs(problem: FitProblem, strategy, lead: int, params, final_logs) -> list:
-    """The background compilation of the first path: each stage after its first that can
-    run (:meth:`~identification.Stage.compile_ahead`), then, where the path has an
-    ExactFrictionReplay compiled ahead, the report's closed loop with exact friction."""
+    """The background compilation of the first path: each stage that can run
+    (:meth:`~identification.Stage.compile_ahead`; its first only where start stages run
+    before it, in the main thread), then, where the path has an ExactFrictionReplay
+    compiled ahead, the report's closed loop with exact friction."""
     stages = [st for st in strategy.stages[lead:] if not st.needs(problem)]
-    jobs = [(id(st), f"{st.name}'s programs", functools.partial(st.compile_ahead, problem, params)) for st in stages[1:]]
+    jobs = [(id(st), f"{st.name}'s programs", functools.partial(st.compile_ahead, problem, params)) for st in stages[0 if lead else 1:]]
     # the exact stage's scans' batch: a job of its own, which the stage does not wait for
     jobs += [(("scans", id(st)), f"{st.name}'s batched scan replays", functools.partial(st.compile_scans_ahead, problem, params))
              for st in stages[1:] if isinstance(st, ExactFrictionReplay) and st.ahead]

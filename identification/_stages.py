@@ -21,6 +21,7 @@ from __future__ import annotations
 import dataclasses
 
 import diffrax
+import jax
 import jax.numpy as jnp
 import numpy as np
 
@@ -132,6 +133,15 @@ def _ringing(problem, min_rest_s):
 
 def _voltages(logs, Ts):
     return [m for m in (lacks_voltages(lg, Ts) for lg in logs) if m]
+
+
+def _compile_lm_programs(fs, args) -> None:
+    """A stage's two programs (its residuals with their Jacobian, and the residuals alone)
+    called once each for `args`, at once in two threads: a compilation holds one core (XLA
+    compiles a program on one thread), so the two take about as long as the longer one
+    where a core is free (:meth:`Stage.compile_ahead`)."""
+    z = jnp.zeros(len(fs.names))
+    at_once(lambda prog: jax.block_until_ready(by_log(prog, z, args)), [_RJ, _RES])
 
 
 @dataclasses.dataclass(frozen=True)
@@ -259,6 +269,18 @@ class ObserverReplay(Stage):
         r = fit_stage(problem.logs, state.params, free=problem.free, method=problem.method, options=sim, feedback_gain=self.gain,
                       progress=problem.progress, final=final, report=False, **kw)
         return dataclasses.replace(state, params=r.params, result=r, sim=sim, fitted=True)
+
+    def compile_ahead(self, problem, params):
+        """The corrected replay's residuals and their Jacobian (the programs of its
+        Levenberg-Marquardt fit, method ``"lm"``), the arguments built as
+        :func:`~identification.fit_stage` builds them: the driver runs it first in the
+        background where start stages (:class:`SpectralStart`) run before this stage."""
+        if problem.method != "lm":
+            return False
+        fs = FreeSet.build(params, problem.free)
+        d = prepare_all(problem.logs, params, channels=problem.channels, sigma=problem.sigma, loop="feedback", feedback_gain=self.gain)
+        _compile_lm_programs(fs, (fs, params, d, problem.sim.with_(loop="replay", friction=self.friction), diffrax.ForwardMode()))
+        return True
 
     def describe(self, state):
         law = ", exact friction" if self.friction == "exact" else ""
@@ -400,10 +422,7 @@ class ExactFrictionReplay(Stage):
         arguments built as it builds them."""
         if not self.ahead:
             return False
-        fs, args = self._exact_args(problem, params)
-        z = jnp.zeros(len(fs.names))
-        np.asarray(by_log(_RES, z, args))
-        np.asarray(by_log(_RJ, z, args)[1])
+        _compile_lm_programs(*self._exact_args(problem, params))
         return True
 
     @staticmethod

@@ -198,6 +198,70 @@ def test_progress_accepts_true_false_a_stream_and_refuses_anything_else(capsys):
         as_progress(3)
 
 
+def test_the_first_fitting_stage_is_compiled_ahead_while_the_start_stages_run(params1, monkeypatch):
+    """Where start stages (SpectralStart, here a stand-in that fits nothing) run before the
+    first fitting stage, that stage's programs (ObserverReplay's residuals and Jacobian)
+    compile in the background beside them: on empty caches ObserverReplay traces no
+    closed loop in the main thread, and the estimates are those of the same fit without a
+    start stage, whose ObserverReplay compiles its own."""
+    import io
+    import threading
+
+    import jax
+
+    from identification import _stages
+    from mrhs_jax import _programs, _simulate
+
+    class Traces(list):
+        def __init__(self):
+            super().__init__([0])
+            self.main = 0
+
+        def __setitem__(self, i, v):
+            super().__setitem__(i, v)
+            self.main += threading.current_thread() is threading.main_thread()
+
+    class Start(idn.Stage):
+        """A start stage that changes nothing."""
+
+        fits = False
+
+        def run(self, problem, state, final):
+            return state
+
+    traces = Traces()
+    monkeypatch.setattr(_simulate, "TRACE_COUNT", traces)
+    monkeypatch.setattr(_programs, "_FOLDER", [None])  # traced here, not read back traced
+    truth = params1.replace(**{"antenna.EI": 0.95 * params1.antenna.EI})
+    log = idn.synthesize(truth, mj.reference_preset(truth, "paper-like", duration=0.6), seed=4, friction="exact")
+    traced = []
+    real = _stages.fit_stage
+
+    def counting(*a, **kw):
+        before = traces.main
+        out = real(*a, **kw)
+        traced.append(traces.main - before)
+        return out
+
+    monkeypatch.setattr(_stages, "fit_stage", counting)
+
+    def run(stages):
+        stream = io.StringIO()
+        res = idn.fit([log], params1, free=["EI", "antenna_motor.A"], strategy=idn.Strategy(stages), max_steps=3, progress=idn.Progress(stream))
+        return res, stream.getvalue()
+
+    jax.clear_caches()
+    res, text = run((Start(), idn.ObserverReplay(3)))
+    assert traced == [0], text
+    assert "ObserverReplay's programs compiled in the background" in text
+    jax.clear_caches()
+    traced.clear()
+    off, text_off = run((idn.ObserverReplay(3),))
+    assert "in the background" not in text_off and traced[0] > 0  # the control: it traces its own
+    np.testing.assert_allclose(np.asarray(res.values), np.asarray(off.values), rtol=1e-12)
+    assert res.loss == pytest.approx(off.loss, rel=1e-12)
+
+
 def test_compile_ahead_says_what_it_waits_for_when_closed():
     """A fit that ends (or fails) before a step whose programs compile in the background waits
     for them before it returns (identification/_ahead.py): a progress line says so."""
