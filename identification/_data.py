@@ -77,10 +77,24 @@ class LogData(eqx.Module):
     control: tuple  # (wheel, antenna) Control of this experiment: the log's "# control:" line over the parameters'
     q0: jax.Array
     channels: dict
-    n_samples: int = eqx.field(static=True)
+    # (no sample count among the fields: a static field is part of a compiled program's
+    # key, and logs of one shape that dropped different samples would not share programs;
+    # :func:`n_samples` counts the masks)
 
 
 K_FINE = 4  # simulation samples per control period for channels off the tick grid
+SAMPLE_BLOCK = 256  # a channel faster than K_FINE samples per tick is padded to a multiple of this
+
+
+def channel_size(n: int, ticks: int) -> int:
+    """The length that :func:`prepare` pads a channel of `n` samples to (the padding masked
+    out) on a log of `ticks` control ticks: K_FINE samples per tick (the fine grid the
+    samples are interpolated from; every sensor up to 400 Hz at 10 ms), so that logs of
+    one duration have the same shapes whatever samples their sensors dropped, and share
+    their compiled programs (measured: two synthetic logs of one preset differed in every
+    motion-capture channel by a few samples, and each new log compiled every program of
+    the fit again); a faster channel, in blocks of :data:`SAMPLE_BLOCK`."""
+    return K_FINE * ticks if n <= K_FINE * ticks else -(-n // SAMPLE_BLOCK) * SAMPLE_BLOCK
 
 
 def prepare(log: ExperimentLog, params, *, channels=None, sigma=None, loop: str = "auto", feedback_gain: float = 1.0) -> LogData:
@@ -136,7 +150,6 @@ def prepare(log: ExperimentLog, params, *, channels=None, sigma=None, loop: str 
         raise LogError(f"{log.path}: none of the channels {', '.join(channels or MEASURED)} is in the log")
     tf = ticks[0] + Ts / K_FINE * np.arange(ticks.size * K_FINE)
     chans = {}
-    total = 0
     for c in use:
         t, y = log.channel(c)
         keep = (t >= tf[0]) & (t <= tf[-1])
@@ -146,11 +159,12 @@ def prepare(log: ExperimentLog, params, *, channels=None, sigma=None, loop: str 
         pos = (t - tf[0]) / (Ts / K_FINE)
         i0 = np.clip(np.floor(pos).astype(int), 0, tf.size - 2)
         w = pos - i0
-        chans[c] = _Channel(i0=jnp.asarray(i0), w=jnp.asarray(w), y=jnp.asarray(y), mask=jnp.ones(t.size), sigma=float(sig[c]),
-                            offset_free=(c == "gamma_c"))
-        total += t.size
+        # padded to the duration's size: index 0, weight 0, masked out
+        k = channel_size(t.size, ticks.size) - t.size
+        pad = lambda a, dtype=float: jnp.asarray(np.concatenate([np.asarray(a, dtype=dtype), np.zeros(k, dtype)]))
+        chans[c] = _Channel(i0=pad(i0, int), w=pad(w), y=pad(y), mask=pad(np.ones(t.size)), sigma=float(sig[c]), offset_free=(c == "gamma_c"))
     return LogData(reference=ref, voltages=V, meas=meas, fb_gain=fb_gain, control=(params.wheel_control, params.antenna_control), q0=q0,
-                    channels=chans, n_samples=total)
+                    channels=chans)
 
 
 class _Stacked(eqx.Module):
@@ -167,7 +181,6 @@ class _Stacked(eqx.Module):
 
     d: LogData
     n_logs: int = eqx.field(static=True)
-    n_samples: int = eqx.field(static=True)
 
     def parts(self) -> tuple:
         """The padded logs, one :class:`LogData` each (the same shapes and static fields, so
@@ -205,7 +218,7 @@ def _compatible(d: LogData, d0: LogData) -> bool:
             and all(d.channels[c].sigma == d0.channels[c].sigma and d.channels[c].offset_free == d0.channels[c].offset_free for c in d0.channels))
 
 
-def _padded(d: LogData, K: int, sizes: dict, n_samples: int) -> LogData:
+def _padded(d: LogData, K: int, sizes: dict) -> LogData:
     """`d` padded to `K` ticks and `sizes[c]` samples per channel: references and measured
     angles held at their last value, voltages zero, samples masked out."""
     r = d.reference
@@ -216,7 +229,7 @@ def _padded(d: LogData, K: int, sizes: dict, n_samples: int) -> LogData:
                          mask=_pad(ch.mask, sizes[c], "zero"), sigma=ch.sigma, offset_free=ch.offset_free) for c, ch in d.channels.items()}
     return LogData(reference=ref, voltages=None if d.voltages is None else _pad(d.voltages, K, "zero"),
                    meas=None if d.meas is None else _pad(d.meas, K, "edge"), fb_gain=d.fb_gain, control=d.control, q0=d.q0,
-                   channels=chans, n_samples=n_samples)
+                   channels=chans)
 
 
 def _ticks(d: LogData) -> int:
@@ -236,9 +249,9 @@ def stack_data(data):
         return data
     K = max(_ticks(d) for d in data)
     sizes = {c: max(int(e.channels[c].y.shape[0]) for e in data) for c in d0.channels}
-    padded = [_padded(d, K, sizes, 0) for d in data]
+    padded = [_padded(d, K, sizes) for d in data]
     stacked = jax.tree_util.tree_map(lambda *xs: jnp.stack(xs), *padded)
-    return _Stacked(d=stacked, n_logs=len(data), n_samples=sum(d.n_samples for d in data))
+    return _Stacked(d=stacked, n_logs=len(data))
 
 
 def pad_like(d: LogData, shapes) -> LogData:
@@ -256,12 +269,13 @@ def pad_like(d: LogData, shapes) -> LogData:
     e = min(fits, key=_ticks)
     if _ticks(e) == _ticks(d) and all(e.channels[c].y.shape == ch.y.shape for c, ch in d.channels.items()):
         return d
-    return _padded(d, _ticks(e), {c: int(e.channels[c].y.shape[0]) for c in d.channels}, d.n_samples)
+    return _padded(d, _ticks(e), {c: int(e.channels[c].y.shape[0]) for c in d.channels})
 
 
 def n_samples(data) -> int:
     """The number of residuals that count (padding excluded)."""
-    return data.n_samples if isinstance(data, _Stacked) else sum(d.n_samples for d in data)
+    logs = [data.d] if isinstance(data, _Stacked) else list(data)
+    return int(sum(np.sum(np.asarray(ch.mask) > 0) for d in logs for ch in d.channels.values()))
 
 
 _n_samples = n_samples

@@ -102,10 +102,12 @@ def plot_fit(result, logs, options: SimOptions, outdir: Path):
             if c in lg.data:
                 t, x = lg.channel(c)
                 if c == "gamma_c" and c in d.channels:
-                    # show the log with its fitted offset removed
+                    # show the log with its fitted offset removed (the channel's samples: the padding left out)
                     ch = d.channels[c]
-                    pred = (1 - np.asarray(ch.w)) * np.asarray(sim.gamma_c_balance)[np.asarray(ch.i0)] + np.asarray(ch.w) * np.asarray(sim.gamma_c_balance)[np.asarray(ch.i0) + 1]
-                    x = x - np.mean(x - pred)
+                    m = np.asarray(ch.mask) > 0
+                    i0, w = np.asarray(ch.i0)[m], np.asarray(ch.w)[m]
+                    g = np.asarray(sim.gamma_c_balance)
+                    x = x - np.mean(np.asarray(ch.y)[m] - ((1 - w) * g[i0] + w * g[i0 + 1]))
                 meas["gamma_c_balance" if c == "gamma_c" else c] = (t, x)
         files.append(plot_simulation(sim, outdir / f"trajectories_{k}.png", measured=meas, title=f"fitted model against {Path(lg.path).name}"))
         chans = list(d.channels)
@@ -114,10 +116,12 @@ def plot_fit(result, logs, options: SimOptions, outdir: Path):
         r = _weigh_jit(sim, d.channels)  # the residuals of the simulation above (not a second run)
         for a, c in zip(ax, chans):
             ch = d.channels[c]
+            m = np.asarray(ch.mask) > 0  # the channel's samples, the padding left out
+            i0, w = np.asarray(ch.i0)[m], np.asarray(ch.w)[m]
             tf = np.asarray(sim.t)
-            t = (1 - np.asarray(ch.w)) * tf[np.asarray(ch.i0)] + np.asarray(ch.w) * tf[np.asarray(ch.i0) + 1]
+            t = (1 - w) * tf[i0] + w * tf[i0 + 1]
             u, f = REPORT_UNITS[c]
-            a.plot(t, np.asarray(r[c]) * ch.sigma * f, ".", ms=1.5)
+            a.plot(t, np.asarray(r[c])[m] * ch.sigma * f, ".", ms=1.5)
             a.axhline(0, color="k", lw=0.5)
             a.set_ylabel(f"{c} [{u}]", fontsize=8)
             a.grid(alpha=0.3)

@@ -1,5 +1,6 @@
 """Identification on short synthetic logs: recovery, gradients, uncertainty, identifiability."""
 
+import diffrax
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -44,6 +45,34 @@ def test_noise_free_recovery_to_high_precision(params1, clean_log):
     assert js["converged"] is True and js["iterations"] > 0
     assert js["rmse"][0]["gamma_c"]["unit"] == "N m" and js["rmse"][0]["p_t"]["unit"] == "mm"
     assert js["rmse"][0]["gamma_c"]["rmse"] < 1e-8  # the FT offset is eliminated
+
+
+def test_logs_of_one_duration_have_one_shape_whatever_their_sensors_dropped(params1):
+    """Two synthetic logs of one preset differ in how many motion-capture and FT samples
+    their sensor models dropped; prepared, every channel is padded (masked) to K_FINE
+    samples per tick (identification._data.channel_size), so both have the same shapes
+    and share one compiled program. The padding's residuals are exactly zero and its
+    samples are not counted."""
+    import jax
+
+    from identification import _data as D
+    from identification import _residuals as R
+
+    ref = mj.reference_preset(params1, "paper-like", duration=0.6)
+    logs = [idn.synthesize(params1, ref, seed=s) for s in (1, 2)]
+    d1, d2 = (D.prepare(lg, params1, loop="replay") for lg in logs)
+    counts = [{c: int(np.sum(np.asarray(ch.mask))) for c, ch in d.channels.items()} for d in (d1, d2)]
+    assert counts[0] != counts[1]  # the sensors dropped different samples ...
+    shapes = [[a.shape for a in jax.tree_util.tree_leaves(d)] for d in (d1, d2)]
+    assert shapes[0] == shapes[1] and jax.tree_util.tree_structure(d1) == jax.tree_util.tree_structure(d2)  # ... one shape
+    ticks = d1.reference.t.shape[0]
+    assert all(ch.y.shape == (D.K_FINE * ticks,) for ch in d1.channels.values())
+    assert D.n_samples((d1,)) == sum(counts[0].values())
+    assert D.channel_size(D.K_FINE * ticks + 1, ticks) % D.SAMPLE_BLOCK == 0 and D.channel_size(5, ticks) == D.K_FINE * ticks
+    fs = FreeSet.build(params1, ["EI"])
+    r = np.asarray(R._RES(jnp.zeros(1), (fs, params1, (d1,), SimOptions(loop="replay"), diffrax.ForwardMode())))
+    mask = np.concatenate([np.asarray(d1.channels[c].mask) for c in sorted(d1.channels)])
+    assert r.shape == mask.shape and np.all(r[mask == 0] == 0.0) and np.count_nonzero(r[mask > 0]) > 0.9 * D.n_samples((d1,))
 
 
 def test_loss_gradient_matches_finite_differences(params1, clean_log):
@@ -249,7 +278,8 @@ def test_several_logs_stack_into_one_simulation(params1, monkeypatch):
     r1, J1 = (np.asarray(a) for a in R._RJ(z, (fs, params1, tup, opts, diffrax.ForwardMode())))
     r2, J2 = (np.asarray(a) for a in R._RJ(z, (fs, params1, st, opts, diffrax.ForwardMode())))
     assert r2.size > r1.size  # the shorter log is padded ...
-    assert D.n_samples(st) == D.n_samples(tup) == r1.size  # ... and the padding is not counted
+    # ... and the padding is not counted
+    assert D.n_samples(st) == D.n_samples(tup) == int(sum(np.sum(np.asarray(ch.mask)) for d in tup for ch in d.channels.values()))
     keep = np.abs(r2) > 0
     np.testing.assert_allclose(np.sort(r2[keep]), np.sort(r1[np.abs(r1) > 0]), rtol=1e-12, atol=1e-12)  # in units of sigma
     # as the fit calls it: one call per log of one program (the logs padded alike), in threads

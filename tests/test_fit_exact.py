@@ -254,7 +254,7 @@ def test_a_shorter_log_padded_to_a_longer_ones_shapes_has_the_same_rmse(params1,
     shapes (identification._data.pad_like), so its closed loop runs the program compiled
     for the fit; the padding is masked out and the loop is causal, so the RMSE per channel
     is that of the unpadded log, over its own samples."""
-    from identification._data import pad_like, prepare
+    from identification._data import n_samples, pad_like, prepare
     from identification._log import MEASURED
     from identification._residuals import channel_rmse
 
@@ -264,7 +264,7 @@ def test_a_shorter_log_padded_to_a_longer_ones_shapes_has_the_same_rmse(params1,
     padded = pad_like(d, like)
     assert padded.reference.t.shape == like[0].reference.t.shape
     assert all(padded.channels[c].y.shape == like[0].channels[c].y.shape for c in d.channels)
-    assert padded.n_samples == d.n_samples and float(sum(np.sum(ch.mask) for ch in padded.channels.values())) == d.n_samples
+    assert n_samples((padded,)) == n_samples((d,)) == sum(short.channel(c)[0].size for c in d.channels)
     np.testing.assert_array_equal(padded.reference.t[: d.reference.t.shape[0]], d.reference.t)
     assert pad_like(like[0], [d]) is like[0]  # longer than every shape offered: itself
     assert pad_like(d, [prepare(exact_log, params1, channels=["theta_a"], loop="closed")]) is d  # other channels: itself
