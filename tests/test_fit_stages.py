@@ -198,6 +198,33 @@ def test_progress_accepts_true_false_a_stream_and_refuses_anything_else(capsys):
         as_progress(3)
 
 
+class _Traces(list):
+    """mrhs_jax._simulate.TRACE_COUNT that also counts the closed loops traced in the main thread."""
+
+    def __init__(self):
+        super().__init__([0])
+        self.main = 0
+
+    def __setitem__(self, i, v):
+        import threading
+
+        super().__setitem__(i, v)
+        self.main += threading.current_thread() is threading.main_thread()
+
+
+def _count_traces(monkeypatch, params1):
+    """The closed loops traced from here on counted (and those of the main thread); no
+    program read back traced from an earlier run; and the short exact-friction log the
+    compilation-ahead tests fit."""
+    from mrhs_jax import _programs, _simulate
+
+    traces = _Traces()
+    monkeypatch.setattr(_simulate, "TRACE_COUNT", traces)
+    monkeypatch.setattr(_programs, "_FOLDER", [None])
+    truth = params1.replace(**{"antenna.EI": 0.95 * params1.antenna.EI})
+    return traces, idn.synthesize(truth, mj.reference_preset(truth, "paper-like", duration=0.6), seed=4, friction="exact")
+
+
 def test_the_first_fitting_stage_is_compiled_ahead_while_the_start_stages_run(params1, monkeypatch):
     """Where start stages (SpectralStart, here a stand-in that fits nothing) run before the
     first fitting stage, that stage's programs (ObserverReplay's residuals and Jacobian)
@@ -205,21 +232,10 @@ def test_the_first_fitting_stage_is_compiled_ahead_while_the_start_stages_run(pa
     closed loop in the main thread, and the estimates are those of the same fit without a
     start stage, whose ObserverReplay compiles its own."""
     import io
-    import threading
 
     import jax
 
     from identification import _stages
-    from mrhs_jax import _programs, _simulate
-
-    class Traces(list):
-        def __init__(self):
-            super().__init__([0])
-            self.main = 0
-
-        def __setitem__(self, i, v):
-            super().__setitem__(i, v)
-            self.main += threading.current_thread() is threading.main_thread()
 
     class Start(idn.Stage):
         """A start stage that changes nothing."""
@@ -229,11 +245,7 @@ def test_the_first_fitting_stage_is_compiled_ahead_while_the_start_stages_run(pa
         def run(self, problem, state, final):
             return state
 
-    traces = Traces()
-    monkeypatch.setattr(_simulate, "TRACE_COUNT", traces)
-    monkeypatch.setattr(_programs, "_FOLDER", [None])  # traced here, not read back traced
-    truth = params1.replace(**{"antenna.EI": 0.95 * params1.antenna.EI})
-    log = idn.synthesize(truth, mj.reference_preset(truth, "paper-like", duration=0.6), seed=4, friction="exact")
+    traces, log = _count_traces(monkeypatch, params1)
     traced = []
     real = _stages.fit_stage
 
@@ -296,25 +308,8 @@ def test_the_exact_stage_is_compiled_ahead(params1, monkeypatch):
     import jax
 
     from identification import _fit, _stages
-    from mrhs_jax import _programs, _simulate
 
-    class Traces(list):
-        """_simulate.TRACE_COUNT that also notes which thread traced."""
-
-        def __init__(self):
-            super().__init__([0])
-            self.main = 0
-
-        def __setitem__(self, i, v):
-            super().__setitem__(i, v)
-            self.main += threading.current_thread() is threading.main_thread()
-
-    traces = Traces()
-    monkeypatch.setattr(_simulate, "TRACE_COUNT", traces)
-    # the traces are counted: the replays' programs are not read back traced from an earlier run
-    monkeypatch.setattr(_programs, "_FOLDER", [None])
-    truth = params1.replace(**{"antenna.EI": 0.95 * params1.antenna.EI})
-    log = idn.synthesize(truth, mj.reference_preset(truth, "paper-like", duration=0.6), seed=4, friction="exact")
+    traces, log = _count_traces(monkeypatch, params1)
     traced = {}
 
     def counting(key, fn):
