@@ -84,11 +84,26 @@ class LogData(eqx.Module):
 
 K_FINE = 4  # simulation samples per control period for channels off the tick grid
 SAMPLE_BLOCK = 256  # a channel faster than K_FINE samples per tick is padded to a multiple of this
+TICK_STEPS_PER_OCTAVE = 8  # a log's ticks are padded to the next of this many sizes per octave (a power of two; 0: not padded)
+
+
+def tick_bucket(n: int) -> int:
+    """The number of control ticks that :func:`prepare` pads a log of `n` ticks to: the next
+    multiple of 2^(bits(n - 1) - 4), one of :data:`TICK_STEPS_PER_OCTAVE` = 8 sizes per
+    octave (1001 ticks -> 1024, 801 -> 832, 601 -> 640; at most 12.5% more, the padding
+    masked out). A compiled program is keyed by the data's shapes, so logs whose durations
+    fall in one bucket share every program of a fit (measured: a new 9.8 s log fitted after
+    the README command in 52 s against 136 s, when each new duration compiled every
+    program again; docs/performance.md, "Fit")."""
+    if TICK_STEPS_PER_OCTAVE <= 0 or n <= 2 * TICK_STEPS_PER_OCTAVE:
+        return n
+    step = 1 << max(0, (n - 1).bit_length() - TICK_STEPS_PER_OCTAVE.bit_length())  # (a power of two)
+    return -(-n // step) * step
 
 
 def channel_size(n: int, ticks: int) -> int:
     """The length that :func:`prepare` pads a channel of `n` samples to (the padding masked
-    out) on a log of `ticks` control ticks: K_FINE samples per tick (the fine grid the
+    out) on a log padded to `ticks` control ticks (:func:`tick_bucket`): K_FINE samples per tick (the fine grid the
     samples are interpolated from; every sensor up to 400 Hz at 10 ms), so that logs of
     one duration have the same shapes whatever samples their sensors dropped, and share
     their compiled programs (measured: two synthetic logs of one preset differed in every
@@ -102,7 +117,9 @@ def prepare(log: ExperimentLog, params, *, channels=None, sigma=None, loop: str 
 
     The controller constants are the experiment's: a ``# control: {json}`` metadata line
     (names and values as :func:`mrhs_jax.with_control` takes them) sets them for this
-    log; the others are those of `params`.
+    log; the others are those of `params`. The ticks are padded to :func:`tick_bucket`'s
+    size (references and measured angles held, voltages zero, no samples there), each
+    channel to :func:`channel_size`'s.
     """
     Ts = params.Ts
     params = log_control(log, params)
@@ -114,6 +131,10 @@ def prepare(log: ExperimentLog, params, *, channels=None, sigma=None, loop: str 
         ref = mj.reference_from_arrays(params, ticks, theta_a=th_a_ref, p_b=log.channel("p_b_ref")[1], check=False)
     else:
         raise LogError(f"{log.path}: the log needs theta_w_ref or p_b_ref (the platform reference)")
+    # padded to the bucket's ticks (the references held, as stack_data pads): causal, so the
+    # log's own ticks simulate as without; the padded ticks carry no samples
+    K = tick_bucket(ticks.size)
+    ref = _held_reference(ref, K)
     has_v = all(n in log.data and np.all(np.isfinite(_on_ticks(log, n, ticks))) for n in ("V_w", "V_a"))
     if loop == "auto":
         loop = "closed"
@@ -121,7 +142,7 @@ def prepare(log: ExperimentLog, params, *, channels=None, sigma=None, loop: str 
     if loop in ("replay", "feedback"):
         if not has_v:
             raise LogError(f"{log.path}: loop '{loop}' needs the applied voltages V_w and V_a on every tick")
-        V = jnp.stack([jnp.asarray(_on_ticks(log, "V_w", ticks)), jnp.asarray(_on_ticks(log, "V_a", ticks))], axis=1)
+        V = jnp.asarray(_tail(np.stack([_on_ticks(log, "V_w", ticks), _on_ticks(log, "V_a", ticks)], axis=1), K, "zero"))
         has_enc = all(n in log.data for n in ("theta_w", "theta_a"))
         if loop == "feedback" and not has_enc:
             raise LogError(f"{log.path}: loop 'feedback' needs the encoder channels theta_w and theta_a")
@@ -132,8 +153,9 @@ def prepare(log: ExperimentLog, params, *, channels=None, sigma=None, loop: str 
                 x = _on_ticks(log, n, ticks)
                 ok = np.isfinite(x)
                 cols.append(np.interp(ticks, ticks[ok], x[ok]))
-            meas = jnp.asarray(np.stack(cols, axis=1))
-            fb_gain = jnp.asarray(feedback_gain if loop == "feedback" else 0.0)
+            meas = jnp.asarray(_tail(np.stack(cols, axis=1), K, "edge"))
+            # float64, not weakly typed: the same key as a stacked log's part (a fit of one log and one of several share programs)
+            fb_gain = jnp.asarray(np.float64(feedback_gain if loop == "feedback" else 0.0))
     elif loop == "closed":
         V = None
     else:
@@ -160,11 +182,32 @@ def prepare(log: ExperimentLog, params, *, channels=None, sigma=None, loop: str 
         i0 = np.clip(np.floor(pos).astype(int), 0, tf.size - 2)
         w = pos - i0
         # padded to the duration's size: index 0, weight 0, masked out
-        k = channel_size(t.size, ticks.size) - t.size
+        k = channel_size(t.size, K) - t.size
         pad = lambda a, dtype=float: jnp.asarray(np.concatenate([np.asarray(a, dtype=dtype), np.zeros(k, dtype)]))
         chans[c] = _Channel(i0=pad(i0, int), w=pad(w), y=pad(y), mask=pad(np.ones(t.size)), sigma=float(sig[c]), offset_free=(c == "gamma_c"))
     return LogData(reference=ref, voltages=V, meas=meas, fb_gain=fb_gain, control=(params.wheel_control, params.antenna_control), q0=q0,
                     channels=chans)
+
+
+def _tail(a: np.ndarray, K: int, mode: str) -> np.ndarray:
+    """`a` (NumPy, ticks first) padded to `K` rows: its last row repeated ("edge") or zeros."""
+    k = K - a.shape[0]
+    if k <= 0:
+        return a
+    tail = np.repeat(a[-1:], k, axis=0) if mode == "edge" else np.zeros((k,) + a.shape[1:], a.dtype)
+    return np.concatenate([a, tail])
+
+
+def _held_reference(ref: mj.Reference, K: int) -> mj.Reference:
+    """`ref` run on to `K` ticks, every reference held at its last value (on the host: no
+    compiled operation per shape)."""
+    n = int(ref.t.shape[0])
+    if K <= n:
+        return ref
+    t = np.asarray(ref.t)
+    t = np.concatenate([t, t[-1] + (t[1] - t[0]) * np.arange(1, K - n + 1)])
+    held = lambda a: jnp.asarray(_tail(np.asarray(a), K, "edge"))  # noqa: E731
+    return mj.Reference(t=jnp.asarray(t), p_b=held(ref.p_b), theta_w=held(ref.theta_w), theta_a=held(ref.theta_a))
 
 
 class _Stacked(eqx.Module):

@@ -239,6 +239,22 @@ def channel_rmse(p, data, logs, options: SimOptions, like=()) -> list[dict]:
 
 
 def simulate_log(p, log: ExperimentLog, options: SimOptions = DEFAULT_SIM, channels=None):
-    """The model's closed-loop run for a log (reports, validation): (simulation, prepared data)."""
+    """The model's closed-loop run for a log (reports, validation): (simulation, prepared data).
+
+    The simulation is on the fine grid (K_FINE samples per tick) over the log's own ticks;
+    the prepared data are padded to their bucket (:func:`~identification._data.tick_bucket`),
+    whose compiled run this one shares with the fit's, and the padded ticks' samples are
+    dropped from the result (a failure there included: after the log, nothing is measured)."""
     d = prepare(log, p, channels=channels, loop=options.loop)
-    return _simulate_log(p, d, options, None), d
+    return _own_ticks(_simulate_log(p, d, options, None), K_FINE * log.ticks(p.Ts).size), d
+
+
+def _own_ticks(sim, n: int):
+    """`sim` (a fine-grid SimulationResult) cut to its first `n` samples, on the host."""
+    N = int(sim.t.shape[0])
+    if n >= N:
+        return sim
+    cut = jax.tree_util.tree_map(lambda a: np.asarray(a)[:n] if np.ndim(a) >= 1 and np.shape(a)[0] == N else a, sim)
+    if int(cut.fail_index) >= n:  # failed only on the padding
+        cut = eqx.tree_at(lambda r: (r.status, r.fail_index), cut, (np.asarray(0, np.asarray(cut.status).dtype), np.asarray(-1, np.asarray(cut.fail_index).dtype)))
+    return cut

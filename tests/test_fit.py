@@ -1,6 +1,7 @@
 """Identification on short synthetic logs: recovery, gradients, uncertainty, identifiability."""
 
 import diffrax
+import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -73,6 +74,55 @@ def test_logs_of_one_duration_have_one_shape_whatever_their_sensors_dropped(para
     r = np.asarray(R._RES(jnp.zeros(1), (fs, params1, (d1,), SimOptions(loop="replay"), diffrax.ForwardMode())))
     mask = np.concatenate([np.asarray(d1.channels[c].mask) for c in sorted(d1.channels)])
     assert r.shape == mask.shape and np.all(r[mask == 0] == 0.0) and np.count_nonzero(r[mask > 0]) > 0.9 * D.n_samples((d1,))
+
+
+def test_logs_of_durations_in_one_bucket_share_one_shape(params1, monkeypatch):
+    """A log's ticks are padded to their bucket (identification._data.tick_bucket: eight
+    sizes per octave), so logs of different durations in one bucket share the compiled
+    programs. The simulation is causal: the residuals on the log's own samples are those
+    of the log unpadded (to rounding), the padding's exactly zero; simulate_log returns
+    the log's own ticks, and a failure on the padding alone is not the log's."""
+    import jax
+
+    from identification import _data as D
+    from identification import _residuals as R
+
+    logs = [idn.synthesize(params1, mj.reference_preset(params1, "paper-like", duration=dur), seed=s) for dur, s in ((0.6, 1), (0.62, 2))]
+    own = [lg.ticks(params1.Ts).size for lg in logs]
+    d1, d2 = (D.prepare(lg, params1, loop="replay") for lg in logs)
+    assert own[0] != own[1] and D.tick_bucket(own[0]) == D.tick_bucket(own[1]) == d1.reference.t.shape[0] > max(own)
+    avals = lambda d: [(a.shape, a.dtype, a.weak_type) for a in jax.tree_util.tree_leaves(d)]  # noqa: E731
+    assert avals(d1) == avals(d2)
+    # a log fitted alone has the key of a stacked log's part: fits of one log and of several share programs
+    part = D.stack_data((d1, d2)).parts()[1]
+    assert avals(part) == avals(d2) and jax.tree_util.tree_structure(part) == jax.tree_util.tree_structure(d2)
+    assert D.tick_bucket(1001) == 1024 and D.tick_bucket(801) == 832 and D.tick_bucket(1024) == 1024
+    assert all(1 <= D.tick_bucket(n) / n <= 1.125 for n in range(17, 5000))
+    np.testing.assert_array_equal(np.asarray(d1.reference.theta_a)[own[0]:], float(d1.reference.theta_a[own[0] - 1]))  # held
+    monkeypatch.setattr(D, "TICK_STEPS_PER_OCTAVE", 0)
+    u1 = D.prepare(logs[0], params1, loop="replay")
+    assert u1.reference.t.shape[0] == own[0]
+    fs = FreeSet.build(params1, ["EI", "wheel_motor.A"])
+    args = lambda d: (fs, params1, (d,), SimOptions(loop="replay"), diffrax.ForwardMode())  # noqa: E731
+    z = jnp.asarray([0.02, -0.01])
+    rp, ru = np.asarray(R._RES(z, args(d1))), np.asarray(R._RES(z, args(u1)))
+    a = b = 0
+    for c in sorted(d1.channels):
+        n_p, n_u = d1.channels[c].y.shape[0], u1.channels[c].y.shape[0]
+        m = int(np.sum(np.asarray(u1.channels[c].mask)))
+        np.testing.assert_allclose(rp[a:a + m], ru[b:b + m], rtol=1e-12, atol=1e-12)  # in units of sigma
+        assert np.all(rp[a + m:a + n_p] == 0.0) and np.count_nonzero(ru[b:b + m]) > 0.9 * m
+        a, b = a + n_p, b + n_u
+    assert (a, b) == (rp.size, ru.size)
+    monkeypatch.undo()
+    sim, d = idn.simulate_log(params1, logs[0], SimOptions(loop="closed", friction="smooth"))
+    assert sim.t.shape == sim.theta_a.shape == (D.K_FINE * own[0],) and d.reference.t.shape[0] == D.tick_bucket(own[0]) and int(sim.status) == 0
+    full = R._simulate_log(params1, d, SimOptions(loop="closed", friction="smooth"), None)
+    np.testing.assert_array_equal(np.asarray(full.theta_a)[: D.K_FINE * own[0]], sim.theta_a)
+    n = D.K_FINE * own[0]
+    bad = lambda i: eqx.tree_at(lambda r: (r.status, r.fail_index), full, (jnp.asarray(1), jnp.asarray(i)))  # noqa: E731
+    assert int(R._own_ticks(bad(n + 3), n).status) == 0 and int(R._own_ticks(bad(n + 3), n).fail_index) == -1
+    assert int(R._own_ticks(bad(n - 1), n).status) == 1 and int(R._own_ticks(bad(n - 1), n).fail_index) == n - 1
 
 
 def test_loss_gradient_matches_finite_differences(params1, clean_log):
