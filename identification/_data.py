@@ -142,7 +142,7 @@ def prepare(log: ExperimentLog, params, *, channels=None, sigma=None, loop: str 
     if loop in ("replay", "feedback"):
         if not has_v:
             raise LogError(f"{log.path}: loop '{loop}' needs the applied voltages V_w and V_a on every tick")
-        V = jnp.asarray(_tail(np.stack([_on_ticks(log, "V_w", ticks), _on_ticks(log, "V_a", ticks)], axis=1), K, "zero"))
+        V = _pad(np.stack([_on_ticks(log, "V_w", ticks), _on_ticks(log, "V_a", ticks)], axis=1), K, "zero")
         has_enc = all(n in log.data for n in ("theta_w", "theta_a"))
         if loop == "feedback" and not has_enc:
             raise LogError(f"{log.path}: loop 'feedback' needs the encoder channels theta_w and theta_a")
@@ -153,7 +153,7 @@ def prepare(log: ExperimentLog, params, *, channels=None, sigma=None, loop: str 
                 x = _on_ticks(log, n, ticks)
                 ok = np.isfinite(x)
                 cols.append(np.interp(ticks, ticks[ok], x[ok]))
-            meas = jnp.asarray(_tail(np.stack(cols, axis=1), K, "edge"))
+            meas = _pad(np.stack(cols, axis=1), K, "edge")
             # float64, not weakly typed: the same key as a stacked log's part (a fit of one log and one of several share programs)
             fb_gain = jnp.asarray(np.float64(feedback_gain if loop == "feedback" else 0.0))
     elif loop == "closed":
@@ -182,20 +182,11 @@ def prepare(log: ExperimentLog, params, *, channels=None, sigma=None, loop: str 
         i0 = np.clip(np.floor(pos).astype(int), 0, tf.size - 2)
         w = pos - i0
         # padded to the duration's size: index 0, weight 0, masked out
-        k = channel_size(t.size, K) - t.size
-        pad = lambda a, dtype=float: jnp.asarray(np.concatenate([np.asarray(a, dtype=dtype), np.zeros(k, dtype)]))
+        size = channel_size(t.size, K)
+        pad = lambda a, dtype=float: _pad(np.asarray(a, dtype=dtype), size, "zero")  # noqa: E731
         chans[c] = _Channel(i0=pad(i0, int), w=pad(w), y=pad(y), mask=pad(np.ones(t.size)), sigma=float(sig[c]), offset_free=(c == "gamma_c"))
     return LogData(reference=ref, voltages=V, meas=meas, fb_gain=fb_gain, control=(params.wheel_control, params.antenna_control), q0=q0,
                     channels=chans)
-
-
-def _tail(a: np.ndarray, K: int, mode: str) -> np.ndarray:
-    """`a` (NumPy, ticks first) padded to `K` rows: its last row repeated ("edge") or zeros."""
-    k = K - a.shape[0]
-    if k <= 0:
-        return a
-    tail = np.repeat(a[-1:], k, axis=0) if mode == "edge" else np.zeros((k,) + a.shape[1:], a.dtype)
-    return np.concatenate([a, tail])
 
 
 def _held_reference(ref: mj.Reference, K: int) -> mj.Reference:
@@ -206,8 +197,7 @@ def _held_reference(ref: mj.Reference, K: int) -> mj.Reference:
         return ref
     t = np.asarray(ref.t)
     t = np.concatenate([t, t[-1] + (t[1] - t[0]) * np.arange(1, K - n + 1)])
-    held = lambda a: jnp.asarray(_tail(np.asarray(a), K, "edge"))  # noqa: E731
-    return mj.Reference(t=jnp.asarray(t), p_b=held(ref.p_b), theta_w=held(ref.theta_w), theta_a=held(ref.theta_a))
+    return mj.Reference(t=jnp.asarray(t), p_b=_pad(ref.p_b, K, "edge"), theta_w=_pad(ref.theta_w, K, "edge"), theta_a=_pad(ref.theta_a, K, "edge"))
 
 
 class _Stacked(eqx.Module):
@@ -244,13 +234,15 @@ class _Stacked(eqx.Module):
 _PARTS: dict[int, tuple] = {}  # id of a live _Stacked -> its parts (dropped with it)
 
 
-def _pad(a, n, mode):
-    a = jnp.asarray(a)
+def _pad(a, n: int, mode: str):
+    """`a` (ticks or samples first) padded to `n` rows, on the host (no compiled operation
+    per shape): its last row repeated ("edge") or zeros ("zero"); a JAX array."""
     k = n - a.shape[0]
-    if k == 0:
-        return a
-    tail = jnp.broadcast_to(a[-1:], (k,) + a.shape[1:]) if mode == "edge" else jnp.zeros((k,) + a.shape[1:], a.dtype)
-    return jnp.concatenate([a, tail])
+    if k <= 0:
+        return jnp.asarray(a)
+    a = np.asarray(a)
+    tail = np.repeat(a[-1:], k, axis=0) if mode == "edge" else np.zeros((k,) + a.shape[1:], a.dtype)
+    return jnp.asarray(np.concatenate([a, tail]))
 
 
 def _compatible(d: LogData, d0: LogData) -> bool:
@@ -264,10 +256,7 @@ def _compatible(d: LogData, d0: LogData) -> bool:
 def _padded(d: LogData, K: int, sizes: dict) -> LogData:
     """`d` padded to `K` ticks and `sizes[c]` samples per channel: references and measured
     angles held at their last value, voltages zero, samples masked out."""
-    r = d.reference
-    k = K - int(r.t.shape[0])
-    t = jnp.concatenate([r.t, r.t[-1] + float(r.t[1] - r.t[0]) * jnp.arange(1, k + 1)]) if k else r.t
-    ref = mj.Reference(t=t, p_b=_pad(r.p_b, K, "edge"), theta_w=_pad(r.theta_w, K, "edge"), theta_a=_pad(r.theta_a, K, "edge"))
+    ref = _held_reference(d.reference, K)
     chans = {c: _Channel(i0=_pad(ch.i0, sizes[c], "zero"), w=_pad(ch.w, sizes[c], "zero"), y=_pad(ch.y, sizes[c], "zero"),
                          mask=_pad(ch.mask, sizes[c], "zero"), sigma=ch.sigma, offset_free=ch.offset_free) for c, ch in d.channels.items()}
     return LogData(reference=ref, voltages=None if d.voltages is None else _pad(d.voltages, K, "zero"),

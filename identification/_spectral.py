@@ -160,7 +160,7 @@ def motion_stiffness(logs, params, options: SimOptions = DEFAULT_SIM, progress=N
         total = 0.0
         for lg, shape in use:
             prog.doing(f"  spectrum: closed-loop run of the model at {r:.4f} times the first-mode frequency on {lg.path}")
-            sim, d = simulate_log(p, lg, options.with_(loop="closed"), channels=["gamma_c"])
+            sim, _ = simulate_log(p, lg, options.with_(loop="closed"), channels=["gamma_c"])
             f, X = spectrum(np.asarray(sim.t)[::K_FINE], np.asarray(sim.gamma_c_balance)[::K_FINE])
             total += float(np.mean((_shape(f, X, band) - shape) ** 2))
         return total / len(use)
@@ -245,7 +245,7 @@ def spectral_stiffness(logs, params, options: SimOptions = DEFAULT_SIM, progress
         f_mod = []
         for lg, win in zip(logs, windows):
             prog.doing(f"  ring: closed-loop run {it + 1} of the model on {lg.path}")
-            sim, d = simulate_log(p, lg, options.with_(loop="closed"), channels=["gamma_c"])
+            sim, _ = simulate_log(p, lg, options.with_(loop="closed"), channels=["gamma_c"])
             f_mod.append(ring_frequency(np.asarray(sim.t)[::K_FINE][win], np.asarray(sim.gamma_c_balance)[::K_FINE][win], band))
         f_m = float(np.nanmean(f_mod))
         if not (math.isfinite(f_log) and math.isfinite(f_m)):
