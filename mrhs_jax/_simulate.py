@@ -221,7 +221,10 @@ def _locate_event(conds, plant, interp, t_prev, t_end, y_end, fired, args):
     `interp` the step's dense output, `fired` which of them changed sign over it. Each
     fired g_j(t, y(t)) is solved on that step by Newton's method on the dense output,
     safeguarded by bisection (tolerances EVENT_RTOL and EVENT_ATOL), on values held out of
-    differentiation; the root then gets its derivative from the implicit function
+    differentiation, the two conditions in one loop (vmapped: one copy of the dynamics in
+    the program instead of one per condition, and no reverse-mode derivative for dg/dt,
+    which is the last iterate's; the exact replay's Jacobian compiled in about two thirds
+    of the time, docs/performance.md); the root then gets its derivative from the implicit function
     theorem, dt/dp = -(dg/dp) / (dg/dt), by one Newton correction whose value is zero:
     tau + (g - sg(g)) / -sg(g'). The derivative is that of diffrax's own event root
     finder, but with no linear solve and so no run-time error check (a host callback,
@@ -233,32 +236,42 @@ def _locate_event(conds, plant, interp, t_prev, t_end, y_end, fired, args):
 
     interp_sg, args_sg = sg(interp), sg(args)
     held, full = conds(sg(plant)), conds(plant)
-    a0, b0 = sg(t_prev), sg(t_end)
-    taus = []
-    for j, (g_held, g) in enumerate(zip(held, full)):
-        def value(tau, g=g_held):
-            return g(tau, interp_sg.evaluate(tau), args_sg)
 
-        def body(c, value=value):
-            a, b, tau, k, _ = c
-            val, der = jax.jvp(value, (tau,), (jnp.ones_like(tau),))
-            a, b = jnp.where(val > 0, tau, a), jnp.where(val > 0, b, tau)  # keep g(a) > 0 >= g(b)
-            new = tau - val / der
-            new = jnp.where(jnp.isfinite(new) & (new >= a) & (new <= b), new, 0.5 * (a + b))
-            done = (jnp.abs(new - tau) <= EVENT_ATOL + EVENT_RTOL * jnp.abs(tau)) | (val == 0)
-            return a, b, jnp.where(val == 0, tau, new), k + 1, done
+    def at(fns, interp, args):
+        """t (2,) -> (g_0(t_0), g_1(t_1)): each condition at its own time, the two at once."""
+        def both(t):
+            y = interp.evaluate(t)
+            return jnp.stack([g(t, y, args) for g in fns])
+        return lambda t: jnp.diagonal(jax.vmap(both)(t))
 
-        def more(c):
-            return (~c[4]) & (c[3] < EVENT_MAX_ITERATIONS)
+    value = at(held, interp_sg, args_sg)
+    fired = jnp.stack(fired)
+    a0 = jnp.broadcast_to(sg(t_prev), (2,))
+    b0 = jnp.broadcast_to(sg(t_end), (2,))
 
-        init = (a0, b0, b0, jnp.asarray(0), ~sg(fired[j]))
-        tau = jax.lax.while_loop(more, body, init)[2]
-        der = jax.grad(value)(tau)
-        # the implicit derivative, added with a zero value
-        g_full = g(tau, interp.evaluate(tau), args)
-        tau = tau - (g_full - sg(g_full)) / jnp.where(der == 0, 1.0, der)
-        taus.append(jnp.where(fired[j], tau, jnp.inf))
-    t_ev = jnp.minimum(taus[0], taus[1])
+    # both conditions' Newton iterations in one loop; a condition's iterate stays where it
+    # converged (or at once, where it did not fire) while the other goes on
+    def body(c):
+        a, b, tau, k, done, der = c
+        val, d = jax.jvp(value, (tau,), (jnp.ones_like(tau),))
+        a1, b1 = jnp.where(val > 0, tau, a), jnp.where(val > 0, b, tau)  # keep g(a) > 0 >= g(b)
+        new = tau - val / d
+        new = jnp.where(jnp.isfinite(new) & (new >= a1) & (new <= b1), new, 0.5 * (a1 + b1))
+        conv = (jnp.abs(new - tau) <= EVENT_ATOL + EVENT_RTOL * jnp.abs(tau)) | (val == 0)
+        keep = lambda old, upd: jnp.where(done, old, upd)  # noqa: E731
+        return keep(a, a1), keep(b, b1), keep(tau, jnp.where(val == 0, tau, new)), k + 1, done | conv, keep(der, d)
+
+    def more(c):
+        return (~jnp.all(c[4])) & (c[3] < EVENT_MAX_ITERATIONS)
+
+    init = (a0, b0, b0, jnp.asarray(0), ~sg(fired), jnp.ones_like(b0))
+    # der: dg/dt at the last iterate but one, within the tolerance of the root
+    _, _, tau, _, _, der = jax.lax.while_loop(more, body, init)
+    # the implicit derivative, added with a zero value
+    g_full = at(full, interp, args)(tau)
+    tau = tau - (g_full - sg(g_full)) / jnp.where(der == 0, 1.0, der)
+    taus = jnp.where(fired, tau, jnp.inf)
+    t_ev = jnp.min(taus)
     any_fired = fired[0] | fired[1]
     t1 = jnp.where(any_fired, t_ev, t_end)
     y1 = jnp.where(any_fired, interp.evaluate(jnp.where(any_fired, t_ev, t_end)), y_end)
