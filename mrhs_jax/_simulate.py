@@ -223,8 +223,8 @@ def _locate_event(conds, plant, interp, t_prev, t_end, y_end, fired, args):
     safeguarded by bisection (tolerances EVENT_RTOL and EVENT_ATOL), on values held out of
     differentiation, the two conditions in one loop (vmapped: one copy of the dynamics in
     the program instead of one per condition, and no reverse-mode derivative for dg/dt,
-    which is the last iterate's; the exact replay's Jacobian compiled in about two thirds
-    of the time, docs/performance.md); the root then gets its derivative from the implicit function
+    which is the last iterate's: the exact replay's compiled Jacobian 17% smaller,
+    docs/performance.md); the root then gets its derivative from the implicit function
     theorem, dt/dp = -(dg/dp) / (dg/dt), by one Newton correction whose value is zero:
     tau + (g - sg(g)) / -sg(g'). The derivative is that of diffrax's own event root
     finder, but with no linear solve and so no run-time error check (a host callback,
