@@ -236,12 +236,22 @@ def fisher_information(params, reference, names=DESIGN_FREE, *, loop=REPLAY, cha
 
     **Returns:** F; its inverse is the Cramer-Rao covariance of log theta, so
     sqrt(diag F^-1) are the predicted relative standard errors.
+
+    **Raises:** :class:`mrhs_jax.SimulationError` if the run at `params` fails or F is not
+    finite (no NaN information is returned).
     """
     from ._synth import SensorModel
 
     names = [resolve_name(n) for n in names]
     w = _channel_weights(params, channels, sigma, sensors or SensorModel())
-    return np.asarray(eqx.filter_jit(_information)(params, reference, names, loop, w, smoothing))
+    F = np.asarray(eqx.filter_jit(_information)(params, reference, names, loop, w, smoothing))
+    if not np.all(np.isfinite(F)):
+        # say why: the run at the parameters (the closed loop, whose voltages a Replay replays)
+        mj.simulate(params, reference, friction=loop.friction, quantization=loop.quantised, smoothing=smoothing, check=False).raise_if_failed(
+            "fisher_information: the simulation of the experiment at the given parameters")
+        raise mj.SimulationError(f"fisher_information: the information matrix is not finite although the run succeeded "
+                                 f"(the derivatives in {', '.join(names)})")
+    return F
 
 
 def predicted_stderr(F, names) -> dict:

@@ -249,20 +249,27 @@ def sensitivities(params: Params, reference: Reference, names, *, channels=SENS_
     derivative); ``kw`` goes to :func:`mrhs_jax.simulate`.
 
     **Returns:** ``dict(S={channel: (K, P)}, ranking={channel: [(name, rms of S)]}, t, names)``.
+
+    **Raises:** :class:`SimulationError` if the run at `params` fails, or a derivative is
+    not finite (no NaN sensitivities are returned).
     """
     names = [resolve_name(k) for k in names]
     theta0 = jnp.stack([jnp.asarray(get_value(params, k), dtype=jnp.float64) for k in names])
     kw = {"friction": "smooth", "quantization": False, **kw, "adjoint": diffrax.ForwardMode(), "check": False}
 
-    def outputs(logs):
+    def run(logs):
         p = params
         for k, j in zip(names, range(len(names))):
             p = set_value(p, k, theta0[j] * jnp.exp(logs[j]))
-        r = simulate(p, reference, **kw)
+        return simulate(p, reference, **kw)
+
+    def outputs(logs):
+        r = run(logs)
         return {c: getattr(r, c) for c in channels}
 
     z = jnp.zeros(len(names))
-    y0 = outputs(z)
+    r0 = run(z).raise_if_failed("sensitivities: the simulation at the given parameters")
+    y0 = {c: getattr(r0, c) for c in channels}
     J = eqx.filter_jit(jax.jacfwd(outputs))(z)  # d y / d log theta = theta d y / d theta
     S, ranking = {}, {}
     for c in channels:
@@ -270,6 +277,10 @@ def sensitivities(params: Params, reference: Reference, names, *, channels=SENS_
         scale = float(np.sqrt(np.mean((y - y.mean()) ** 2)))
         scale = scale if scale > 0 else max(float(np.max(np.abs(y))), 1e-300)
         S[c] = np.asarray(J[c]) / scale
+        if not np.all(np.isfinite(S[c])):
+            bad = np.nonzero(~np.all(np.isfinite(S[c].reshape(S[c].shape[0], -1)), axis=1))[0]
+            raise SimulationError(f"sensitivities: the derivative of {c} is not finite from t = {float(np.asarray(reference.t)[bad[0]]):.4f} s "
+                                  f"({bad.size} of {S[c].shape[0]} ticks), although the run itself succeeded")
         rms = np.sqrt(np.mean(S[c] ** 2, axis=0))
         ranking[c] = sorted(zip(names, rms.tolist()), key=lambda kv: -kv[1])
     return dict(S=S, ranking=ranking, t=np.asarray(reference.t), names=names, outputs={c: np.asarray(v) for c, v in y0.items()})

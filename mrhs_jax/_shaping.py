@@ -428,6 +428,9 @@ def shape_move(params: Params, move: Move, *, limits: MotionLimits = MotionLimit
     several moves to share one compiled program).
 
     **Returns:** a :class:`ShapedMove`.
+
+    **Raises:** :class:`mrhs_jax.SimulationError` if the closed loop on the quintic fails
+    (a trial step whose run fails is rejected like one that does not lower the cost).
     """
     import diffrax
 
@@ -453,10 +456,10 @@ def shape_move(params: Params, move: Move, *, limits: MotionLimits = MotionLimit
         nw = jnp.sum(mask)
         dev = lambda x: (x - jnp.sum(x * mask) / nw) * mask / jnp.sqrt(nw)  # noqa: E731
         pen = jnp.sqrt(penalty_weight * limits.penalty(params, ref, bounds) + 1e-30)
-        return dev(run.w_tip), dev(run.gamma_c_balance), pen
+        return dev(run.w_tip), dev(run.gamma_c_balance), pen, run
 
     def resid(c, arrs, settle, masks, scale):
-        w, g, pen = signals(c, arrs, settle, masks)
+        w, g, pen, _ = signals(c, arrs, settle, masks)
         return jnp.concatenate([w / scale[0], g / scale[1], pen[None]])
 
     sig = eqx.filter_jit(signals)
@@ -470,7 +473,8 @@ def shape_move(params: Params, move: Move, *, limits: MotionLimits = MotionLimit
             print(f"  [{time.perf_counter() - t_start:6.1f} s] {text}", file=progress, flush=True)
 
     say("the closed loop on the quintic (its first call compiles it)")
-    w0, g0, _ = sig(c, arrs, settle, masks)
+    w0, g0, _, run0 = sig(c, arrs, settle, masks)
+    run0.raise_if_failed("shape_move: the closed loop on the quintic")
     scale = jnp.stack([jnp.linalg.norm(w0), jnp.linalg.norm(g0)])
     r = res(c, arrs, settle, masks, scale)
     cost = float(r @ r)
@@ -502,7 +506,7 @@ def shape_move(params: Params, move: Move, *, limits: MotionLimits = MotionLimit
         say(f"step {k:2d}  |r|^2 {cost:.5g} (quintic 2)  damping {lam:.2g}")
         if len(history) > 2 and history[-2] - history[-1] < 1e-4 * history[-1]:
             break
-    w1, g1, _ = sig(c, arrs, settle, masks)
+    w1, g1, _, _ = sig(c, arrs, settle, masks)
     coeffs = np.asarray(c)[active]
     ref = shaped_reference(params, move, coeffs, basis, horizon)
     usage = {k: float(v) for k, v in limits.usage(params, ref).items()}

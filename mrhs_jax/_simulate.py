@@ -152,6 +152,33 @@ class SimulationResult(eqx.Module):
         ]
         return {n: (np.asarray(v), u) for n, v, u in cols}
 
+    def raise_if_failed(self, what: str = "simulation") -> "SimulationResult":
+        """Raise :class:`SimulationError` if the run failed (``status != 0``), saying what
+        failed and when; otherwise return the result (``r = f(x).raise_if_failed()``).
+
+        The check on the host for a run made with ``simulate(..., check=False)`` or inside
+        a jitted function: a program holding ``simulate``'s own check under a transform is
+        not kept by JAX's persistent compilation cache (see :func:`simulate`). A batch
+        (a leading axis on ``status``) fails if any member does; the message lists them.
+        """
+        status, index = np.asarray(self.status), np.asarray(self.fail_index)
+        if not np.any(status != 0):
+            return self
+        t = np.asarray((self.fine if self.fine is not None else self).t)
+        if status.ndim == 0:
+            raise SimulationError(f"{what} failed: {_failure(int(status), int(index), t)}")
+        bad = np.nonzero(status.reshape(-1))[0]
+        t, index = t.reshape(-1, t.shape[-1]), index.reshape(-1)
+        listed = "; ".join(f"member {i}: {_failure(int(status.reshape(-1)[i]), int(index[i]), t[min(i, len(t) - 1)])}" for i in bad[:10])
+        raise SimulationError(f"{bad.size} of {status.size} {what}s failed ({listed}{'; ...' if bad.size > 10 else ''})")
+
+
+def _failure(status: int, index: int, t) -> str:
+    """What failed and when: the status's meaning and the time (s) of the first bad sample of
+    the samples at times `t`."""
+    when = f" at t = {float(t[index]):.4f} s (sample {index})" if 0 <= index < len(t) else ""
+    return f"{STATUS.get(status, f'status {status}')}{when}"
+
 
 class _Config(eqx.Module):
     friction: str = eqx.field(static=True)
@@ -554,7 +581,15 @@ def simulate(
       voltage becomes V + k (theta_meas - theta), clipped to V_sat. It keeps an open-loop
       replay from drifting away from the log when the parameters are far off (the fit's
       stage 2a); with k = 0 it is the plain replay.
-    - `check`: raise :class:`SimulationError` on failure (outside JAX transforms).
+    - `check`: raise :class:`SimulationError` on failure: here when called outside JAX
+      transforms, and at run time inside ``jax.jit``/``grad``/``vmap`` (``equinox.error_if``).
+      That run-time check is a host callback, and JAX's persistent compilation cache
+      (:func:`enable_compilation_cache`) does not keep a program holding one: a jitted
+      function of a ``simulate(check=True)`` compiles again in every process (the
+      gradient of docs/performance.md: 32-35 s each time, against 9 s in a second process
+      with ``check=False``). ``check=False`` leaves the check out: then check on the host,
+      :meth:`SimulationResult.raise_if_failed` on a returned result, or return
+      ``result.status`` from the jitted function (``has_aux`` for a gradient).
 
     **Returns:** a :class:`SimulationResult` at the control ticks (its ``fine`` attribute
     at ``output_substeps`` samples per period when that is > 1).
@@ -599,9 +634,8 @@ def simulate(
     k = output_substeps
     traced = isinstance(status, jax.core.Tracer)
     if check and not traced and int(status) != 0:
-        i = int(fail_index)
-        t_i = float(np.asarray(reference.t)[i // k]) + float(params.Ts) / k * (i % k)
-        raise SimulationError(f"simulation failed: {STATUS[int(status)]} at t = {t_i:.4f} s (sample {i}); no result returned")
+        t = (np.asarray(reference.t)[:, None] + float(params.Ts) / k * np.arange(k)[None, :]).reshape(-1)
+        raise SimulationError(f"simulation failed: {_failure(int(status), int(fail_index), t)}; no result returned")
     if check and traced:
         outs = eqx.error_if(outs, status != 0, "simulation failed: non-finite state, too many stick-slip events or a failed solve")
     return _results(outs, status, fail_index, reference, params.Ts, k, friction)

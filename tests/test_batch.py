@@ -1,6 +1,7 @@
 """Batches, sharding, chunking, Monte Carlo and sensitivities."""
 
 import os
+import re
 import subprocess
 import sys
 import textwrap
@@ -106,6 +107,18 @@ def test_monte_carlo_zero_covariance_collapses_onto_nominal(setup):
     mc2 = monte_carlo(p, ref, ["EI"], [0.08671], np.array([[0.005**2]]), 16, friction="smooth", seed=1)
     lo, mid, hi = mc2["bands"]["gamma_c_balance"]
     assert np.all(lo <= mid + 1e-15) and np.all(mid <= hi + 1e-15) and np.max(hi - lo) > 0
+
+
+def test_sensitivities_of_a_failing_run_raise(params1):
+    # a stiff antenna motor: the run is unstable at the default step; the message is the run's own
+    ref = mj.reference_preset(params1, "paper-like", duration=0.3)
+    stiff = params1.replace(**{"antenna_motor.A": 1e9})
+    with pytest.raises(mj.SimulationError) as run:
+        mj.simulate(stiff, ref, friction="smooth", quantization=False)
+    when = str(run.value).removeprefix("simulation failed: ").removesuffix("; no result returned")
+    assert when.startswith("non-finite state at t = ")
+    with pytest.raises(mj.SimulationError, match=rf"^sensitivities: the simulation at the given parameters failed: {re.escape(when)}$"):
+        sensitivities(stiff, ref, ["EI"])
 
 
 def test_sensitivities_match_finite_differences(params1):

@@ -100,6 +100,13 @@ def _channels(r):
     return {c: np.asarray(getattr(r, "gamma_c_balance" if c == "gamma_c" else c)) for c in ("gamma_c", "p_b", "h_b", "p_t", "h_t")}
 
 
+def test_information_of_a_failing_run_raises(params1):
+    ref = mj.reference_preset(params1, "paper-like", duration=0.3)
+    stiff = params1.replace(**{"antenna_motor.A": 1e9})  # unstable at the default step
+    with pytest.raises(mj.SimulationError, match=r"^fisher_information: the simulation of the experiment at the given parameters failed: non-finite state"):
+        idn.fisher_information(stiff, ref, ["antenna.EI"], loop=idn.ClosedLoop())
+
+
 def test_information_against_finite_differences(params1):
     """F of the closed loop from a central-difference Jacobian of mj.simulate, assembled by hand."""
     ref = EXC.reference(params1, C0)

@@ -158,6 +158,13 @@ def test_cli_shape_warns_where_the_shaped_reference_is_not_better(capsys):
     assert capsys.readouterr().out == ""
 
 
+def test_shape_move_of_a_failing_loop_raises(params1):
+    mv = mj.Move(theta_0=0.0, theta_1=math.radians(10), duration=0.3, settle=0.2)
+    stiff = params1.replace(**{"antenna_motor.A": 1e9})  # unstable at the default step
+    with pytest.raises(mj.SimulationError, match=r"^shape_move: the closed loop on the quintic failed: "):
+        mj.shape_move(stiff, mv, basis=mj.ShapedMoveBasis(antenna=mj.ChannelBasis(n_modes=1)), steps=1)
+
+
 def test_shape_move_says_when_the_antenna_cannot_help(params1):
     # a platform move that keeps the antenna's angle: the antenna rests stuck, a small
     # correction leaves its error below breakaway (40 counts), so its terms' Jacobian is zero

@@ -254,6 +254,42 @@ def test_failure_time_is_that_of_the_first_bad_sample(params):
         mj.simulate(params, ref, **kw)
 
 
+def test_raise_if_failed_checks_on_the_host(params, params1):
+    """A run made with check=False, here returned by a jitted function, is checked on the
+    host with simulate's own message; a good run passes through; a batch lists its failed
+    members."""
+    ref = mj.reference_preset(params, "paper-like", duration=1.0)
+    kw = dict(friction="smooth", substeps=4, solver=mj.RK4(), output_substeps=2)  # unstable, as above
+    r = jax.jit(lambda p: mj.simulate(p, ref, check=False, **kw))(params)
+    i = int(r.fail_index)
+    assert i > 0
+    with pytest.raises(mj.SimulationError, match=rf"^simulation failed: non-finite state at t = {float(r.fine.t[i]):.4f} s \(sample {i}\)$"):
+        r.raise_if_failed()
+    ref1 = mj.reference_preset(params1, "paper-like", duration=0.3)
+    good = mj.simulate(params1, ref1, friction="smooth", check=False)
+    assert good.raise_if_failed() is good
+    pb = mj.batch_params(params1, {"antenna_motor.A": [11956.0, 1e9, 11000.0]})  # the second: a stiff motor, unstable at this step
+    b = mj.batch_simulate(pb, ref1, friction="smooth", raise_on_failure=False)
+    assert np.asarray(b.status).tolist() == [0, 1, 0]
+    j = int(b.fail_index[1])
+    assert not np.isfinite(np.asarray(b.theta_a[1][j])) and np.all(np.isfinite(np.asarray(b.theta_a[1][:j])))
+    with pytest.raises(mj.SimulationError, match=rf"^1 of 3 batch runs failed \(member 1: non-finite state at t = {float(b.t[1][j]):.4f} s \(sample {j}\)\)$"):
+        b.raise_if_failed("batch run")
+
+
+def test_check_false_programs_hold_no_host_callback(params1):
+    """simulate's run-time check under a transform (equinox.error_if) is a host callback, which
+    JAX's persistent compilation cache does not store; with check=False the program, the
+    gradient's included, holds none (the advice of simulate's docstring for cached programs)."""
+    ref = mj.reference_preset(params1, "paper-like", duration=0.2)
+
+    def loss(x, check):
+        return jnp.mean(mj.simulate(params1.replace(EI=x), ref, friction="smooth", check=check).gamma_c_balance ** 2)
+
+    assert "callback" in jax.jit(lambda x: loss(x, True)).lower(0.08671).as_text()
+    assert "callback" not in jax.jit(jax.grad(lambda x: loss(x, False))).lower(0.08671).as_text()
+
+
 def test_failures_say_what_and_when(params):
     ref = mj.reference_preset(params, "paper-like", duration=1.0)
     with pytest.raises(mj.SimulationError, match=r"non-finite state at t = [0-9.]+ s"):
