@@ -16,6 +16,9 @@ same for all of them:
 - no channel without a single sample;
 - the tip about the rod's length from the antenna's axle where the platform and the tip
   are both captured (:func:`check_tip_distance`: a unit mistake on the positions);
+- the platform's captured travel about the wheel encoder's rolled distance where the
+  wheel turns (:func:`check_platform_travel`: a unit mistake on p_b, or the encoder's
+  resolution);
 - metadata: ``format`` must be ``mrhs-log 1``; ``control`` must be JSON that
   :func:`mrhs_jax.with_control` accepts.
 """
@@ -251,10 +254,45 @@ def build_log(names: list[str], units: list[str], values: np.ndarray, loc: Locat
                                f"(|{n}| <= {lim:g} {si_unit}); check the value and the unit written")
             out[n] = si
     check_tip_distance(out, dict(zip(names, units)), loc, params)
+    check_platform_travel(out, dict(zip(names, units)), loc, params)
     return ExperimentLog(t=t, data=out, units=dict(zip(names, units)), meta=meta, comments=list(comments or []), path=loc.source)
 
 
 TIP_RATIO = (0.5, 2.0)  # the tip's distance from the axle over the rod's length L: beyond it, the log is refused
+
+
+TRAVEL_RATIO = (0.2, 5.0)  # the platform's captured travel over the wheel encoder's R |d theta_w|: beyond it, refused
+TRAVEL_MIN_M = 0.02  # the wheel's rolled distance (m) from which the travel is compared
+
+
+def check_platform_travel(data: dict, units: dict, loc: Locator, params) -> None:
+    """The motion capture's platform against the wheel encoder: by eq. (1), p_b = -R theta_w
+    + e cos(theta_w + varphi), so the span of p_b is the wheel's rolled distance R times
+    the span of theta_w, within 2 e. Where the wheel rolls at least :data:`TRAVEL_MIN_M`,
+    a span of p_b beyond :data:`TRAVEL_RATIO` times it is a unit written wrongly (metres
+    under a 'mm' header), the encoder's resolution wrong in the parameters, or another
+    marker in the p_b column; raises :class:`LogError` naming the columns."""
+    if params is None or "p_b" not in data or "theta_w" not in data:
+        return
+    pb, th = np.asarray(data["p_b"]), np.asarray(data["theta_w"])
+    pb, th = pb[np.isfinite(pb)], th[np.isfinite(th)]
+    if pb.size < 3 or th.size < 3:
+        return
+    R = float(params.platform.R)
+    rolled = R * float(np.ptp(th))
+    span = float(np.ptp(pb))
+    if rolled < TRAVEL_MIN_M or TRAVEL_RATIO[0] <= span / rolled <= TRAVEL_RATIO[1]:
+        return
+    msg = (f"{loc.source}: columns theta_w and p_b: the wheel encoder turns {np.ptp(th):.4g} rad, which rolls the platform "
+           f"{rolled * 1e3:.4g} mm (eq. (1), R = {R * 1e3:.4g} mm), but p_b spans {span * 1e3:.4g} mm")
+    scale = {"mm": 1e3, "m": 1e-3}.get(units["p_b"])
+    if scale is not None and TRAVEL_RATIO[0] <= span * scale / rolled <= TRAVEL_RATIO[1]:
+        other = "m" if units["p_b"] == "mm" else "mm"
+        msg += f"; read in {other} it fits: write its unit in the header as 'p_b [{other}]'"
+    else:
+        msg += ("; check p_b's unit, the encoder's resolution in the parameters (wheel_motor.deg_per_count) and which marker the "
+                "p_b column records (a platform on a stand, its wheels turning in the air: leave p_b out)")
+    raise LogError(msg)
 
 
 def _tip_distance(pb, hb, pt, ht, params) -> float:

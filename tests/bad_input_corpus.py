@@ -151,6 +151,9 @@ def log_cases():
     c.append(_log("log/positions-m-under-mm", pos + rows_m, "p_b, h_b, p_t, h_t", "474 mm long", "read as metres", "'p_t [m]'"))
     c.append(_log("log/positions-tip-is-the-platform", pos + "0.00,0.0,22.2,0.0,22.2\n0.01,0.1,22.2,0.1,22.2\n0.02,0.2,22.3,0.2,22.3\n",
                   "p_b, h_b, p_t, h_t", "156 mm from the antenna's axle", "which marker"))
+    # the platform rolled 200 mm by the wheel encoder (R = 27.2 mm, eq. (1)), its p_b in metres under a 'mm' header
+    roll = "t [s],theta_w [rad],p_b [mm]\n" + "".join(f"{0.01 * k:.2f},{-7.353 * k / 4:.6g},{0.05 * k:.6g}\n" for k in range(5))
+    c.append(_log("log/p_b-m-under-mm", roll, "columns theta_w and p_b", "rolls the platform 200 mm", "'p_b [m]'"))
     for name, unit, v in (("theta_a", "theta_a [count]", "12.5"), ("theta_w", "theta_w [count]", "0.3"), ("theta_a_ref", "theta_a_ref [count]", "-7.25")):
         c.append(_log(f"log/fractional-count-{name}", f"t [s],{unit}\n0.0,0\n0.01,{v}\n", ":3:", f"column 2 ({name})", "whole number"))
     # metadata

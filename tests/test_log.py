@@ -104,6 +104,30 @@ def test_the_tip_is_about_the_rods_length_from_the_axle(tmp_path, params1):
     assert read_log(f, mj.set_value(params1, "antenna.L", 3 * 0.474)).data["p_t"].size == 3
 
 
+def test_the_platform_travels_as_the_wheel_rolls(tmp_path, params1):
+    """p_b against the wheel encoder (eq. (1)): a platform rolled 200 mm read alike in
+    millimetres and metres; the same metres under a 'mm' header refused with the hint; a
+    wrong encoder resolution refused naming it; a short roll (under 20 mm) not judged."""
+    R = float(params1.platform.R)
+    th = np.linspace(0.0, -0.2 / R, 5)  # rad: 200 mm forwards
+    pb = -th * R + float(params1.platform.e) * np.cos(th + float(params1.platform.varphi))  # m, eq. (1)
+    def log(unit, scale, th_unit="rad", th_scale=1.0, name="x.csv"):
+        w = [round(x * th_scale) if th_unit == "count" else x * th_scale for x in th]  # whole counts
+        rows = "".join(f"{0.01 * k:.2f},{w[k]:.12g},{pb[k] * scale:.12g}\n" for k in range(5))
+        return _write(tmp_path, f"t [s],theta_w [{th_unit}],p_b [{unit}]\n" + rows, name)
+    a, b = read_log(log("mm", 1e3, name="mm.csv"), params1), read_log(log("m", 1.0, name="m.csv"), params1)
+    np.testing.assert_allclose(a.data["p_b"], b.data["p_b"], rtol=1e-12)
+    with pytest.raises(LogError, match=r"columns theta_w and p_b: .* rolls the platform 200 mm .* p_b spans 0\.1956 mm; read in m it fits: write its unit in the header as 'p_b \[m\]'"):
+        read_log(log("mm", 1.0, name="m_under_mm.csv"), params1)
+    # theta_w in counts read with 10x the resolution of the log's encoder
+    counts = log("mm", 1e3, th_unit="count", th_scale=1.0 / float(params1.wheel_motor.rad_per_count), name="counts.csv")
+    assert read_log(counts, params1).data["theta_w"].size == 5
+    with pytest.raises(LogError, match=r"encoder's resolution in the parameters \(wheel_motor.deg_per_count\)"):
+        read_log(counts, mj.set_value(params1, "wheel_motor.deg_per_count", 10 * float(mj.get_value(params1, "wheel_motor.deg_per_count"))))
+    th = th / 20  # 10 mm of roll: not compared
+    assert read_log(log("mm", 1.0, name="short.csv"), params1).data["p_b"].size == 5
+
+
 def test_references_off_the_control_grid_say_why(tmp_path):
     """References every 10 s (milliseconds under an 's' header) or every 20 ms: refused by
     the fit's tick grid with the likely cause."""
