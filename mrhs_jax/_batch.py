@@ -33,7 +33,7 @@ from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
 from ._params import Params, get_value, resolve_name, set_value
 from ._reference import Reference
-from ._simulate import STATUS, SimulationError, SimulationResult, simulate
+from ._simulate import SimulationError, SimulationResult, simulate
 
 CHUNK_PER_DEVICE = 512  # runs per device and compiled call by default (docs/performance.md)
 
@@ -202,12 +202,7 @@ def batch_simulate(
                 dst[start:start + n_real] = src
         del res, host
     result = jax.tree_util.tree_map(lambda a: jnp.asarray(a) if isinstance(a, np.ndarray) else a, out)
-    status = np.asarray(result.status)
-    if raise_on_failure and np.any(status != 0):
-        bad = np.nonzero(status)[0]
-        what = "; ".join(f"member {i}: {STATUS[int(status[i])]} at sample {int(np.asarray(result.fail_index)[i])}" for i in bad[:10])
-        raise SimulationError(f"{bad.size} of {B} simulations failed ({what}{'; ...' if bad.size > 10 else ''})")
-    return result
+    return result.raise_if_failed() if raise_on_failure else result
 
 
 def monte_carlo(base: Params, reference: Reference, names, mean, cov, n: int, *, seed: int = 0, positive: bool = True,
