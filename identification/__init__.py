@@ -57,6 +57,7 @@ from ._progress import Progress as Progress
 from ._residuals import SimOptions as SimOptions
 from ._residuals import simulate_log as simulate_log
 from ._result import FitResult as FitResult
+from ._rig import RigModel as RigModel
 from ._rosbag import read_bag as read_bag
 from ._rosbag import read_mapping as read_mapping
 from ._spectral import motion_stiffness as motion_stiffness

@@ -28,6 +28,7 @@ import mrhs_jax as mj
 
 from ._errors import FitError
 from ._log import MEASURED, ExperimentLog, LogError
+from ._rig import NO_RIG, RigModel
 
 
 def default_sigma(params) -> dict[str, float]:
@@ -77,6 +78,8 @@ class LogData(eqx.Module):
     control: tuple  # (wheel, antenna) Control of this experiment: the log's "# control:" line over the parameters'
     q0: jax.Array
     channels: dict
+    rig: RigModel = eqx.field(static=True, default=NO_RIG)  # the rig's terms solved for in the residuals (identification/_rig.py)
+    step: float = eqx.field(static=True, default=0.0025)  # the fine grid's step (s): Ts / K_FINE
     # (no sample count among the fields: a static field is part of a compiled program's
     # key, and logs of one shape that dropped different samples would not share programs;
     # :func:`n_samples` counts the masks)
@@ -186,7 +189,7 @@ def prepare(log: ExperimentLog, params, *, channels=None, sigma=None, loop: str 
         pad = lambda a, dtype=float: _pad(np.asarray(a, dtype=dtype), size, "zero")  # noqa: E731
         chans[c] = _Channel(i0=pad(i0, int), w=pad(w), y=pad(y), mask=pad(np.ones(t.size)), sigma=float(sig[c]), offset_free=(c == "gamma_c"))
     return LogData(reference=ref, voltages=V, meas=meas, fb_gain=fb_gain, control=(params.wheel_control, params.antenna_control), q0=q0,
-                    channels=chans)
+                   channels=chans, rig=log.rig or NO_RIG, step=float(Ts) / K_FINE)
 
 
 def _held_reference(ref: mj.Reference, K: int) -> mj.Reference:
@@ -249,7 +252,7 @@ def _compatible(d: LogData, d0: LogData) -> bool:
     """Whether `d` can be padded to the shapes of `d0` (or stacked with it): the same
     channels, loop and voltages, initial-state size and channel noise levels."""
     return (set(d.channels) == set(d0.channels) and (d.voltages is None) == (d0.voltages is None) and (d.meas is None) == (d0.meas is None)
-            and (d.fb_gain is None) == (d0.fb_gain is None) and d.q0.shape == d0.q0.shape
+            and (d.fb_gain is None) == (d0.fb_gain is None) and d.q0.shape == d0.q0.shape and d.rig == d0.rig and d.step == d0.step
             and all(d.channels[c].sigma == d0.channels[c].sigma and d.channels[c].offset_free == d0.channels[c].offset_free for c in d0.channels))
 
 
@@ -261,7 +264,7 @@ def _padded(d: LogData, K: int, sizes: dict) -> LogData:
                          mask=_pad(ch.mask, sizes[c], "zero"), sigma=ch.sigma, offset_free=ch.offset_free) for c, ch in d.channels.items()}
     return LogData(reference=ref, voltages=None if d.voltages is None else _pad(d.voltages, K, "zero"),
                    meas=None if d.meas is None else _pad(d.meas, K, "edge"), fb_gain=d.fb_gain, control=d.control, q0=d.q0,
-                   channels=chans)
+                   channels=chans, rig=d.rig, step=d.step)
 
 
 def _ticks(d: LogData) -> int:
@@ -308,6 +311,14 @@ def n_samples(data) -> int:
     """The number of residuals that count (padding excluded)."""
     logs = [data.d] if isinstance(data, _Stacked) else list(data)
     return int(sum(np.sum(np.asarray(ch.mask) > 0) for d in logs for ch in d.channels.values()))
+
+
+def n_nuisance(data) -> int:
+    """The number of values the residuals solve for per log (the FT offset, the rig's
+    terms: :meth:`~identification.RigModel.n_terms`): degrees of freedom they take."""
+    if isinstance(data, _Stacked):
+        return data.n_logs * data.d.rig.n_terms(data.d.channels)
+    return int(sum(d.rig.n_terms(d.channels) for d in data))
 
 
 _n_samples = n_samples

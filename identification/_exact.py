@@ -15,7 +15,7 @@ import numpy as np
 
 from mrhs_jax._params import get_value, resolve_name, set_value, unit_of
 
-from ._data import MEASURED, n_samples, prepare, prepare_all
+from ._data import MEASURED, n_nuisance, n_samples, prepare, prepare_all
 from ._freeset import DEFAULT_FREE, value_of
 from ._least_squares import fit_stage
 from ._profile import (
@@ -215,8 +215,8 @@ def exact_polish(logs, params, *, free=DEFAULT_FREE, options: SimOptions = DEFAU
         n_rr = n_samples(d_rr)
         r = FitResult(names=[], values=np.zeros(0), initial=np.zeros(0), stderr=np.zeros(0), correlation=np.zeros((0, 0)), singular_values=np.zeros(0),
                       unidentifiable=[], rmse=[], loss=0.5 * float(rr @ rr), initial_loss=0.5 * float(rr @ rr), converged=True, iterations=0, history=[],
-                      params=p, method="lm", elapsed_s=0.0, n_residuals=n_rr, reduced_chi2=float(rr @ rr) / max(n_rr - len(scan), 1), friction="exact",
-                      channel_chi2=channel_chi2(rr, d_rr, logs))
+                      params=p, method="lm", elapsed_s=0.0, n_residuals=n_rr, reduced_chi2=float(rr @ rr) / max(n_rr - len(scan) - n_nuisance(d_rr), 1), friction="exact",
+                      channel_chi2=channel_chi2(rr, d_rr, logs), n_nuisance=n_nuisance(d_rr))
     # merge: the scanned V_f^S into the Gauss-Newton result, in the order of `free`
     vals, errs, unident = [], [], list(r.unidentifiable)
     for n in names:
@@ -269,7 +269,7 @@ def exact_polish(logs, params, *, free=DEFAULT_FREE, options: SimOptions = DEFAU
     for n in scan:
         corr[names.index(n), names.index(n)] = 1.0
     n_res = r.n_residuals
-    s2f = 2.0 * r.loss / max(n_res - nn, 1)
+    s2f = 2.0 * r.loss / max(n_res - nn - r.n_nuisance, 1)
     test = misfit_test(s2f, n_res, r.channel_chi2)
     rmse = r.rmse
     if report:
@@ -281,6 +281,6 @@ def exact_polish(logs, params, *, free=DEFAULT_FREE, options: SimOptions = DEFAU
         correlation=corr, singular_values=r.singular_values, unidentifiable=unident, rmse=rmse, loss=r.loss, initial_loss=r.initial_loss,
         converged=r.converged, iterations=r.iterations, history=history, params=p, method="exact stick-slip replay" + (" (V_f^S by profile scans and candidate fits)" if profiles else ""),
         elapsed_s=time.perf_counter() - t0, n_residuals=n_res, reduced_chi2=s2f, warnings=misfit_warning(test), friction="exact", profiles=profiles,
-        misfit=test, channel_chi2=r.channel_chi2,
+        misfit=test, channel_chi2=r.channel_chi2, n_nuisance=r.n_nuisance,
     )
 

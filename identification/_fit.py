@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import math
 import time
 
 import numpy as np
@@ -29,6 +30,10 @@ from ._freeset import DEFAULT_FREE, value_of
 from ._progress import as_progress
 from ._residuals import DEFAULT_SIM, SimOptions, channel_rmse
 from ._result import FitResult
+from ._rig import RigModel, term_line
+from ._registration import registration_advice
+from ._uncertainty import TRY_OTHER_STARTS
+from ._rig_terms import rig_terms_at
 from ._stages import (
     ClosedLoopFit,
     CycleRescan,
@@ -183,14 +188,15 @@ def _summarise(method, state: FitState, records, path, lead: bool = True) -> dic
 
 
 def fit(logs, params, *, free=DEFAULT_FREE, method: str = "lm", strategy: Strategy | None = None, sim: SimOptions = DEFAULT_SIM,
-        progress=None, exact_only=(), convergence: ConvergenceCheck | None = ConvergenceCheck(), **kw) -> FitResult:
+        progress=None, exact_only=(), convergence: ConvergenceCheck | None = ConvergenceCheck(), rig: RigModel | None = None,
+        extend: str | None = None, **kw) -> FitResult:
     """Fit the free parameters to one or several logs (shared parameters).
 
     **Arguments:**
 
     - `logs`: :class:`~identification.ExperimentLog` s; `params`: the initial values
       (and the held ones).
-    - `free`: names (dotted or aliases); default :data:`DEFAULT_FREE` (nine).
+    - `free`: names (dotted or aliases); default :data:`DEFAULT_FREE` (ten: Tables II-III's nine and the rod's damping).
     - `method`: ``"lm"`` (default), ``"optimistix"`` or ``"adam"``.
     - `strategy`: the stages (:class:`Strategy`); default :meth:`Strategy.default` when
       every log holds the applied voltages, else :meth:`Strategy.closed_loop`.
@@ -205,6 +211,13 @@ def fit(logs, params, *, free=DEFAULT_FREE, method: str = "lm", strategy: Strate
     - `convergence`: the check of the simulation's step at the estimates
       (:class:`~identification.ConvergenceCheck`: the loss and the estimates with twice
       the steps per period; a warning with the numbers where they move), or None.
+    - `rig`: the rig's nuisance terms estimated per log (:class:`~identification.RigModel`:
+      stream delays, the motion capture's frame, the FT drift; identification/_rig.py);
+      None: :meth:`RigModel.default`. A log that carries its own (``log.rig``) keeps it.
+    - `extend`: ``"auto"``: where the motion capture's registration finds a term the rig
+      model leaves out, fit again with it and keep the extended fit where the likelihood
+      ratio says so (2 dL beyond chi^2_k at 0.99 for k more terms), with a note; None
+      (default): the warning names the option instead.
     - further keywords go to :func:`~identification.fit_stage` (``max_steps``,
       ``starts``, ``channels``, ``sigma``, ``seed``, ``learning_rate``, ...).
 
@@ -214,6 +227,19 @@ def fit(logs, params, *, free=DEFAULT_FREE, method: str = "lm", strategy: Strate
     t_fit = time.perf_counter()
     prog = as_progress(progress)
     logs, exact_logs = _split_logs(logs, exact_only)
+    rig = RigModel.default() if rig is None else rig
+    logs, exact_logs = ([lg if lg.rig is not None else dataclasses.replace(lg, rig=rig) for lg in group] for group in (logs, exact_logs))
+    # the motion capture registered against the encoders: what the rig model leaves out, named
+    registrations, rig_advice, extensions = {}, [], {}
+    for lg in logs + exact_logs:
+        reg, advice = registration_advice(lg, params, lg.rig)
+        registrations[lg.path] = reg
+        rig_advice += [text for _, text in advice]
+        if advice:
+            extensions[id(lg)] = dataclasses.replace(lg.rig, **{term: True for term, _ in advice})
+        if not reg.skipped:
+            prog.line(f"{lg.path}: the motion capture registered against the encoders: delay {reg.delay * 1e3:+.2f} ms, frame offset "
+                      f"({reg.dx * 1e3:+.2f}, {reg.dz * 1e3:+.2f}) mm, rotation {math.degrees(reg.rotation):+.3f} deg")
     if not logs:
         raise FitError("every log is exact-only: the other stages need at least one log (e.g. the paper-like experiment)")
     if strategy is None:
@@ -261,6 +287,9 @@ def fit(logs, params, *, free=DEFAULT_FREE, method: str = "lm", strategy: Strate
         n_best, best, info = min(paths, key=lambda a: a[1].result.loss)
         r = best.result
         warnings, notes = list(r.warnings), list(r.notes)
+        if rig_advice:  # the data say what is missing: not "other initial values"
+            warnings = [w.replace(TRY_OTHER_STARTS, "The motion capture's registration names what the rig model leaves out (next warning)")
+                        for w in warnings] + rig_advice
         for n in best.notes:  # what the path's earlier stages said of themselves
             for m in getattr(n.get("result"), "notes", []):
                 if m not in notes:
@@ -288,6 +317,13 @@ def fit(logs, params, *, free=DEFAULT_FREE, method: str = "lm", strategy: Strate
             at_bounds = bounds_at_limits(r, fitted, best.sim, channels=channels, sigma=sigma, progress=prog)
             for n, b in at_bounds.items():
                 prog.line(f"{n} at its bound {b['at']:g}: " + (f"below {b['upper_95']:.3g} (95%, one-sided)" if b["upper_95"] is not None else "not bounded"))
+        rig_terms = rig_terms_at(r, fitted, best.sim, channels=channels, sigma=sigma, progress=prog) if best.sim is not None else []
+        for e in rig_terms:
+            reg = registrations.get(e["log"])
+            if reg is not None:
+                e["registration"] = {"skipped": reg.skipped} if reg.skipped else {"terms": reg.report(), "rms_m": reg.rms, "samples": reg.samples}
+            for n, t in e["terms"].items():
+                prog.line(f"{e['log']}: {term_line(n, t)}")
         if strategy.closed_loop_rmse:
             rsim = sim.with_(loop="closed", friction=r.friction)
             prog.doing(f"closed-loop simulation with the estimates against the {len(final_logs)} log(s)")
@@ -298,15 +334,51 @@ def fit(logs, params, *, free=DEFAULT_FREE, method: str = "lm", strategy: Strate
             final_logs = final_logs if r.friction == "exact" else logs
         rmse = _report_rmse(r.params, final_logs, rsim, sigma)
         stages = [{k: v for k, v in rec.items()} for rec in records]
-        return dataclasses.replace(r, initial=user_initial, initial_loss=info["initial_loss"], iterations=info["iterations"], history=history,
+        out = dataclasses.replace(r, initial=user_initial, initial_loss=info["initial_loss"], iterations=info["iterations"], history=history,
                                    method=info["method"], warnings=warnings, notes=notes, rmse=rmse, stages=stages, convergence=check, bounds=at_bounds,
-                                   elapsed_s=time.perf_counter() - t_fit)
+                                   rig=rig_terms, elapsed_s=time.perf_counter() - t_fit)
+        if extend == "auto" and extensions:
+            ahead.close(prog)
+            ahead = NONE
+            out = _extended(out, logs, exact_logs, extensions, params, dict(free=free, method=method, strategy=strategy, sim=sim, progress=prog,
+                                                                             convergence=convergence, channels=channels, sigma=sigma, **kw))
+        return out
     except KeyboardInterrupt:
         ahead = NONE  # stop now, not after the background compilation
         raise
     finally:
         ahead.close(prog)
         prog.doing(None)
+
+
+def _extended(first: FitResult, logs, exact_logs, extensions, params, kw) -> FitResult:
+    """`--extend auto`: the fit again with each log's rig model extended by the terms its
+    registration found (`extensions`: id of log -> RigModel); the extended result where the
+    likelihood ratio is beyond chi^2_k(0.99) for its k more values, else `first`; each with a
+    note of the comparison."""
+    prog = kw["progress"]
+    ext = lambda lg: dataclasses.replace(lg, rig=extensions[id(lg)]) if id(lg) in extensions else lg  # noqa: E731
+    added = sorted({t for lg in logs + exact_logs if id(lg) in extensions for t in extensions[id(lg)].terms if t not in lg.rig.terms})
+    prog.line(f"--extend auto: fitting again with {', '.join('rig.' + t for t in added)} (the motion capture's registration found them)")
+    second = fit([ext(lg) for lg in logs], params, exact_only=[ext(lg) for lg in exact_logs], extend=None, **kw)
+    k = max(second.n_nuisance - first.n_nuisance, 1)
+    ratio = 2.0 * (first.loss - second.loss)
+    bound = chi2_quantile_99(k)
+    keep = ratio > bound
+    note = (f"--extend auto: with {', '.join('rig.' + t for t in added)} the loss fell from {first.loss:.6g} to {second.loss:.6g} "
+            f"(likelihood ratio {ratio:.4g} for {k} more value(s), beyond {bound:.4g} at 0.99 is {'yes' if keep else 'no'}): "
+            + ("kept the extended fit" if keep else "kept the fit without them"))
+    prog.line(note)
+    kept = second if keep else first
+    warnings = [w for w in kept.warnings if not (keep and "(or --extend auto)" in w)]
+    return dataclasses.replace(kept, notes=[note] + list(kept.notes), warnings=warnings, elapsed_s=first.elapsed_s + second.elapsed_s)
+
+
+def chi2_quantile_99(k: int) -> float:
+    """The chi-square distribution's 0.99 quantile for k degrees of freedom (Wilson-Hilferty:
+    6.59 for k = 1 against 6.63, within 1% for every k >= 1, tests/test_rig.py)."""
+    z = 2.3263478740408408  # the normal's 0.99 quantile
+    return k * (1 - 2 / (9 * k) + z * math.sqrt(2 / (9 * k))) ** 3
 
 
 def _rescan(problem, rescan, start, kept, records, method) -> list:

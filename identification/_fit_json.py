@@ -11,6 +11,8 @@ from pathlib import Path
 
 import numpy as np
 
+from mrhs_jax._textfile import unique_keys
+
 from ._errors import FitError
 
 
@@ -18,7 +20,7 @@ def read_fit_json(path: str | Path) -> dict:
     """The contents of a ``fit.json``; a missing, unreadable or malformed file is a :class:`FitError` naming it."""
     path = Path(path)
     try:
-        fj = json.loads(path.read_text())
+        fj = json.loads(path.read_text(), object_pairs_hook=unique_keys(str(path), FitError))
     except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
         raise FitError(f"{path}: cannot read a fit.json ({exc})") from None
     if not isinstance(fj, dict) or "parameters" not in fj or "correlation" not in fj:

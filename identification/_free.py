@@ -37,6 +37,8 @@ def check_free(names, where: str = "--free") -> list[str]:
             raise FitError(f"{where}: {n!r} is named twice{same}")
         if full.endswith("_motor.L"):
             raise FitError(f"{where}: {full} is a whole number of control periods and cannot be fitted by gradients; compare fits at fixed delays")
+        if full == "platform.g":
+            raise FitError(f"{where}: platform.g is gravity, a constant of the model (docs/model.md), not a property of the robot to fit")
         if full.endswith("deg_per_count") or "_control." in full:
             raise FitError(f"{where}: {full} is known to the experimenter (encoder or controller constant) and is not fitted")
         out[full] = n

@@ -31,10 +31,15 @@ from mrhs_jax._params import SPEC, VIRTUAL, get_value, resolve_name, set_value
 
 from ._errors import FitError
 
+# the rod's modal damping is free by default: a real carbon-fibre rod rings down, and a fit
+# that holds it at 0 misses on such a log (docs/identification.md, "The rig's terms and the
+# rod's damping"); on an undamped rod it costs the others' standard errors under 0.2% and
+# is reported as a one-sided bound (identification/_bounds.py)
 DEFAULT_FREE = (
     "antenna.EI", "antenna.rho",
     "wheel_motor.A", "wheel_motor.B", "wheel_motor.VfS", "wheel_motor.VfK",
     "antenna_motor.A", "antenna_motor.B", "antenna_motor.VfS",
+    "antenna.zeta",
 )
 
 SEARCH_FACTOR = 4.0  # a positive parameter is searched within [initial / 4, initial * 4]

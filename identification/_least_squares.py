@@ -16,7 +16,7 @@ import numpy as np
 
 from mrhs_jax._params import resolve_name
 
-from ._data import MEASURED, n_samples, prepare, prepare_all
+from ._data import MEASURED, n_nuisance, n_samples, prepare, prepare_all
 from ._errors import FitError
 from ._freeset import DEFAULT_FREE, SEARCH_FACTOR, FreeSet
 from ._optim import adam, host_lm, optimistix_lm
@@ -109,20 +109,21 @@ def fit_stage(logs, params, *, free=DEFAULT_FREE, fixed=(), method: str = "lm", 
     names = [fs.names[i] for i in aidx]
     na = len(names)
     N = n_samples(data)
+    nk = n_nuisance(data)
     common = dict(names=names, initial=np.array(fs.initial)[aidx], loss=float(loss), initial_loss=float(loss0), converged=bool(ok),
                   iterations=int(iters), history=history, params=fs.to_params(params, jnp.asarray(z)), method=method, n_residuals=N,
-                  friction=options.friction, notes=notes)
+                  friction=options.friction, notes=notes, n_nuisance=nk)
     if not final:  # an intermediate stage: estimates only, no covariance or report
         nan = np.full(na, np.nan)
         return FitResult(values=fs.values(params, z)[aidx], stderr=nan, correlation=np.full((na, na), np.nan), singular_values=np.array([]),
-                         unidentifiable=[], rmse=[], elapsed_s=time.perf_counter() - t_start, reduced_chi2=2.0 * float(loss) / max(N - na, 1),
+                         unidentifiable=[], rmse=[], elapsed_s=time.perf_counter() - t_start, reduced_chi2=2.0 * float(loss) / max(N - na - nk, 1),
                          warnings=[], **common)
     # uncertainty: Gauss-Newton at the optimum
     r, J = last.get(tuple(z), (None, None))
     if J is None:
         r, J = rj(z)
     J = J[:, aidx]
-    s2 = float(r @ r) / max(N - na, 1)
+    s2 = float(r @ r) / max(N - na - nk, 1)
     if not np.all(np.isfinite(J)):
         raise FitError("the Jacobian at the estimate is not finite: the simulation fails near the optimum; check the initial values and the logs")
     D = fs.dvalue_dz(params, z).diagonal()[aidx]

@@ -20,11 +20,13 @@ def params_from_meta(log: ExperimentLog):
     raw = log.meta.get("params")
     if not raw:
         return None
+    from mrhs_jax._textfile import unique_keys
+
     from ._log import LogError
 
     where = f"{log.path}: metadata '# params:'"
     try:
-        rec = json.loads(raw)
+        rec = json.loads(raw, object_pairs_hook=unique_keys(where, LogError))
     except json.JSONDecodeError as exc:
         raise LogError(f"{where}: not valid JSON ({exc}): the record of the parameters that made this synthetic log is cut or edited") from None
     if not isinstance(rec, dict):
@@ -66,7 +68,19 @@ def markdown(result, reference, ref_label: str, logs, validation=None) -> str:
         se = _fmt(e["stderr"]) if "upper_95" not in e else ("< " + _fmt(e["upper_95"]) + " (95%, one-sided)" if e["upper_95"] is not None else "at its bound")
         lines.append(f"| {n} | {_fmt(e['value'])} | {se} | {e['unit']} | {_fmt(e['initial'])} | {_fmt(e.get('reference', np.nan))} | "
                      f"{'' if rel is None else f'{rel:+.3%}'} | {'' if z is None else f'{z:+.2f}'} |")
-    lines += ["", "## Per-channel RMSE (paper's units; FT offset removed)", "", "| log | channel | RMSE | noise level | samples |", "|---|---|---|---|---|"]
+    if any(e["terms"] for e in result.rig):
+        from ._rig import term_line
+
+        lines += ["", "## The rig's terms (per log; identification/_rig.py)", "", "| log | term | estimate |", "|---|---|---|"]
+        for e in result.rig:
+            for n, t in e["terms"].items():
+                lines.append(f"| {e['log']} | rig.{n} | {term_line(n, t).split(' = ', 1)[1]} |")
+            reg = e.get("registration", {})
+            if reg.get("terms"):
+                lines.append(f"| {e['log']} | registration against the encoders | " + "; ".join(
+                    term_line(n, t).split(' = ', 1)[1] + f" ({n})" for n, t in reg["terms"].items()) + " |")
+    lines += ["", "## Per-channel RMSE (paper's units; FT offset and the rig's terms removed)", "", "| log | channel | RMSE | noise level | samples |",
+              "|---|---|---|---|---|"]
     for row in js["rmse"] + (validation or []):
         for c, v in row.items():
             if c == "log":

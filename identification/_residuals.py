@@ -36,6 +36,7 @@ from mrhs_jax._programs import StoredProgram
 from ._data import K_FINE, REPORT_UNITS, LogData, _Stacked, pad_like, prepare, prepare_all
 from ._freeset import DEFAULT_FREE, FreeSet
 from ._log import ExperimentLog
+from ._rig import NO_RIG, RigModel, rig_solution, weigh_with_rig
 
 
 @dataclasses.dataclass(frozen=True)
@@ -88,11 +89,14 @@ def _simulate_log(p, d: LogData, opts: SimOptions, adjoint):
                        check=False).fine
 
 
-def _weigh(sim, channels) -> dict:
+def _weigh(sim, channels, rig: RigModel = NO_RIG, step: float = 0.0025) -> dict:
     """The weighted residuals of a simulation against a log's channels (the sensor model:
-    interpolation to the samples, the FT offset removed, divided by sigma)."""
-    out = {}
+    interpolation to the samples, the FT offset removed, the rig's terms solved for
+    (identification/_rig.py), divided by sigma)."""
+    out = weigh_with_rig(sim, channels, rig, step)[0] if rig.terms else {}
     for c, ch in channels.items():
+        if c in out:
+            continue
         x = getattr(sim, "gamma_c_balance" if c == "gamma_c" else c)
         pred = (1 - ch.w) * x[ch.i0] + ch.w * x[ch.i0 + 1]
         r = (pred - ch.y) * ch.mask
@@ -110,7 +114,7 @@ _weigh_jit = eqx.filter_jit(_weigh)
 def log_residuals(p, d: LogData, opts: SimOptions, adjoint=None):
     """Weighted residuals of one log, as a dict channel -> array (NaN-free, fixed shape)."""
     sim = _simulate_log(p, d, opts, adjoint)
-    return _weigh(sim, d.channels), sim
+    return _weigh(sim, d.channels, d.rig, d.step), sim
 
 
 def residual_vector(z, args):
@@ -159,6 +163,15 @@ def residual_batch(z, args, names, values):
     return jax.vmap(one)(values)
 
 
+def rig_terms(z, args):
+    """The rig's terms of each log at `z` and their inner information
+    (:func:`~identification._rig.rig_solution`): a list, one entry per log of `args`' data
+    (unstacked: the fit calls it per log, as :func:`by_log` does)."""
+    free, base, data, opts, adjoint = args
+    p = free.to_params(base, z)
+    return [rig_solution(_simulate_log(p, d, opts, adjoint), d.channels, d.rig, d.step) for d in data]
+
+
 # The compiled programs of a stage (one compilation per problem: free set, loop, friction
 # and log shapes), shared by its LM steps, covariance, profile scans and candidates; the
 # batch of the exact stage's scans (its names and batch size part of the key); kept traced
@@ -166,6 +179,7 @@ def residual_batch(z, args, names, values):
 _RES = StoredProgram(residual_vector)
 _RJ = StoredProgram(residuals_and_jacobian)
 _RES_BATCH = StoredProgram(residual_batch)
+_RIG = StoredProgram(rig_terms)
 
 # stacked logs run as one call per log, at once on up to this many threads (1: the stacked
 # program, its logs vmapped)
@@ -226,7 +240,7 @@ def channel_rmse(p, data, logs, options: SimOptions, like=()) -> list[dict]:
         d = pad_like(d, like)
         # eager around the simulator's own compiled run: the report's and the spectral
         # start's simulations of the same kind reuse it
-        r = _weigh_jit(_simulate_log(p, d, options, None), d.channels)
+        r = _weigh_jit(_simulate_log(p, d, options, None), d.channels, d.rig, d.step)
         row = {"log": lg.path}
         for c, rc in r.items():
             ch = d.channels[c]

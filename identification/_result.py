@@ -70,6 +70,8 @@ class FitResult:
     stages: list = dataclasses.field(default_factory=list)
     convergence: dict = dataclasses.field(default_factory=dict)
     bounds: dict = dataclasses.field(default_factory=dict)
+    n_nuisance: int = 0  # values solved for inside the residuals (FT offsets, the rig's terms): degrees of freedom they take
+    rig: list = dataclasses.field(default_factory=list)  # per log, the rig's terms: identification/_rig.py, rig_report
 
     def to_json(self, reference_params=None) -> dict:
         """The result as plain JSON values; with `reference_params`, each estimate's
@@ -100,6 +102,8 @@ class FitResult:
             "stages": self.stages,
             "convergence": self.convergence,
             "bounds": self.bounds,
+            "rig": self.rig,
+            "n_nuisance": int(self.n_nuisance),
             "method": self.method,
             "friction": self.friction,
             "profiles": self.profiles,

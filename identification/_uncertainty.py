@@ -51,6 +51,9 @@ def misfit_test(reduced_chi2: float, n_residuals: int, channels: list[dict]) -> 
             "passed": bool(reduced_chi2 <= bound), "channels": excess}
 
 
+TRY_OTHER_STARTS = "Try other initial values (--init) or --starts"
+
+
 def misfit_warning(test: dict) -> list[str]:
     """The warning of a failed :func:`misfit_test` (empty when it passed)."""
     if test["passed"]:
@@ -58,7 +61,7 @@ def misfit_warning(test: dict) -> list[str]:
     where = "; ".join(f"{e['channel']} in {e['log']} ({e['chi2']:.3g} > {e['bound']:.3g})" for e in test["channels"][:6]) or "no single channel"
     return [f"reduced chi-square {test['reduced_chi2']:.4g} is beyond what the noise allows for {test['n_residuals']} residuals "
             f"({test['bound']:.4g} = 1 + 3 sqrt(2/N)): the model does not reproduce the logs within the noise levels (a local minimum, "
-            f"noise levels set too low, or a model mismatch). Excess in: {where}. Try other initial values (--init) or --starts"]
+            f"noise levels set too low, or a model mismatch). Excess in: {where}. {TRY_OTHER_STARTS}"]
 
 
 def gauss_newton(r, J, names, D, s2):

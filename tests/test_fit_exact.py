@@ -205,9 +205,9 @@ def test_fit_cli_retries_a_fit_that_misses(tmp_path, params1, exact_log):
     path is recorded, the miss is printed with its channels, and fit.json is written whole
     and read back."""
     f = idn.write_log(tmp_path / "log.csv", exact_log, params=params1)
-    init = tmp_path / "init.toml"
-    init.write_text("[antenna]\nrho = 6.095e-3\n")  # +15%, held
-    js, text, printed = _fit_cli(tmp_path, f, "--init", str(init))
+    held = tmp_path / "held.toml"
+    held.write_text("[antenna]\nrho = 6.095e-3\n")  # +15%, held (a held value comes from --params; --init refuses it)
+    js, text, printed = _fit_cli(tmp_path, f, "--params", str(held))
     paths = {(s["path"], s["stage"]) for s in js["stages"] if s["ran"]}
     assert {(1, "ObserverReplay"), (1, "ExactFrictionReplay"), (2, "ClosedLoopFit"), (2, "ObserverReplay"), (2, "ExactFrictionReplay"),
             (4, "ObserverReplay"), (4, "ExactFrictionReplay")} <= paths  # the rescue runs where both paths missed
@@ -239,8 +239,9 @@ def test_fit_cli_smooth_replay_paths(tmp_path, params1, exact_log):
     assert [s["stage"] for s in js["stages"] if s["ran"]] == ["ObserverReplay", "SmoothReplay"] and js["friction"] == "smooth"
     js2, _, _ = _fit_cli(tmp_path, f, "--init", str(_init(tmp_path)), "--loop", "replay")
     assert [s["stage"] for s in js2["stages"] if s["ran"]] == ["SmoothReplay"] and js2["friction"] == "smooth"
-    # the same replay from the same start: the same estimate
-    assert js2["parameters"]["antenna_motor.A"]["value"] == pytest.approx(js["parameters"]["antenna_motor.A"]["value"], rel=1e-3)
+    # the same replay from the same start: the same minimum, each path stopping within its
+    # tolerance of it (measured 0.21% apart with the rod's damping free, ten parameters)
+    assert js2["parameters"]["antenna_motor.A"]["value"] == pytest.approx(js["parameters"]["antenna_motor.A"]["value"], rel=5e-3)
 
 
 def _init(tmp_path):

@@ -3,11 +3,12 @@
 The log (tests/independent_log.py): n = 4 modes, exact stick-slip friction located by
 events, DOP853 at rtol 1e-9; the paper-like run (10 s: motion, sweep, 4 s at rest for
 the ring-down) through the sensor model of identification.synthesize; the truth 5-10%
-away from Tables II-III in all nine default free parameters (mixed signs). The fit
+away from Tables II-III in the nine parameters of Tables II-III (mixed signs). The fit
 starts from Tables II-III (mj.default_params()) with identification.DEFAULT_FREE.
 Every estimate must be within 1% of the truth (V_f^S, V_f^K within 5% where the data
-bound them: finite standard error) and within 3 standard errors; reduced chi-square
-below 1.2.
+bound them: finite standard error) and within 3 standard errors, the rod's damping
+(free by default, truth 0) within 0.1% of damping or its one-sided bound above the truth;
+reduced chi-square below 1.2.
 """
 
 import math
@@ -40,11 +41,20 @@ def log():
     return independent_log(p, mj.reference_preset(p, "paper-like"), seed=2024)
 
 
+ZETA_ABS = 1e-3  # the damping ratio (truth often 0): within 0.1% of damping, or its one-sided bound above the truth
+
+
 def check_fit(res, truth):
     """The acceptance criteria above; returns the rows (name, estimate, truth, % error, stderr multiple)."""
     rows = []
     for n, v, se in zip(res.names, res.values, res.stderr):
-        t = float(mj.get_value(truth, n))
+        t = float(np.asarray(mj.get_value(truth, n)).flat[0])
+        if n == "antenna.zeta":
+            if n in res.bounds:  # at 0: the one-sided bound must hold the truth
+                assert res.bounds[n]["upper_95"] is not None and t <= res.bounds[n]["upper_95"] + 1e-12, (n, t, res.bounds[n])
+            else:
+                assert abs(v - t) < ZETA_ABS and abs(v - t) < 3 * se, (n, v, t, se)
+            continue
         rows.append((n, float(v), t, 100 * (v / t - 1), abs(v - t) / se if se > 0 else math.inf))
     assert res.reduced_chi2 < 1.2, (res.reduced_chi2, rows)
     for n, v, t, pct, k in rows:
