@@ -52,12 +52,15 @@ def _as_float(col, where: str, labels) -> np.ndarray:
         raise LogError(f"{where}: a column must be one-dimensional, got shape {arr.shape}")
     if arr.dtype.kind in "fiu":
         return arr.astype(np.float64)
+    if arr.dtype.kind in "bc":  # float() of a bool or a complex is a value no sensor gave
+        kind = {"b": "booleans", "c": "complex numbers"}[arr.dtype.kind]
+        raise LogError(f"{where}: the column holds {kind} ({arr.dtype}), not real numbers; give the channel's values in its unit")
     out = np.empty(arr.size)
     for r, v in enumerate(arr):
         if v is None:
             out[r] = np.nan
             continue
-        if isinstance(v, (bool, np.bool_)) or isinstance(v, (str, bytes)):
+        if isinstance(v, (bool, np.bool_, str, bytes, complex, np.complexfloating)):
             label = labels[r] if labels is not None else r
             raise LogError(f"{where}, row {label!r}: {v!r} is not a number")
         try:
@@ -95,11 +98,18 @@ def log_from_dataframe(table, *, units: dict[str, str], meta: dict | None = None
     cols = _columns(table)
     if time not in cols and not any(c.split("[")[0].strip() == time for c in cols):
         raise LogError(f"{source}: no time column {time!r} (has: {', '.join(cols)})")
+    twice = sorted({c for c in cols if cols.count(c) > 1})
+    if twice:
+        raise LogError(f"{source}: {len(cols) - len(set(cols))} column name(s) appear more than once ({', '.join(map(repr, twice))}); "
+                       "give each channel one column")
     names, unit_list, keys = [], [], []
     for c in cols:
         if c.endswith("]") and "[" in c:
             n, u = c[:-1].split("[", 1)
             n, u = n.strip(), u.strip()
+            if n in (units or {}) and units[n] != u:
+                raise LogError(f"{source}: column {c!r} carries the unit {u!r} in its name, and units= gives {units[n]!r} for {n!r}; "
+                               "give the unit once")
         else:
             n = c
             if n not in (units or {}):
@@ -110,7 +120,7 @@ def log_from_dataframe(table, *, units: dict[str, str], meta: dict | None = None
         names.append("t" if n == time else n)
         unit_list.append(u)
         keys.append(c)
-    extra = set(units or {}) - {n for n in names} - {time}
+    extra = set(units or {}) - {n for n in names} - {time} - set(cols)
     if extra:
         raise LogError(f"{source}: units given for columns the table does not have: {', '.join(sorted(extra))}")
     order = [names.index("t")] + [j for j, n in enumerate(names) if n != "t"]

@@ -19,6 +19,11 @@ same for all of them:
 - the platform's captured travel about the wheel encoder's rolled distance where the
   wheel turns (:func:`check_platform_travel`: a unit mistake on p_b, or the encoder's
   resolution);
+- each channel against what the others and the geometry predict
+  (:func:`identification._plausibility.check_cross_channels`: h_b against the wheel, the
+  tip at L from the axle on each sample and turning with theta_a, the encoders against
+  their references, Gamma_c against the rod's static moment and inertia, the voltages
+  within saturation), a unit mistake on one channel alone named with the unit that fits;
 - metadata: ``format`` must be ``mrhs-log 1``; ``control`` must be JSON that
   :func:`mrhs_jax.with_control` accepts.
 """
@@ -33,6 +38,8 @@ import numpy as np
 from mrhs_jax import MRHSError
 from mrhs_jax._textfile import unique_keys
 from mrhs_jax._units import UnitError, convert
+
+from ._plausibility import check_cross_channels, tip_from_axle
 
 # name -> (dimension, what records it)
 CHANNELS = {
@@ -78,6 +85,9 @@ class ExperimentLog:
     meta: dict[str, str] = field(default_factory=dict)
     comments: list[str] = field(default_factory=list)
     path: str = "<memory>"
+    # the rig's nuisance terms the fit estimates on this log (identification.RigModel;
+    # None: the FT offset alone); set by identification.fit from its `rig` argument
+    rig: object = None
 
     @property
     def synthetic(self) -> bool:
@@ -194,6 +204,16 @@ def check_meta(meta: dict, loc: Locator, params) -> None:
                 raise LogError(str(exc)) from None
 
 
+def _with_log_control(params, meta):
+    """`params` with the log's ``# control:`` constants (checked by :func:`check_meta`)."""
+    raw = meta.get("control")
+    if params is None or not raw:
+        return params
+    from mrhs_jax import with_control
+
+    return with_control(params, json.loads(raw))
+
+
 def build_log(names: list[str], units: list[str], values: np.ndarray, loc: Locator, params, *, meta=None, comments=None) -> ExperimentLog:
     """Check a table of values (rows x columns, in the units given, NaN = no sample) and
     make an :class:`ExperimentLog` in SI units.
@@ -263,6 +283,7 @@ def build_log(names: list[str], units: list[str], values: np.ndarray, loc: Locat
             out[n] = si
     check_tip_distance(out, dict(zip(names, units)), loc, params)
     check_platform_travel(out, dict(zip(names, units)), loc, params)
+    check_cross_channels(out, t, dict(zip(names, units)), {n: CHANNELS[n][0] for n in out}, loc.source, _with_log_control(params, meta), LogError)
     return ExperimentLog(t=t, data=out, units=dict(zip(names, units)), meta=meta, comments=list(comments or []), path=loc.source)
 
 
@@ -305,10 +326,7 @@ def check_platform_travel(data: dict, units: dict, loc: Locator, params) -> None
 
 def _tip_distance(pb, hb, pt, ht, params) -> float:
     """The median distance (m) of the tip from the antenna's axle, eqs. (4)-(5)."""
-    pl = params.platform
-    pa = pb + float(pl.d) * np.cos(float(pl.alpha))
-    ha = hb + float(pl.d) * np.sin(float(pl.alpha))
-    return float(np.median(np.hypot(pt - pa, ht - ha)))
+    return float(np.median(np.hypot(*tip_from_axle(pb, hb, pt, ht, params))))
 
 
 def check_tip_distance(data: dict, units: dict, loc: Locator, params) -> None:

@@ -57,9 +57,22 @@ def _select_devices(args) -> None:
             print(f"mrhs {args.cmd}: note: {exc}; using the existing devices", file=sys.stderr)
 
 
+def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
+    """The command line as ``mrhs`` reads it (argparse's one-line errors, exit 2). A log
+    after an option (``mrhs fit A.csv --out f.json B.csv``) is read as a further log:
+    argparse ends the positionals at the first option and would refuse B.csv."""
+    ap = build_parser()
+    args, extra = ap.parse_known_args(argv)
+    if extra and isinstance(getattr(args, "logs", None), list) and not any(x.startswith("-") for x in extra):
+        args.logs += extra
+    elif extra:
+        ap.error(f"unrecognized arguments: {' '.join(extra)}")
+    return args
+
+
 def main(argv: list[str] | None = None) -> int:
     """Run ``mrhs`` with `argv` (default ``sys.argv[1:]``); returns the exit status."""
-    args = build_parser().parse_args(argv)
+    args = parse_args(argv)
     _select_devices(args)
     if not args.no_cache:
         from mrhs_jax import enable_compilation_cache

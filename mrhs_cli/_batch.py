@@ -2,7 +2,7 @@
 
 A sweep spec is a small TOML file::
 
-    preset = "paper-like"      # or reference = "ref.csv"
+    preset = "paper-like"      # or reference = "ref.csv" (relative to the spec's folder)
     duration = 4.0             # s (presets)
     friction = "exact"         # simulation options
     chunk_size = 512           # optional: runs per compiled call (default 512 per device)
@@ -122,9 +122,28 @@ def _samples(spec: dict, path) -> dict[str, np.ndarray]:
             out[k] = rng.uniform(float(v["low"]), float(v["high"]), n)
     else:
         raise UsageError(f"{path}: a sweep needs a [grid] or a [random] table")
+    seen = {}
     for k in out:
-        resolve_name(k)
+        name = resolve_name(k)
+        if name in seen:
+            raise UsageError(f"{path}: {seen[name]!r} and {k!r} name one parameter ({name}); give it once")
+        seen[name] = k
     return out
+
+
+def check_runs(p, samples: dict, path) -> None:
+    """Each run's parameters through :func:`mrhs_jax.check_params`, as a parameter file's
+    are (ranges, e < R, whole-period delays, the rod's small deflections): the first run
+    refused is named with its values."""
+    from mrhs_jax._params import ParameterError, check_params, unit_of
+
+    n = len(next(iter(samples.values())))
+    for i in range(n):
+        vals = {k: float(v[i]) for k, v in samples.items()}
+        try:
+            check_params(p, f"{path}: run {i + 1} of {n} (" + ", ".join(f"{k} = {v:g} {unit_of(k)}" for k, v in vals.items()) + ")", vals)
+        except ParameterError as exc:
+            raise UsageError(str(exc)) from None
 
 
 def cmd_sweep(args) -> int:
@@ -143,18 +162,16 @@ def cmd_sweep(args) -> int:
         raise UsageError(f"{path}: {exc}") from None
     check_spec(spec, path)
     p = load_params(*(args.params or []))
-    ref = read_reference_csv(p, spec["reference"]) if "reference" in spec else preset(p, spec.get("preset", "paper-like"), spec.get("duration"))
+    # a relative reference is the spec's neighbour, wherever the command runs from
+    ref = read_reference_csv(p, path.parent / spec["reference"]) if "reference" in spec else preset(p, spec.get("preset", "paper-like"), spec.get("duration"))
     samples = _samples(spec, path)
     check_batch_size(p, ref, len(next(iter(samples.values()))), str(path))
-    # file units -> internal units (degrees for angles), checked against the physics ranges
-    from mrhs_jax._params import check_value
-
+    check_runs(p, samples, path)
+    # file units -> internal units (degrees for angles); the ranges were checked by check_runs
     internal = {}
     for k, v in samples.items():
         name = resolve_name(k)
         if name in SPEC:
-            for x in v:
-                check_value(SPEC[name], float(x), str(path))
             internal[name] = v * DEG if SPEC[name].internal == "rad" and SPEC[name].unit == "deg" else v
         else:
             internal[name] = v
@@ -262,7 +279,18 @@ def cmd_montecarlo(args) -> int:
         for n, v in unidentifiable_in_fit(fj).items():
             p = set_value(p, n, v)
             print(f"  {n:22s} {v:.6g} {unit_of(n)} held at its estimate (no finite standard error)")
-    # the fitted values are the centre; the fit's other settings stay as in --params
+    # the fitted values are the centre; the fit's other settings stay as in --params. The
+    # centre goes through a parameter file's checks (VfK below VfS, the rod's small
+    # deflections, ...) with the fit's values on these --params
+    from mrhs_jax._params import ParameterError, check_params
+
+    centre = p
+    for n, v in zip(names, np.asarray(mean, dtype=float)):
+        centre = set_value(centre, n, float(v))
+    try:
+        check_params(centre, f"{args.fit}: its estimates on the parameters of --params")
+    except ParameterError as exc:
+        raise UsageError(str(exc)) from None
     ref = preset(p, args.preset, args.duration)
     check_batch_size(p, ref, args.n, "--n")
     t0 = time.perf_counter()
@@ -280,6 +308,12 @@ def cmd_montecarlo(args) -> int:
     print(f"{args.n} runs in {dt:.1f} s ({mc['n_reflected']} draws reflected to positive) -> {d / 'bands.csv'}")
     for n, v, s in zip(names, mean, np.sqrt(np.diag(cov))):
         print(f"  {n:22s} {v:.6g} +- {s:.3g} {unit_of(n)}")
+    if "w_tip" in mc["bands"]:
+        from mrhs_jax._params import small_deflection_warning
+
+        warn = small_deflection_warning(p, mc["bands"]["w_tip"])  # the band's edges: draws the linear beam does not describe
+        if warn:
+            print(f"warning: within the {mc['percentiles'][0]:g}-{mc['percentiles'][-1]:g}% band of the draws {warn}")
     try:
         from mrhs_jax._plotting import _plt, save_figure
 

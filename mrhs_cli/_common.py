@@ -56,6 +56,7 @@ def experiment_control(args, p):
     """The parameters with the controller constants of the experiment: the preset's own
     (e.g. ``breakaway`` turns the wheel's minimum push off), then ``--control`` JSON."""
     from mrhs_jax import ParameterError, preset_control, with_control
+    from mrhs_jax._textfile import unique_keys
 
     if not getattr(args, "reference", None):
         pc = preset_control(args.preset)
@@ -64,7 +65,7 @@ def experiment_control(args, p):
             p = with_control(p, pc, where=f"preset {args.preset}")
     if getattr(args, "control", None):
         try:
-            ov = json.loads(args.control)
+            ov = json.loads(args.control, object_pairs_hook=unique_keys("--control", ParameterError))
         except json.JSONDecodeError as exc:
             raise ParameterError(f"--control: not valid JSON ({exc}); write e.g. '{{\"wheel_control.Vf_min\": 0}}'") from None
         p = with_control(p, ov, where="--control")

@@ -86,6 +86,31 @@ def cmd_synth(args) -> int:
     return 0
 
 
+def check_init(init, base, free, path):
+    """`--init` gives start values of the fitted parameters and nothing else: a model
+    option, a controller constant or a held parameter that it changes is refused (the
+    README: held values come from --params, controller constants from a log's
+    '# control:' line), not applied without a word."""
+    import numpy as np
+
+    from mrhs_jax._params import MODEL_OPTIONS, SPEC, control_names, get_file_value, unit_of
+
+    for k in MODEL_OPTIONS:
+        if getattr(init, k) != getattr(base, k):
+            raise UsageError(f"--init {path}: changes model.{k} ({getattr(base, k)!r} -> {getattr(init, k)!r}); the model's options come "
+                             "from --params, --init gives start values of the fitted parameters")
+    fitted = set(free) | ({"antenna.E"} if "antenna.EI" in free else set())
+    for key in SPEC:
+        a, b = np.asarray(get_file_value(init, key), dtype=float), np.asarray(get_file_value(base, key), dtype=float)
+        if key in fitted or np.array_equal(a, b):
+            continue
+        what = ("a controller constant, set per experiment (a log's '# control:' line, or --params)" if key in control_names()
+                else f"not fitted (--free: {', '.join(free)}); held values come from --params")
+        raise UsageError(f"--init {path}: sets {key} = {np.array2string(a, precision=6) if a.ndim else f'{float(a):g}'} {unit_of(key)}, "
+                         f"which is {what}")
+    return init
+
+
 def strategy_from_args(args):
     """The :class:`identification.Strategy` that the command-line options ask for."""
     from identification import Strategy
@@ -97,6 +122,23 @@ def strategy_from_args(args):
         return Strategy.closed_loop(spectral=spectral)
     return Strategy.default(closed_loop_steps=args.closed_loop_steps, spectral=spectral, exact=not args.no_exact_stage,
                             retry=not args.no_retry, rescan=not args.no_rescan)
+
+
+# the rig's terms (identification.RigModel's fields; tests/test_rig.py checks they agree):
+# named here so that the parser is built without importing the packages
+RIG_TERMS = ("ft_drift", "ft_delay", "mocap_delay", "mocap_offset", "mocap_rotation")
+
+
+def rig_model(text: str):
+    """argparse type of --rig: a :class:`identification.RigModel` (default, none, all, or terms)."""
+    import argparse
+
+    from identification import RigModel
+
+    try:
+        return RigModel.parse(text)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
 
 
 def cmd_fit(args) -> int:
@@ -125,12 +167,18 @@ def cmd_fit(args) -> int:
         if len(set(channels)) != len(channels):
             raise UsageError("--channels: a channel is named twice")
         channels = [c.strip() for c in channels]
+    seen = {}
+    for f, role in [(f, "LOG") for f in args.logs] + [(f, "--exact-only") for f in (args.exact_only or [])]:
+        key = Path(f).resolve()
+        if key in seen:
+            raise UsageError(f"{f}: given twice (as {seen[key]} and as {role}); give each log once")
+        seen[key] = role
     base = mj.load_params(*(args.params or []))
     logs = [read_log(f, base) for f in args.logs]
     exact_only = [read_log(f, base) for f in (args.exact_only or [])]
     vlogs = [read_log(f, base) for f in (args.validate or [])]  # read (and checked) before the fit, not after it
     logs += exact_only
-    init = mj.load_params(*(args.params or []), args.init) if args.init else base
+    init = check_init(mj.load_params(*(args.params or []), args.init), base, free, args.init) if args.init else base
     truth = params_from_meta(logs[0]) if logs[0].synthetic else None  # read (and checked) before the fit, not after it
     strategy = strategy_from_args(args)
     if args.loop == "auto" and any(lacks_voltages(lg, base.Ts) for lg in logs):
@@ -146,7 +194,8 @@ def cmd_fit(args) -> int:
 
     res = fit(logs, init, free=free, method=args.method, strategy=strategy, max_steps=args.max_steps, starts=args.starts, exact_only=exact_only,
               channels=channels, progress=progress, sim=SimOptions(substeps=args.substeps),
-              convergence=None if args.no_convergence_check else ConvergenceCheck())
+              convergence=None if args.no_convergence_check else ConvergenceCheck(), rig=args.rig,
+              extend=None if args.extend == "none" else args.extend)
     reference, ref_label = (truth, "the parameters that made the synthetic log") if truth is not None else (base, "the model parameters (Tables II and III unless overridden)")
     out = res.to_json(reference)
     out["provenance"] = provenance(args.params, init=args.init)
@@ -173,6 +222,7 @@ def cmd_fit(args) -> int:
     print(f"{'converged' if res.converged else 'NOT converged'} after {res.iterations} iterations, loss {res.initial_loss:.4g} -> {res.loss:.4g}, "
           f"{res.elapsed_s:.1f} s -> {args.out}")
     from identification._bounds import bound_text
+    from identification._rig import term_line
 
     for n, e in out["parameters"].items():
         rel = e.get("relative_error")
@@ -188,6 +238,9 @@ def cmd_fit(args) -> int:
     if cc:
         print(f"  convergence check: at {cc['fine_substeps']} instead of {cc['substeps']} steps per period the loss changes by {cc['loss_change']:+.3g}, "
               f"the estimates by up to {cc['largest_shift_in_stderr']:.3g} standard errors: " + ("passed" if cc["passed"] else "FAILED (see the warning)"))
+    for e in res.rig:
+        if e["terms"]:
+            print(f"  rig terms of {Path(e['log']).name}: " + "; ".join(term_line(n, t) for n, t in e["terms"].items()))
     for row in out["rmse"] + (validation or []):
         print(f"  RMSE {Path(row['log']).name}: " + ", ".join(f"{c} {v['rmse']:.3g} {v['unit']}" for c, v in row.items() if c != "log"))
     for row in out.get("validation_replay_rmse", []):
@@ -231,8 +284,8 @@ def add_commands(sub) -> None:
     sp = sub.add_parser("fit", help="fit plant parameters to experiment logs")
     add_params(sp)
     sp.add_argument("logs", nargs="+", metavar="LOG", help="experiment logs (mrhs-log 1 CSV; several share the parameters)")
-    sp.add_argument("--free", action="append", metavar="NAMES", help="comma-separated parameters to fit (default: EI, rho, both motors' A, B, VfS, wheel VfK)")
-    sp.add_argument("--init", metavar="FILE", help="partial parameter file with the initial values")
+    sp.add_argument("--free", action="append", metavar="NAMES", help="comma-separated parameters to fit (default: EI, rho, both motors' A, B, VfS, wheel VfK, the rod's damping zeta)")
+    sp.add_argument("--init", metavar="FILE", help="partial parameter file with the initial values of the fitted parameters (a model option, controller constant or held value there is refused: those come from --params)")
     sp.add_argument("--exact-only", action="append", metavar="LOG",
                     help="a log fitted only by the exact stick-slip stage (e.g. a breakaway test; logs marked '# fit: exact-only' are so by themselves)")
     sp.add_argument("--method", choices=["lm", "optimistix", "adam"], default="lm",
@@ -254,6 +307,12 @@ def add_commands(sub) -> None:
                     help="solver steps per 10 ms control period (default: the solver's own, 8 with exact friction, 16 with smooth)")
     sp.add_argument("--no-convergence-check", action="store_true",
                     help="skip the check at the estimates with twice the steps per period (loss and estimates; a warning where they move)")
+    sp.add_argument("--rig", type=rig_model, default=None, metavar="TERMS",
+                    help="the rig's terms estimated per log: default (rig.ft_drift, rig.ft_delay, rig.mocap_offset), none (the FT offset alone), all, "
+                         "or a comma-separated list, e.g. default,mocap_delay; terms: " + ", ".join("rig." + t for t in RIG_TERMS))
+    sp.add_argument("--extend", choices=["none", "auto"], default="none",
+                    help="auto: where the motion capture's registration against the encoders finds a delay, rotation or offset that --rig leaves out, "
+                         "fit again with it and keep it where the likelihood ratio says so (default none: a warning names it)")
     sp.add_argument("--validate", nargs="+", metavar="LOG", help="logs to reproduce with the fitted parameters (RMSE reported)")
     sp.add_argument("--out", required=True, help="fit.json")
     sp.add_argument("--report", metavar="DIR", help="write report.md and figures here")

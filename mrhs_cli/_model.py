@@ -117,6 +117,11 @@ def cmd_simulate(args) -> int:
     ]
     write_csv(out, sel.columns(), meta)
     print(f"simulated {float(ref.t[-1] - ref.t[0]):.2f} s ({ref.n_ticks} ticks, {res.friction} friction) in {dt:.2f} s -> {out}")
+    from mrhs_jax._params import small_deflection_warning
+
+    warn = small_deflection_warning(p, res.w_tip)
+    if warn:
+        print(f"warning: {warn}")
     if args.plot:
         from mrhs_jax._plotting import plot_simulation
 

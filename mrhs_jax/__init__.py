@@ -56,6 +56,7 @@ from ._modal import static_modal_state as static_modal_state
 from ._modal import tip_deflection as tip_deflection
 from ._modal import u_vector as u_vector
 from ._params import SPEC as SPEC
+from ._params import check_params as check_params
 from ._params import ParameterError as ParameterError
 from ._params import Params as Params
 from ._params import control_record as control_record

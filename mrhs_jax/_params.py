@@ -178,7 +178,7 @@ _INF = math.inf
 SPEC: dict[str, Spec] = {
     s.key: s
     for s in [
-        _s("platform", "M_b", "kg", "kg", 0, 1e3, "Table III", "mass of the whole system", True),
+        _s("platform", "M_b", "kg", "kg", 0, 1e3, "Table III", "mass of the whole system", True, plausible=(0.05, 500.0)),
         _s("platform", "R", "m", "m", 0, 1.0, "Table III", "wheel radius", True),
         _s("platform", "e", "m", "m", 0, 1.0, "Table III", "wheel eccentricity (must be < R)"),
         _s("platform", "varphi", "deg", "rad", -360, 360, "Table III", "wheel phase in (1)-(2)"),
@@ -317,6 +317,16 @@ def with_control(p: Params, overrides: dict, where: str = "control") -> Params:
         v = _number(name, raw, spec.unit, where)
         check_value(spec, v, where)
         p = set_value(p, name, v * DEG if spec.internal == "rad" and spec.unit == "deg" else v)
+    for c in ("wheel_control", "antenna_control"):
+        ctrl = getattr(p, c)
+        for k in ("Vf_min", "Vf_ff"):
+            if float(getattr(ctrl, k)) > float(ctrl.V_sat):
+                raise ParameterError(f"{where}: {c}.{k} = {float(getattr(ctrl, k)):g} cu is above the saturation {c}.V_sat = "
+                                     f"{float(ctrl.V_sat):g} cu: the controller could not give it")
+        m = c.replace("_control", "_motor")
+        if float(getattr(p, m).VfS) >= float(ctrl.V_sat):
+            raise ParameterError(f"{where}: {c}.V_sat = {float(ctrl.V_sat):g} cu is at or below the stiction {m}.VfS = "
+                                 f"{float(getattr(p, m).VfS):g} cu: the motor could never break away")
     return p
 
 
@@ -354,6 +364,9 @@ def leaf_names() -> list[str]:
 # --------------------------------------------------------------------------------------
 
 
+# the linear Euler-Bernoulli beam of eqs. (14)-(31) holds for small deflections: a static sag
+# under the rod's own weight, or a simulated tip deflection, beyond this fraction of L is outside it
+SMALL_DEFLECTION = 0.1
 MAX_PARAMS_BYTES = 2**20  # a parameter file is a few kB; a larger one is refused unread
 
 
@@ -535,6 +548,10 @@ def build_params(numeric: dict[str, tuple[Any, str]], options: dict[str, Any], o
         raise ParameterError(f"{blame('platform.e', 'platform.R')}: platform.e = {vals['platform.e']:g} m must be smaller than platform.R = "
                              f"{vals['platform.R']:g} m (eq. (1) is invertible only for e < R)")
     for m in ("wheel_motor", "antenna_motor"):
+        c = m.replace("_motor", "_control")
+        if vals[f"{m}.VfS"] >= vals[f"{c}.V_sat"]:
+            raise ParameterError(f"{blame(m + '.VfS', c + '.V_sat')}: {m}.VfS = {vals[m + '.VfS']:g} cu reaches the controller's saturation "
+                                 f"{c}.V_sat = {vals[c + '.V_sat']:g} cu: the motor could never break away; check the value and its unit (cu)")
         if vals[f"{m}.VfK"] > vals[f"{m}.VfS"]:
             raise ParameterError(f"{blame(m + '.VfK', m + '.VfS')}: {m}.VfK = {vals[m + '.VfK']:g} cu exceeds {m}.VfS = {vals[m + '.VfS']:g} cu: "
                                  "kinetic friction cannot exceed stiction")
@@ -544,6 +561,14 @@ def build_params(numeric: dict[str, tuple[Any, str]], options: dict[str, Any], o
             raise ParameterError(f"{blame(m + '.L', 'model.Ts')}: {m}.L = {vals[m + '.L']:g} s (from {src[m + '.L']}) is not a whole number of "
                                  f"control periods model.Ts = {Ts:g} s (from {ts_from}); give a Ts that divides the delays, or set {m}.L "
                                  "in your file as well")
+
+    L, EI = vals["antenna.L"], vals["antenna.E"] * vals["antenna.I"]
+    sag = vals["antenna.rho"] * vals["platform.g"] * L**4 / (8 * EI)
+    if sag > SMALL_DEFLECTION * L:
+        raise ParameterError(f"{blame('antenna.L', 'antenna.E', 'antenna.I', 'antenna.rho')}: the rod sags {sag * 1e3:.4g} mm under its own weight "
+                             f"(rho g L^4 / (8 EI), held horizontal), {sag / L:.3g} of its length L = {L * 1e3:.4g} mm: beyond "
+                             f"{SMALL_DEFLECTION:g} L the linear beam of eqs. (14)-(31) (small deflections) does not hold; check antenna.L, "
+                             "antenna.E, antenna.I and antenna.rho and their units")
 
     def motor(m):
         return Motor(A=_f(vals[f"{m}.A"]), B=_f(vals[f"{m}.B"]), VfS=_f(vals[f"{m}.VfS"]), VfK=_f(vals[f"{m}.VfK"]),
@@ -568,6 +593,18 @@ def build_params(numeric: dict[str, tuple[Any, str]], options: dict[str, Any], o
         antenna_kinetics=options.get("antenna_kinetics", "first_order"),
         Ts=float(Ts),
     )
+
+
+def small_deflection_warning(params: Params, w_tip) -> str | None:
+    """A warning where a simulated tip deflection `w_tip` (m, eq. (31)) leaves the linear
+    beam's small-deflection range (:data:`SMALL_DEFLECTION` times L), else ``None``."""
+    L = float(params.antenna.L)
+    w = float(np.max(np.abs(np.asarray(w_tip))))
+    if w <= SMALL_DEFLECTION * L:
+        return None
+    return (f"the tip deflects up to |w(L)| = {w * 1e3:.4g} mm, {w / L:.3g} of the rod's length L = {L * 1e3:.4g} mm: beyond "
+            f"{SMALL_DEFLECTION:g} L the linear beam of eqs. (14)-(31) is outside its small-deflection range, and the run's rod "
+            "motion is not to be trusted there")
 
 
 def load_params(*overrides: str | Path | dict, base: str | Path | None = None) -> Params:
@@ -596,6 +633,27 @@ def load_params(*overrides: str | Path | dict, base: str | Path | None = None) -
     sources: dict[str, str] = {}
     numeric, options = _flat_from_dict(merged, sources)
     return build_params(numeric, options, sources)
+
+
+def check_params(p: Params, where: str, values: dict | None = None) -> Params:
+    """Every check :func:`load_params` applies (ranges, e < R, whole-period delays, kinetic
+    friction below stiction, the rod's small deflections), on parameters that came another
+    way: a sweep's run, a fit.json, a log's ``# params:``. `values` (name or alias -> value
+    in the file unit, as a TOML file writes it) are set on top of `p` first.
+
+    **Returns:** the checked :class:`Params`. **Raises:** :class:`ParameterError` naming
+    `where`.
+    """
+    numeric = {}
+    for key in SPEC:
+        v = np.asarray(get_file_value(p, key))
+        numeric[key] = ([float(x) for x in v] if v.ndim else float(v), where)
+    for name, v in (values or {}).items():
+        key = resolve_name(name)
+        if key == "antenna.EI":
+            key, v = "antenna.E", float(v) / float(p.antenna.I)
+        numeric[key] = (v, where)
+    return build_params(numeric, {k: getattr(p, k) for k in MODEL_OPTIONS}, {k: where for k in MODEL_OPTIONS})
 
 
 def default_params(**options) -> Params:

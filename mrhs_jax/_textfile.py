@@ -2,9 +2,10 @@
 
 Shared by the reference reader (:func:`mrhs_jax.read_reference_csv`) and the log reader
 (:func:`identification.read_log`): each error is raised as the caller's error class and
-names the file (and the line and column). A UTF-8 byte-order mark is dropped (spreadsheets
-write one), UTF-16 and binary files are named as such, a file larger than the bound is
-refused before it is read, semicolon- or tab-separated lines get a hint.
+names the file (and the line and column). UTF-8 byte-order marks are dropped (spreadsheets
+write one; a file saved twice over, two), UTF-16 and binary files are named as such, a file
+larger than the bound is refused before it is read, lines separated by semicolons, tabs,
+'|' or spaces get a hint naming the separator.
 """
 
 from __future__ import annotations
@@ -15,9 +16,6 @@ from pathlib import Path
 import numpy as np
 
 from ._errors import MRHSError
-
-MAX_CELL_CHARS = 64  # no number needs more characters
-_NUMBER = re.compile(r"[+-]?(?:\d+\.?\d*|\.\d+)(?:[eE][+-]?\d+)?")
 
 MAX_CELL_CHARS = 64  # no number needs more characters
 _NUMBER = re.compile(r"[+-]?(?:\d+\.?\d*|\.\d+)(?:[eE][+-]?\d+)?")
@@ -43,7 +41,7 @@ def read_text(path: Path, what: str, error=MRHSError, max_bytes: int = 512 * 2**
     if data[:2] in (b"\xff\xfe", b"\xfe\xff"):
         raise error(f"{path}: the {what} is UTF-16 text (a spreadsheet's 'Unicode text'); save it as CSV UTF-8")
     try:
-        text = data.decode("utf-8-sig")
+        text = data.decode("utf-8-sig").lstrip("\ufeff")
     except UnicodeDecodeError as exc:
         hint = _BINARY.get(path.suffix.lower(), "save it as UTF-8 text")
         raise error(f"{path}: not a UTF-8 text file (byte {exc.start}: {exc.reason}); {hint}") from None
@@ -63,6 +61,10 @@ def separator_hint(text: str) -> str:
         return " (the line is separated by ';', as a spreadsheet with a European locale writes it: export with ',' between values and '.' as decimal point)"
     if "\t" in text:
         return " (the line is separated by tabs: export with ',' between values)"
+    if "|" in text:
+        return " (the line is separated by '|': export with ',' between values)"
+    if re.search(r"[\d.]\s+[-+.\d]|\]\s+\w", text.strip()):
+        return " (the values are separated by spaces: export with ',' between values)"
     return ""
 
 
@@ -73,7 +75,7 @@ def parse_number(v: str, where: str, error=MRHSError) -> float:
     if len(v) > MAX_CELL_CHARS:
         raise error(f"{where}: a cell of {len(v)} characters is not a number")
     if not _NUMBER.fullmatch(v):
-        hint = "; write the decimal point as '.'" if re.fullmatch(r"[+-]?\d+,\d+", v) else ""
+        hint = "; write the decimal point as '.'" if re.fullmatch(r"[+-]?\d+,\d+", v) else separator_hint(v)
         if v.lower().lstrip("+-") in ("inf", "infinity"):
             raise error(f"{where}: {v!r} is not finite (write a missing sample as empty or nan)")
         raise error(f"{where}: {v!r} is not a number{hint}")

@@ -90,6 +90,9 @@ def log_cases():
     # separators and decimal commas from European spreadsheets
     c.append(_log("log/semicolon-separated", h.replace(",", ";") + "\n0,00;0;0,0058;0,0\n", ":1:", "';'", "European"))
     c.append(_log("log/tab-separated", h.replace(",", "\t") + "\n0.0\t0\t0.0058\t0.0\n", ":1:", "tabs"))
+    c.append(_log("log/pipe-separated", h.replace(",", "|") + "\n0.0|0|0.0058|0.0\n", ":1:", "separated by '|'"))
+    c.append(_log("log/space-separated", h.replace(",", " ") + "\n0.0 0 0.0058 0.0\n", ":1:", "separated by spaces"))
+    c.append(_log("log/pipe-row-under-comma-header", f"{h}\n0.0|1|0.0058|0.1\n", ":2:", "separated by '|'"))
     c.append(_log("log/decimal-comma-in-row", f"{h}\n0,01,1,0.0058,0.1\n", ":2:", "5 values", "4 columns"))
     c.append(_log("log/semicolon-row-under-comma-header", f"{h}\n0.0;1;0.0058;0.1\n", ":2:", "';'"))
     # header
@@ -169,7 +172,8 @@ def log_cases():
                              ("out-of-range", '{"wheel_control.Vf_min": -5}', ("outside physics",)),
                              ("wrong-unit", '{"wheel_control.e_min": {"value": 1, "unit": "mm"}}', ("length", "angle")),
                              ("not-an-object", "[1, 2]", ("must be an object",)),
-                             ("duplicate-key", '{"wheel_control.Vf_min": 0, "wheel_control.Vf_min": 10}', ("wheel_control.Vf_min given twice",))):
+                             ("duplicate-key", '{"wheel_control.Vf_min": 0, "wheel_control.Vf_min": 10}', ("wheel_control.Vf_min given twice",)),
+                             ("push-above-saturation", '{"wheel_control.Vf_min": 5000}', ("wheel_control.Vf_min = 5000 cu", "above the saturation"))):
         c.append(_log(f"log/control-{name}", f"# control: {val}\n{h}\n{rows}", ":1:", "control", *words))
     for typo in ("fomat", "controls", "fiit", "synthetik"):
         c.append(_log(f"log/metadata-typo-{typo}", f"# {typo}: x\n{h}\n{rows}", ":1:", "did you mean"))
@@ -186,12 +190,55 @@ def log_cases():
     c.append(_log("log/ok-bom-on-header", "\ufeff" + f"{h}\n{rows}", accept=True))
     c.append(_log("log/ok-crlf", GOOD_LOG.replace("\n", "\r\n"), accept=True))
     c.append(_log("log/ok-cr-only", GOOD_LOG.replace("\n", "\r"), accept=True))
+    c.append(_log("log/ok-two-utf8-boms", "\ufeff\ufeff" + GOOD_LOG, accept=True))
     c.append(_log("log/ok-bom-crlf", "\ufeff" + GOOD_LOG.replace("\n", "\r\n"), accept=True))
     c.append(_log("log/ok-quoted-header", "# format: mrhs-log 1\n" + ",".join(f'"{x}"' for x in h.split(",")) + "\n" + rows, accept=True))
     c.append(_log("log/ok-spaces-and-blank-lines", "# format: mrhs-log 1\n\n" + h.replace(",", " , ") + "\n" + rows.replace(",", ", ") + "\n\n", accept=True))
     c.append(_log("log/ok-comment-after-header", f"# format: mrhs-log 1\n{h}\n# battery swapped here\n{rows}", accept=True))
     c.append(_log("log/ok-time-in-ms", "# format: mrhs-log 1\nt [ms],theta_a [count],gamma_c [mN m],p_b [m]\n0,0,5.8,0.0\n10,1,5.9,0.0001\n20,2,5.7,0.0002\n",
                   accept=True))
+    return c
+
+
+PAPER_LIKE = Path(__file__).resolve().parents[1] / "data" / "logs" / "paper_like_synthetic.csv"
+
+
+def _rescaled(channel, factor, unit=None):
+    """The shipped paper-like log with one column's values times `factor` and, with `unit`,
+    its header's unit replaced: one channel in the wrong unit, the others right."""
+    lines = PAPER_LIKE.read_text().splitlines(keepends=True)
+    i = next(k for k, line in enumerate(lines) if not line.startswith("#"))
+    head = lines[i].rstrip("\n").split(",")
+    j = next(k for k, h in enumerate(head) if h.split(" [")[0] == channel)
+    if unit:
+        head[j] = f"{channel} [{unit}]"
+    out = lines[:i] + [",".join(head) + "\n"]
+    for line in lines[i + 1:]:
+        cells = line.rstrip("\n").split(",")
+        if cells[j] not in ("", "nan"):
+            cells[j] = repr(float(cells[j]) * factor)
+        out.append(",".join(cells) + "\n")
+    return "".join(out)
+
+
+def cross_channel_cases():
+    """A single channel of a real-sized log in the wrong unit, each value plausible alone:
+    refused by its relation to the other channels (identification/_plausibility.py), the
+    message naming the channel, the check and the unit that fits."""
+    rad_per_count_a = 0.007 * 3.141592653589793 / 180  # antenna encoder (Table II), as the log's counts
+    c = []  # (the shipped log itself is read, accepted, by tests/test_log.py and the fits)
+    for name, args, words in (
+        ("h_b-m-under-mm", ("h_b", 1e-3), ("column h_b", "eq. (2)", "'h_b [m]'")),
+        ("p_t-m-under-mm", ("p_t", 1e-3), ("p_b, h_b, p_t, h_t", "within 15%", "'p_t [m]'")),
+        ("h_t-m-under-mm", ("h_t", 1e-3), ("p_t, h_t and theta_a", "turns with theta_a", "'h_t [m]'")),
+        ("gamma_c-Nm-under-mNm", ("gamma_c", 1.0, "mN m"), ("column gamma_c", "rho g L^2/2 cos theta_a", "'gamma_c [N m]'")),
+        ("theta_a-rad-under-deg", ("theta_a", rad_per_count_a, "deg"), ("theta_a and theta_a_ref", "tracks its reference", "'theta_a [rad]'")),
+        ("theta_a_ref-rad-under-deg", ("theta_a_ref", 1.0, "deg"), ("theta_a and theta_a_ref", "'theta_a_ref [rad]'")),
+        ("theta_w_ref-deg-under-rad", ("theta_w_ref", 57.29577951308232), ("theta_w and theta_w_ref", "'theta_w_ref [deg]'")),
+        ("p_b_ref-mm-under-m", ("p_b_ref", 1e3), ("column 11 (p_b_ref)", "'p_b_ref [mm]'")),  # caught per value (300 m)
+        ("V_w-10x", ("V_w", 10.0), ("column V_w", "wheel_control.V_sat = 3567.2 cu", "saturation")),
+    ):
+        c.append(_log(f"log/one-channel-{name}", _rescaled(*args), *words))
     return c
 
 
@@ -258,6 +305,10 @@ def params_cases():
     c.append(_par("params/e-above-R", "[platform]\ne = 0.03\n", "platform.e", "smaller than platform.R"))
     c.append(_par("params/R-below-default-e", "[platform]\nR = 0.004\n", "platform.e", "smaller than platform.R"))
     c.append(_par("params/VfK-above-VfS", "[wheel_motor]\nVfK = 400.0\n", "wheel_motor.VfK", "stiction"))
+    c.append(_par("params/platform-1e-6-kg", "[platform]\nM_b = 1e-6\n", "platform.M_b = 1e-06 kg", "implausible"))
+    c.append(_par("params/VfS-beyond-saturation", "[wheel_motor]\nVfS = 1e6\n", "wheel_motor.VfS = 1e+06 cu", "never break away"))
+    c.append(_par("params/rod-10-m-sags", "[antenna]\nL = 10.0\n", "{d}/p.toml", "sags", "small deflections", "antenna.L"))
+    c.append(_par("params/rod-too-soft", "[antenna]\nE = 5e9\n", "{d}/p.toml", "sags 87.0", "0.184 of its length"))
     c.append(_par("params/delay-not-whole", "[wheel_motor]\nL = 0.015\n", "wheel_motor.L", "whole number of control periods"))
     # the user changed Ts: the message names the user's file and model.Ts (not only the shipped file)
     c.append(_par("params/Ts-changed-delay-mismatch", "[model]\nTs = 0.015\n", "{d}/p.toml:", "model.Ts = 0.015 s (from {d}/p.toml)", "wheel_motor.L"))
@@ -354,7 +405,8 @@ def cli_cases():
                             ("bad-json", "{Vf_min: 0}", ("--control", "not valid JSON")), ("list", "[1, 2]", ("must be an object",)),
                             ("unknown", '{"wheel_control.nope": 1}', ("unknown parameter",)),
                             ("plant", '{"antenna.E": 1}', ("not a controller constant",)),
-                            ("range", '{"wheel_control.Kc": -1}', ("outside physics",))):
+                            ("range", '{"wheel_control.Kc": -1}', ("outside physics",)),
+                            ("duplicate-key", '{"wheel_control.Kc": 30, "wheel_control.Kc": 50}', ("--control", "wheel_control.Kc given twice"))):
         c.append(_cli(f"cli/simulate-control-{name}", [*sim, "--duration", "0.05", "--control", js, *out], *words))
     c.append(_cli("cli/simulate-friction-unknown", [*sim, "--friction", "magic", *out], "invalid choice"))
     c.append(_cli("cli/simulate-unknown-option", [*sim, "--durration", "1", *out], "unrecognized arguments"))
@@ -366,13 +418,22 @@ def cli_cases():
                      ("antenna.E,antenna.I", ("inseparable", "EI")), ("E,I", ("inseparable",)), ("E,EI", ("inseparable",)),
                      ("I,EI", ("inseparable",)), ("EI,,rho", ("empty name",)), ("EI,", ("empty name",)), ("nonsense", ("unknown parameter",)),
                      ("A", ("ambiguous",)), ("wheel_motor.L", ("whole number of control periods",)),
-                     ("wheel_control.Kc", ("not fitted",)), ("antenna_motor.deg_per_count", ("not fitted",))):
+                     ("wheel_control.Kc", ("not fitted",)), ("antenna_motor.deg_per_count", ("not fitted",)),
+                     ("platform.g", ("gravity", "not a property of the robot"))):
         c.append(_cli(f"cli/fit-free-{v or 'empty'}", [*fit, "--free", v], *words, files=log))
+    # --init gives start values of the fitted parameters only (held values come from --params)
+    for name, text, extra, words in (("n-modes", "[model]\nn_modes = 6\n", [], ("changes model.n_modes (4 -> 6)", "--params")),
+                                     ("controller-constant", "[wheel_control]\nKc = 30.0\n", [], ("wheel_control.Kc = 30", "controller constant")),
+                                     ("held-parameter", "[antenna]\nL = 0.5\n", [], ("antenna.L = 0.5 m", "not fitted", "--params")),
+                                     ("held-by-free", "[antenna]\nrho = 6e-3\n", ["--free", "EI"], ("antenna.rho", "not fitted (--free: antenna.EI)"))):
+        c.append(_cli(f"cli/fit-init-{name}", [*fit, "--init", "{d}/init.toml", *extra], "--init", *words, files={**log, "init.toml": text}))
     for v in ("nonsense", ",", "gamma_c,gamma_c", "theta_a_ref"):
         c.append(_cli(f"cli/fit-channels-{v}", [*fit, "--channels", v], "--channels", files=log))
     for opt in ("--max-steps", "--starts"):
         c.append(_cli(f"cli/fit{opt}-0", [*fit, opt, "0"], opt, "integer >= 1", files=log))
     c.append(_cli("cli/fit-stage1-steps-negative", [*fit, "--stage1-steps", "-1"], "integer >= 0", files=log))
+    c.append(_cli("cli/fit-same-log-twice", ["fit", "{d}/log.csv", "{d}/log.csv", *out], "given twice (as LOG and as LOG)", files=log))
+    c.append(_cli("cli/fit-log-and-exact-only", [*fit, "--exact-only", "{d}/log.csv"], "given twice (as LOG and as --exact-only)", files=log))
     c.append(_cli("cli/fit-log-directory", ["fit", "{d}/logdir", *out], "is a directory", files={"logdir/": None}))
     c.append(_cli("cli/fit-log-missing", ["fit", "{d}/nope.csv", *out], "not found"))
     c.append(_cli("cli/fit-log-bad-format", ["fit", "{d}/log.csv", *out], "mrhs-log 2", files={"log.csv": GOOD_LOG.replace("log 1", "log 2")}))
@@ -424,8 +485,15 @@ def cli_cases():
         ("too-many-runs", 'duration = 10.0\n[random]\nn = 1000000\n"antenna.rho" = { low = 1e-3, high = 2e-3 }\n', ("GiB", "runs")),
         ("invalid-toml", "[grid\n", ("sweep.toml",)),
         ("duration-inf", 'duration = inf\n[grid]\n"antenna.E" = [1e11]\n', ("positive, finite",)),
+        ("e-above-R", '[grid]\n"platform.e" = [0.004, 0.03]\n', ("run 2 of 2", "platform.e = 0.03", "smaller than platform.R")),
+        ("delay-not-whole", '[grid]\n"wheel_motor.L" = [0.02, 0.015]\n', ("run 2 of 2", "whole number of control periods")),
+        ("name-and-alias", '[grid]\n"EI" = [0.08]\n"antenna.EI" = [0.09]\n', ("'EI' and 'antenna.EI' name one parameter",)),
+        ("random-VfK-above-VfS", '[random]\nn = 4\n"wheel_motor.VfK" = { low = 400, high = 500 }\n', ("run 1 of 4", "kinetic friction cannot exceed stiction")),
+        ("rod-sags", '[grid]\n"antenna.L" = [0.474, 2.0]\n', ("run 2 of 2", "sags", "small deflections")),
     ):
         c.append(_cli(f"cli/sweep-{name}", ["sweep", "{d}/sweep.toml", "--out", "{d}/sw"], *words, files={"sweep.toml": spec}, outputs=("sw",)))
+    c.append(_cli("cli/sweep-reference-beside-the-spec", ["sweep", "{d}/sub/sw.toml", "--out", "{d}/sw"], "{d}/sub/missing.csv",
+                  files={"sub/sw.toml": 'reference = "missing.csv"\n[grid]\n"antenna.E" = [1.0e11]\n'}, outputs=("sw",)))
     c.append(_cli("cli/sweep-spec-directory", ["sweep", "{d}/sdir", "--out", "{d}/sw"], "is a directory", files={"sdir/": None}, outputs=("sw",)))
     c.append(_cli("cli/sweep-out-is-file", ["sweep", "{d}/sweep.toml", "--out", "{d}/sw"], "not a folder", files={"sweep.toml": spec_ok, "sw": "x"}, outputs=()))
     c.append(_cli("cli/sweep-cpu-devices-negative", ["sweep", "{d}/sweep.toml", "--out", "{d}/sw", "--cpu-devices", "-1"], "integer >= 0",
@@ -458,7 +526,10 @@ def cli_cases():
             ("negative-EI", fj({"antenna.EI": {"value": -0.0867, "stderr": 5e-5}}, [[1]]), ("outside physics",)),
             ("unit-mismatch", fj({"antenna.rho": {"value": 5.3, "stderr": 0.003, "unit": "g/m"}}, [[1]]), ("unit 'g/m'", "kg/m")),
             ("stderr-above-value", fj({"antenna.EI": {"value": 0.0867, "stderr": 0.2}}, [[1]]), ("not below its value",)),
-            ("unknown-name", fj({"antenna.nope": {"value": 1.0, "stderr": 0.1}}, [[1]]), ("unknown parameter",))):
+            ("unknown-name", fj({"antenna.nope": {"value": 1.0, "stderr": 0.1}}, [[1]]), ("unknown parameter",)),
+            ("key-twice", {"fit.json": '{"parameters": {}, "parameters": {}, "correlation": {"names": [], "matrix": []}}'}, ("parameters given twice",)),
+            ("kinetic-above-stiction", fj({"wheel_motor.VfK": {"value": 400.0, "stderr": 5.0, "unit": "cu"}}, [[1]]),
+             ("its estimates on the parameters of --params", "kinetic friction cannot exceed stiction"))):
         c.append(_cli(f"cli/montecarlo-fit-{name}", mc, "fit.json", *words, files=files, outputs=("mc",)))
     c.append(_cli("cli/unknown-command", ["simulat"], "invalid choice", outputs=()))
     # numeric options of design and shape, refused by their argparse types before any work
@@ -483,6 +554,11 @@ def cli_cases():
     c.append(_cli("cli/simulate-plot-unknown-format", [*sim, "--duration", "0.05", *out, "--plot", "{d}/fig.xyz"], "--plot", ".xyz is not a figure format",
                   outputs=()))
     c.append(_cli("cli/simulate-out-under-proc", [*sim, "--duration", "0.05", "--out", "/proc/out.csv"], "cannot write in /proc", outputs=()))
+    twice = '# synthetic: true\n# params: {"antenna.rho": 0.0053, "antenna.rho": 0.006}\n' + GOOD_LOG
+    c.append(_cli("cli/fit-synthetic-params-key-twice", ["fit", "{d}/log.csv", "--out", "{d}/fit.json"], "# params:", "antenna.rho given twice",
+                  files={"log.csv": twice}, outputs=("fit.json",)))
+    c.append(_cli("cli/simulate-control-saturation-below-stiction", ["simulate", "--duration", "0.05", "--control", '{"antenna_control.V_sat": 10}',
+                                                                     "--out", "{d}/out.csv"], "antenna_control.V_sat = 10 cu", "never break away"))
     cut = '# synthetic: true\n# params: {"antenna.E": 1.15e11, "antenna.rh\n' + GOOD_LOG
     c.append(_cli("cli/fit-synthetic-params-cut", ["fit", "{d}/log.csv", "--out", "{d}/fit.json"], "# params:", "not valid JSON",
                   files={"log.csv": cut}, outputs=()))
@@ -500,7 +576,7 @@ def cli_cases():
 
 
 def cases() -> list[Case]:
-    out = log_cases() + params_cases() + reference_cases() + cli_cases()
+    out = log_cases() + cross_channel_cases() + params_cases() + reference_cases() + cli_cases()
     ids = [c.id for c in out]
     dup = [k for k, n in Counter(ids).items() if n > 1]
     assert not dup, dup

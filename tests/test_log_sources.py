@@ -214,3 +214,23 @@ def test_bag_files_that_are_no_bags(tmp_path, params):
     (tmp_path / "m.toml").mkdir()
     with pytest.raises(LogError, match="m.toml: is a directory"):
         idn.read_bag(junk, tmp_path / "m.toml", params=params)
+
+
+def test_a_table_with_a_name_twice_or_two_units_for_a_column_is_refused(params):
+    """Two columns of one name, or a unit in a column's name and another in units=: each
+    refused with what to do (not a shape, not one unit silently winning)."""
+    pd = pytest.importorskip("pandas")
+    twice = pd.DataFrame([[0.0, 0.0, 0.0], [0.01, 1.0, 1.0]], columns=["t", "theta_a", "theta_a"])
+    with pytest.raises(LogError, match=r"column name\(s\) appear more than once \('theta_a'\); give each channel one column"):
+        idn.log_from_dataframe(twice, units={"t": "s", "theta_a": "rad"}, params=params)
+    both = pd.DataFrame({"t": [0.0, 0.01], "theta_a [deg]": [0.0, 1.0]})
+    with pytest.raises(LogError, match=r"column 'theta_a \[deg\]' carries the unit 'deg' in its name, and units= gives 'rad'"):
+        idn.log_from_dataframe(both, units={"t": "s", "theta_a": "rad"}, params=params)
+    same = idn.log_from_dataframe(both, units={"t": "s", "theta_a": "deg"}, params=params)
+    assert same.data["theta_a"][1] == pytest.approx(0.017453292519943295)
+
+
+@pytest.mark.parametrize("values, kind", [(np.array([True, False, True]), "booleans"), (np.array([0j, 1 + 1j, 2j]), "complex numbers")])
+def test_a_column_of_booleans_or_complex_numbers_is_refused(values, kind, params):
+    with pytest.raises(LogError, match=rf"column 2 \(theta_a\): the column holds {kind}"):
+        idn.log_from_dataframe({"t": [0.0, 0.01, 0.02], "theta_a": values}, units={"t": "s", "theta_a": "rad"}, params=params)
