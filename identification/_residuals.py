@@ -49,7 +49,9 @@ class SimOptions:
     - `quantization`: the simulated encoders read whole counts (closed loop);
     - `loop`: ``"replay"`` (the logged voltages drive the plant; with a nonzero
       observer gain in the data, the observer replay) or ``"closed"`` (the
-      controllers from the logged references).
+      controllers from the logged references);
+    - `controller`: the experiment's controller in the closed loop
+      (:class:`mrhs_jax.AbstractController`; None: Table II's law, the paper's).
     """
 
     friction: str = "smooth"
@@ -57,6 +59,7 @@ class SimOptions:
     substeps: int | None = None
     quantization: bool = True
     loop: str = "closed"
+    controller: mj.AbstractController | None = None
 
     def with_(self, **kw) -> "SimOptions":
         return dataclasses.replace(self, **kw)
@@ -86,7 +89,7 @@ def _simulate_log(p, d: LogData, opts: SimOptions, adjoint):
     p, V, q0, qd0, fb = _log_inputs(p, d.control, d.voltages, d.q0, d.meas, d.fb_gain)
     return mj.simulate(p, d.reference, friction=opts.friction, smoothing=opts.smoothing, substeps=opts.substeps, output_substeps=K_FINE,
                        initial_state=(q0, qd0), voltages=V, voltage_feedback=fb, adjoint=adjoint, quantization=opts.quantization,
-                       check=False).fine
+                       controller=opts.controller, check=False).fine
 
 
 def _weigh(sim, channels, rig: RigModel = NO_RIG, step: float = 0.0025) -> dict:

@@ -19,7 +19,11 @@ from ._batch import sensitivities as sensitivities
 from ._cache import disable_compilation_cache as disable_compilation_cache
 from ._cache import enable_compilation_cache as enable_compilation_cache
 from ._controller import AbstractCompensator as AbstractCompensator
+from ._controller import AbstractController as AbstractController
 from ._controller import DeadbandCompensator as DeadbandCompensator
+from ._controller import Observation as Observation
+from ._controller import Setpoint as Setpoint
+from ._controller import TableIIController as TableIIController
 from ._controller import encoder_counts as encoder_counts
 from ._controller import quantize as quantize
 from ._devices import use_cpu_cores as use_cpu_cores
@@ -95,6 +99,7 @@ from ._shaping import shaped_quintic as shaped_quintic
 from ._shaping import shaped_reference as shaped_reference
 from ._shaping import zv_shaper as zv_shaper
 from ._shaping import zvd_shaper as zvd_shaper
+from ._sensors import Sensors as Sensors
 from ._simulate import SimulationError as SimulationError
 from ._simulate import SimulationResult as SimulationResult
 from ._simulate import default_substeps as default_substeps

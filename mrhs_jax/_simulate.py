@@ -43,7 +43,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ._adjoint import TickAdjoint, tick_scan
-from ._controller import AbstractCompensator, DeadbandCompensator, control_command, encoder_counts, push_delay
+from ._controller import AbstractCompensator, AbstractController, Setpoint, TableIIController, push_delay, saturate
 from ._devices import check_memory_maps
 from ._dynamics import accelerations, motor_velocities, split_state
 from ._errors import MRHSError
@@ -60,6 +60,7 @@ from ._modal import (
 from ._params import Params
 from ._programs import StoredProgram
 from ._reference import Reference
+from ._sensors import Sensors
 from ._solver import RK4, FixedStep
 
 STATUS = {0: "ok", 1: "non-finite state", 2: "too many stick-slip events in one control period", 3: "the integrator failed in a control period"}
@@ -185,10 +186,23 @@ class _Config(eqx.Module):
     substeps: int = eqx.field(static=True)
     output_substeps: int = eqx.field(static=True)
     max_events: int = eqx.field(static=True)
-    quantization: bool = eqx.field(static=True)
     solver: diffrax.AbstractSolver
     adjoint: diffrax.AbstractAdjoint | TickAdjoint
-    compensators: tuple
+    sensors: Sensors
+    controller: AbstractController
+
+
+class _TickState(eqx.Module):
+    """What one control tick hands the next: the plant state `y`, the delay lines of the
+    commands on their way to each motor (`buffer_w`, `buffer_a`, cu), the stick-slip modes
+    (0 stuck, +-1 slipping), whether a period failed so far (`bad`), the controller's state."""
+
+    y: jax.Array
+    buffer_w: jax.Array
+    buffer_a: jax.Array
+    mode: jax.Array
+    bad: jax.Array
+    controller: object
 
 
 def _initial_state(params: Params, ref: Reference, m):
@@ -484,8 +498,7 @@ def _run(params: Params, ref: Reference, cfg: _Config, smoothing, y_init, voltag
     smoothing = jnp.stack([jnp.stack([smoothing[0], hump_height(wm.VfS, wm.VfK, smoothing[0], wm.B / wm.A)]),
                            jnp.stack([smoothing[1], hump_height(am.VfS, am.VfK, smoothing[1], am.B / am.A)])])
     wc, ac = params.wheel_control, params.antenna_control
-    c_w, c_a = params.motor_unit_per_rad(wm), params.motor_unit_per_rad(am)
-    comp_w, comp_a = cfg.compensators
+    sensors, controller = cfg.sensors, cfg.controller
     y0 = _initial_state(params, ref, m) if y_init is None else y_init
     buf_w = jnp.zeros(params.delay_ticks(wm))
     buf_a = jnp.zeros(params.delay_ticks(am))
@@ -495,18 +508,15 @@ def _run(params: Params, ref: Reference, cfg: _Config, smoothing, y_init, voltag
     # the solver bound once per run: the modes, and the nominal step's propagators (ModalRK4)
     solver = _bind(cfg.solver, params, m, h / _steps_per_interval(cfg))
 
-    def tick(carry, r):
-        y, buf_w, buf_a, mode, bad = carry
-        th_w_ref, th_a_ref, V_given, meas = r
+    def tick(carry: _TickState, r):
+        th_w_ref, th_a_ref, V_given, meas, t_k, k = r
+        y, mode, bad = carry.y, carry.mode, carry.bad
         q, _ = split_state(params, y)
-        enc_w = encoder_counts(q[0], wm.rad_per_count)
-        enc_a = encoder_counts(q[1], am.rad_per_count)
-        if not cfg.quantization:
-            enc_w, enc_a = q[0] / wm.rad_per_count, q[1] / am.rad_per_count
-        u_w = control_command(comp_w, wc, th_w_ref * c_w, enc_w * wm.rad_per_count * c_w, c_w)
-        u_a = control_command(comp_a, ac, th_a_ref * c_a, enc_a * am.rad_per_count * c_a, c_a)
-        V_w, buf_w = push_delay(buf_w, u_w)
-        V_a, buf_a = push_delay(buf_a, u_a)
+        obs = sensors.read(params, m, t_k, k, y)
+        u, c_state = controller(params, obs, carry.controller, Setpoint(theta_w=th_w_ref, theta_a=th_a_ref))
+        u_w, u_a = saturate(u, params)
+        V_w, buf_w = push_delay(carry.buffer_w, u_w)
+        V_a, buf_a = push_delay(carry.buffer_a, u_a)
         V = jnp.stack([V_w, V_a]) if voltages is None else V_given
         if feedback is not None:
             # replay corrected towards the measured angles (an output-error observer)
@@ -523,14 +533,18 @@ def _run(params: Params, ref: Reference, cfg: _Config, smoothing, y_init, voltag
             return (y, mode, bad | (fail > 0)), out
 
         (y, mode, bad), outs = jax.lax.scan(sub, (y, mode, bad), None, length=cfg.output_substeps)
-        outs["enc_w"] = jnp.broadcast_to(enc_w, (cfg.output_substeps,))
-        outs["enc_a"] = jnp.broadcast_to(enc_a, (cfg.output_substeps,))
-        return (y, buf_w, buf_a, mode, bad), outs
+        outs["enc_w"] = jnp.broadcast_to(obs.enc_w, (cfg.output_substeps,))
+        outs["enc_a"] = jnp.broadcast_to(obs.enc_a, (cfg.output_substeps,))
+        return _TickState(y=y, buffer_w=buf_w, buffer_a=buf_a, mode=mode, bad=bad, controller=c_state), outs
 
     V_seq = jnp.zeros((ref.t.shape[0], 2)) if voltages is None else voltages
     meas_seq = jnp.zeros((ref.t.shape[0], 2)) if feedback is None else feedback[0]
     scan = tick_scan if isinstance(cfg.adjoint, TickAdjoint) else jax.lax.scan
-    _, outs = scan(tick, (y0, buf_w, buf_a, mode0, jnp.array(False)), (ref.theta_w, ref.theta_a, V_seq, meas_seq))
+    ticks = jnp.arange(ref.t.shape[0], dtype=jnp.int32)
+    t_seq = jax.lax.stop_gradient(ref.t)  # the ticks' times, read by a controller or the sensors' noise: no derivative
+    c_state0 = controller.init(params, sensors.read(params, m, t_seq[0], ticks[0], y0))
+    init = _TickState(y=y0, buffer_w=buf_w, buffer_a=buf_a, mode=mode0, bad=jnp.array(False), controller=c_state0)
+    _, outs = scan(tick, init, (ref.theta_w, ref.theta_a, V_seq, meas_seq, t_seq, ticks))
     outs = jax.tree_util.tree_map(lambda a: a.reshape((-1,) + a.shape[2:]), outs)
     finite = jnp.all(jnp.isfinite(outs["theta_w"])[:, None] & jnp.isfinite(outs["phi"]), axis=1) & jnp.isfinite(outs["theta_a"])
     bad = (~finite) | (outs["fail"] > 0)
@@ -548,6 +562,8 @@ def simulate(
     substeps: int | None = None,
     output_substeps: int = 1,
     compensator: tuple[AbstractCompensator, AbstractCompensator] | None = None,
+    controller: AbstractController | None = None,
+    sensors: Sensors | None = None,
     solver: diffrax.AbstractSolver | None = None,
     adjoint: diffrax.AbstractAdjoint | None = None,
     max_events: int = 8,
@@ -568,8 +584,14 @@ def simulate(
     - `smoothing`: smoothing scales v_s (u/s) of the smooth friction, (wheel, antenna).
     - `substeps`: fixed solver steps per period (default :func:`default_substeps` of the solver).
     - `output_substeps`: also record the state this many times per period (``result.fine``).
-    - `compensator`: replace the control laws, a pair (wheel, antenna) of
-      :class:`AbstractCompensator`.
+    - `controller`: the control law of both motors (:class:`AbstractController`: it reads
+      the sensors every tick and may keep a state); default :class:`TableIIController`,
+      the paper's. Its commands are saturated and delayed as Table II's (docs/model.md).
+    - `compensator`: a pair (wheel, antenna) of :class:`AbstractCompensator`: shorthand
+      for ``controller=TableIIController(wheel, antenna)`` (per-motor laws on the position
+      error).
+    - `sensors`: what the controller reads (:class:`Sensors`: encoder quantisation, the FT
+      sensor's offset and noise); default ``Sensors(quantization=quantization)``.
     - `solver`: a diffrax solver, fixed step (default :class:`ModalRK4`, the modes propagated
       exactly; :class:`RK4` is the classical alternative).
     - `adjoint`: how derivatives are taken through the run. Default with smooth friction
@@ -582,6 +604,7 @@ def simulate(
     - `max_events`: stick-slip switches allowed per period before failing.
     - `quantization`: read the encoders to the nearest count (default). ``False`` feeds
       the exact angles back (for accuracy and gradient studies without count flips).
+      Shorthand for ``sensors=Sensors(quantization=...)``.
     - `initial_state`: ``(q, qd)`` with q = [theta_w, theta_a, phi...] (rad, rad,
       kg^(1/2) m) and rates; default: at rest on the references' first values with the
       rod in static equilibrium (docs/model.md). Motors start stuck (exact friction).
@@ -611,15 +634,27 @@ def simulate(
         raise ValueError("output_substeps must be >= 1")
     if isinstance(adjoint, TickAdjoint) and friction != SMOOTH:
         raise ValueError("TickAdjoint is for smooth friction (exact stick-slip has no reverse mode: use diffrax.ForwardMode())")
+    if compensator is not None and controller is not None:
+        raise ValueError("give controller= or compensator= (a shorthand for TableIIController(wheel, antenna)), not both")
+    if compensator is not None:
+        if len(tuple(compensator)) != 2 or not all(isinstance(c, AbstractCompensator) for c in compensator):
+            raise TypeError("compensator must be a pair (wheel, antenna) of mrhs_jax.AbstractCompensator")
+        controller = TableIIController(*compensator)
+    if controller is not None and not isinstance(controller, AbstractController):
+        raise TypeError(f"controller must be an mrhs_jax.AbstractController, got {type(controller).__name__}")
+    if sensors is not None and not isinstance(sensors, Sensors):
+        raise TypeError(f"sensors must be an mrhs_jax.Sensors, got {type(sensors).__name__}")
+    if sensors is not None and not quantization:
+        raise ValueError("give sensors=Sensors(quantization=False) or quantization=False, not both")
     cfg = _Config(
         friction=friction,
         substeps=int(substeps or default_substeps(params.n_modes, params.Ts, solver, friction)),
         output_substeps=int(output_substeps),
         max_events=int(max_events),
-        quantization=bool(quantization),
         solver=solver if solver is not None else ModalRK4(),
         adjoint=adjoint if adjoint is not None else (TickAdjoint() if friction == SMOOTH else diffrax.RecursiveCheckpointAdjoint()),
-        compensators=tuple(compensator) if compensator is not None else (DeadbandCompensator(), DeadbandCompensator()),
+        sensors=sensors if sensors is not None else Sensors(quantization=bool(quantization)),
+        controller=controller if controller is not None else TableIIController(),
     )
     y_init = None
     if initial_state is not None:
