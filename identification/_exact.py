@@ -154,9 +154,8 @@ def exact_polish(logs, params, *, free=DEFAULT_FREE, options: SimOptions = DEFAU
             if None in prof["interval"] and here <= min(prof["loss"]) + 0.5 * s2:
                 # on a plateau that reaches the scan's edge: not bounded by the data, nothing to
                 # choose. (Where the current value is not on it, the plateau is a candidate like
-                # any other: measured, twenty starts, start 19: the antenna's V_f^S profile
-                # unbounded above with its minimum 3030 against the current loss 9408, left alone,
-                # the fit ended at reduced chi-square 3.3.)
+                # any other: a plateau lower than the current loss left alone strands the fit
+                # above the minimum, docs/fit.md, "The exact stage's choices".)
                 flat.add(n)
                 continue
             if not cont:
@@ -165,10 +164,9 @@ def exact_polish(logs, params, *, free=DEFAULT_FREE, options: SimOptions = DEFAU
             # the profile is linearised: try the candidates it cannot tell apart (within 2 sigma) for real
             for c, predicted in candidates(prof, 2.0 * s2, cur):
                 # a plateau that the linearised scan puts lower by more than 2 sigma is refitted
-                # to convergence: a breakaway a tick earlier or later can move the others far
-                # (measured, robustness trial 11: the wheel's A and B 9%, its V_f^K 20%), and
-                # POLISH_ROUND steps from the current point end above it (3008 against 2882;
-                # twelve: 2754, at the truth)
+                # to convergence: a breakaway a tick earlier or later can move the others far,
+                # and POLISH_ROUND steps from the current point end above the refitted minimum
+                # (docs/fit.md, "The exact stage's choices")
                 rc = refit_at(p, n, c, show_against=r.loss, long=predicted < here - 2.0 * s2)
                 if rc.loss < r.loss - 0.5 * s2:
                     # taken when better by more than 1 sigma; another round of scans only when

@@ -60,7 +60,7 @@ class Strategy:
       lower loss kept; or None.
     - `rescue`: a :class:`Strategy` run from the initial values (not the start stages'
       point) when the kept estimate, after the retry and the rescan, still fails the
-      misfit test (path 4; its own `retry`, `rescan` and `rescue` are not followed), the
+      misfit test (the last path; its own `retry`, `rescan` and `rescue` are not followed), the
       lower loss kept; or None.
     """
 

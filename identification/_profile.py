@@ -41,7 +41,7 @@ SCAN_THREADS = max(1, min(4, os.cpu_count() or 1))
 # in threads); a round with fewer than SCAN_BATCH_MIN new points replays them one by one
 SCAN_BATCH = 16
 SCAN_BATCH_MIN = 3
-POLISH_ROUND = 4  # LM steps of a candidate fit in stage 3 (from near its optimum: converges in 2-3)
+POLISH_ROUND = 4  # LM steps of a candidate fit in the exact stage (from near its optimum: converges in 2-3)
 
 
 def batch_rows(params, names) -> np.ndarray:
@@ -301,9 +301,8 @@ def plateau_middle(prof, value: float, tol: float) -> float | None:
     Every V_f^S on such a run gives the same replay (each breakaway and stop moves
     monotonically with V_f^S), so the data hold it anywhere on the plateau: the middle is
     the estimate. Left at the value the stages arrived with, it sits near the plateau's
-    edge on the side they came from (measured: robustness trial 13, the antenna's V_f^S
-    17.24 cu on a plateau 17.2-19.3 cu, the truth 19.30 at its other edge, 3.5 standard
-    errors away)."""
+    edge on the side they came from, standard errors from a truth at the other edge
+    (docs/fit.md, "The exact stage's choices")."""
     g, L = np.asarray(prof["grid"]), np.asarray(prof["loss"])
     i = int(np.argmin(np.abs(g - value)))
     if L[i] > L.min() + tol:

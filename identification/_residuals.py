@@ -89,7 +89,7 @@ def _simulate_log(p, d: LogData, opts: SimOptions, adjoint):
     p, V, q0, qd0, fb = _log_inputs(p, d.control, d.voltages, d.q0, d.meas, d.fb_gain)
     return mj.simulate(p, d.reference, friction=opts.friction, smoothing=opts.smoothing, substeps=opts.substeps, output_substeps=K_FINE,
                        initial_state=(q0, qd0), voltages=V, voltage_feedback=fb, adjoint=adjoint, quantization=opts.quantization,
-                       controller=opts.controller, check=False).fine
+                       controller=opts.controller if V is None else None, check=False).fine
 
 
 def _weigh(sim, channels, rig: RigModel = NO_RIG, step: float = 0.0025) -> dict:
@@ -202,9 +202,9 @@ def by_log(program, z, args, *rest, axis: int = 0):
     free, base, data, opts, adjoint = args
     if not isinstance(data, _Stacked) or LOG_THREADS < 2:
         return program(z, args, *rest)
-    # threads of this call's own (a pool shared between callers would queue a stage's call
-    # behind another's: measured, cold, the exact stage's first Jacobian waited 37 s behind
-    # the background compilation of the scans' batch)
+    # threads of this call's own: a pool shared between callers would queue a stage's call
+    # behind another's, the exact stage's first Jacobian behind the background compilation
+    # of the scans' batch (docs/performance.md, "Fit")
     parts = data.parts()
     with ThreadPoolExecutor(min(LOG_THREADS, len(parts)), thread_name_prefix="mrhs-log") as pool:
         outs = list(pool.map(lambda part: program(z, (free, base, (part,), opts, adjoint), *rest), parts))

@@ -1,7 +1,9 @@
 """mrhs-jax: differentiable simulator of the Mobile Robotic Haptic System (MRHS).
 
 A mobile platform on eccentric wheels carrying a flexible antenna, modelled in the
-vertical plane as in the paper in ``shared/seed`` (eqs. (1)-(36), Tables II-III), with the
+vertical plane as in Mérida-Calvo, Haro-Olmo and Feliu, "Dynamic Model and Experimental Validation of
+a Haptic Robot based on a Flexible Antenna mounted on an Omnidirectional Platform" (IROS 2024;
+eqs. (1)-(36), Tables II-III), with the
 project's documented decisions (``docs/model.md``). Float64 throughout: importing this
 package enables ``jax_enable_x64``.
 """
@@ -27,6 +29,10 @@ from ._controller import TableIIController as TableIIController
 from ._controller import encoder_counts as encoder_counts
 from ._controller import quantize as quantize
 from ._devices import use_cpu_cores as use_cpu_cores
+from ._drive import AbstractDrive as AbstractDrive
+from ._drive import ClosedLoop as ClosedLoop
+from ._drive import Observer as Observer
+from ._drive import Replay as Replay
 from ._dynamics import accelerations as accelerations
 from ._dynamics import mechanical_energy as mechanical_energy
 from ._errors import MRHSError as MRHSError

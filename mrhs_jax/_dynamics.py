@@ -132,7 +132,7 @@ def accelerations(params: Params, m: Modes, q, qd, V, Vf, stuck):
     **Returns:** ``(qdd, Loads)``.
 
     For the paper's first-order beam the rows are the corrected (11)-(13) and (26)
-    (identical to the autodiff derivation, tests/test_dynamics.py); the modal block of the
+    (identical to the autodiff derivation, tests/test_lagrangian.py); the modal block of the
     mass matrix is the identity (24), so the modes are eliminated (Schur complement) and a
     2x2 system in [theta_w_dd, theta_a_dd] is solved in closed form: a few dozen flops
     instead of an LU, which is what makes the closed loop fast. ``antenna_kinetics =

@@ -14,7 +14,7 @@ Two implementations of one law:
   whose hump (at s ~ 1) is set so that V_f(v) + (B / A) v, the voltage a steady motion
   at v needs, peaks at V_f^S: breakaway happens at V_f^S, as in the exact law; it tends to
   V_f^K sign(v) for |v| >> v_s. As the smoothing scale v_s (u/s) goes to zero it
-  converges to the exact law (tests/test_friction.py).
+  converges to the exact law (tests/test_simulate.py, test_smooth_friction_converges_to_exact).
 """
 
 from __future__ import annotations

@@ -44,6 +44,7 @@ import numpy as np
 
 from ._adjoint import TickAdjoint, tick_scan
 from ._controller import AbstractCompensator, AbstractController, Setpoint, TableIIController, push_delay, saturate
+from ._drive import AbstractDrive, ClosedLoop, Observer, Replay
 from ._devices import check_memory_maps
 from ._dynamics import accelerations, motor_velocities, split_state
 from ._errors import MRHSError
@@ -189,20 +190,20 @@ class _Config(eqx.Module):
     solver: diffrax.AbstractSolver
     adjoint: diffrax.AbstractAdjoint | TickAdjoint
     sensors: Sensors
-    controller: AbstractController
 
 
 class _TickState(eqx.Module):
     """What one control tick hands the next: the plant state `y`, the delay lines of the
     commands on their way to each motor (`buffer_w`, `buffer_a`, cu), the stick-slip modes
-    (0 stuck, +-1 slipping), whether a period failed so far (`bad`), the controller's state."""
+    (0 stuck, +-1 slipping), whether a period failed so far (`bad`), the drive's state (its
+    controller's)."""
 
     y: jax.Array
     buffer_w: jax.Array
     buffer_a: jax.Array
     mode: jax.Array
     bad: jax.Array
-    controller: object
+    drive: object
 
 
 def _initial_state(params: Params, ref: Reference, m):
@@ -490,15 +491,14 @@ TRACE_COUNT = [0]  # incremented each time the closed loop is traced (tests chec
 
 
 @StoredProgram  # jitted; kept traced on disk where the compilation cache is on (mrhs_jax/_programs.py)
-def _run(params: Params, ref: Reference, cfg: _Config, smoothing, y_init, voltages, feedback=None):
+def _run(params: Params, ref: Reference, cfg: _Config, smoothing, y_init, drive: AbstractDrive):
     TRACE_COUNT[0] += 1
     check_memory_maps()  # a new program is about to be compiled (Linux: warn near vm.max_map_count)
     m = modes(params)
     wm, am = params.wheel_motor, params.antenna_motor
     smoothing = jnp.stack([jnp.stack([smoothing[0], hump_height(wm.VfS, wm.VfK, smoothing[0], wm.B / wm.A)]),
                            jnp.stack([smoothing[1], hump_height(am.VfS, am.VfK, smoothing[1], am.B / am.A)])])
-    wc, ac = params.wheel_control, params.antenna_control
-    sensors, controller = cfg.sensors, cfg.controller
+    sensors = cfg.sensors
     y0 = _initial_state(params, ref, m) if y_init is None else y_init
     buf_w = jnp.zeros(params.delay_ticks(wm))
     buf_a = jnp.zeros(params.delay_ticks(am))
@@ -509,19 +509,15 @@ def _run(params: Params, ref: Reference, cfg: _Config, smoothing, y_init, voltag
     solver = _bind(cfg.solver, params, m, h / _steps_per_interval(cfg))
 
     def tick(carry: _TickState, r):
-        th_w_ref, th_a_ref, V_given, meas, t_k, k = r
+        th_w_ref, th_a_ref, x, t_k, k = r
         y, mode, bad = carry.y, carry.mode, carry.bad
         q, _ = split_state(params, y)
         obs = sensors.read(params, m, t_k, k, y)
-        u, c_state = controller(params, obs, carry.controller, Setpoint(theta_w=th_w_ref, theta_a=th_a_ref))
+        u, d_state = drive.commands(params, obs, carry.drive, Setpoint(theta_w=th_w_ref, theta_a=th_a_ref))
         u_w, u_a = saturate(u, params)
         V_w, buf_w = push_delay(carry.buffer_w, u_w)
         V_a, buf_a = push_delay(carry.buffer_a, u_a)
-        V = jnp.stack([V_w, V_a]) if voltages is None else V_given
-        if feedback is not None:
-            # replay corrected towards the measured angles (an output-error observer)
-            v_sat = jnp.stack([wc.V_sat, ac.V_sat])
-            V = jnp.clip(V + feedback[1] * (meas - q[:2]), -v_sat, v_sat)
+        V = drive.applied(params, jnp.stack([V_w, V_a]), x, q)
         if cfg.friction == EXACT:
             y, mode = _update_modes(params, m, y, V, mode)
 
@@ -535,16 +531,14 @@ def _run(params: Params, ref: Reference, cfg: _Config, smoothing, y_init, voltag
         (y, mode, bad), outs = jax.lax.scan(sub, (y, mode, bad), None, length=cfg.output_substeps)
         outs["enc_w"] = jnp.broadcast_to(obs.enc_w, (cfg.output_substeps,))
         outs["enc_a"] = jnp.broadcast_to(obs.enc_a, (cfg.output_substeps,))
-        return _TickState(y=y, buffer_w=buf_w, buffer_a=buf_a, mode=mode, bad=bad, controller=c_state), outs
+        return _TickState(y=y, buffer_w=buf_w, buffer_a=buf_a, mode=mode, bad=bad, drive=d_state), outs
 
-    V_seq = jnp.zeros((ref.t.shape[0], 2)) if voltages is None else voltages
-    meas_seq = jnp.zeros((ref.t.shape[0], 2)) if feedback is None else feedback[0]
     scan = tick_scan if isinstance(cfg.adjoint, TickAdjoint) else jax.lax.scan
     ticks = jnp.arange(ref.t.shape[0], dtype=jnp.int32)
     t_seq = jax.lax.stop_gradient(ref.t)  # the ticks' times, read by a controller or the sensors' noise: no derivative
-    c_state0 = controller.init(params, sensors.read(params, m, t_seq[0], ticks[0], y0))
-    init = _TickState(y=y0, buffer_w=buf_w, buffer_a=buf_a, mode=mode0, bad=jnp.array(False), controller=c_state0)
-    _, outs = scan(tick, init, (ref.theta_w, ref.theta_a, V_seq, meas_seq, t_seq, ticks))
+    d_state0 = drive.init(params, sensors.read(params, m, t_seq[0], ticks[0], y0))
+    init = _TickState(y=y0, buffer_w=buf_w, buffer_a=buf_a, mode=mode0, bad=jnp.array(False), drive=d_state0)
+    _, outs = scan(tick, init, (ref.theta_w, ref.theta_a, drive.inputs(ref.t.shape[0]), t_seq, ticks))
     outs = jax.tree_util.tree_map(lambda a: a.reshape((-1,) + a.shape[2:]), outs)
     finite = jnp.all(jnp.isfinite(outs["theta_w"])[:, None] & jnp.isfinite(outs["phi"]), axis=1) & jnp.isfinite(outs["theta_a"])
     bad = (~finite) | (outs["fail"] > 0)
@@ -563,6 +557,7 @@ def simulate(
     output_substeps: int = 1,
     compensator: tuple[AbstractCompensator, AbstractCompensator] | None = None,
     controller: AbstractController | None = None,
+    drive: AbstractDrive | None = None,
     sensors: Sensors | None = None,
     solver: diffrax.AbstractSolver | None = None,
     adjoint: diffrax.AbstractAdjoint | None = None,
@@ -590,6 +585,9 @@ def simulate(
     - `compensator`: a pair (wheel, antenna) of :class:`AbstractCompensator`: shorthand
       for ``controller=TableIIController(wheel, antenna)`` (per-motor laws on the position
       error).
+    - `drive`: what drives the motors (:class:`ClosedLoop` of a controller, the default;
+      :class:`Replay` of a log's voltages; :class:`Observer`). `controller`, `voltages`
+      and `voltage_feedback` are shorthands for these three.
     - `sensors`: what the controller reads (:class:`Sensors`: encoder quantisation, the FT
       sensor's offset and noise); default ``Sensors(quantization=quantization)``.
     - `solver`: a diffrax solver, fixed step (default :class:`ModalRK4`, the modes propagated
@@ -614,7 +612,7 @@ def simulate(
       measured angles (rad, ``(K,)`` each, one per tick) and gains (cu/rad); the replayed
       voltage becomes V + k (theta_meas - theta), clipped to V_sat. It keeps an open-loop
       replay from drifting away from the log when the parameters are far off (the fit's
-      stage 2a); with k = 0 it is the plain replay.
+      ObserverReplay stage); with k = 0 it is the plain replay.
     - `check`: raise :class:`SimulationError` on failure: here when called outside JAX
       transforms, and at run time inside ``jax.jit``/``grad``/``vmap`` (``equinox.error_if``).
       That run-time check is a host callback, and JAX's persistent compilation cache
@@ -642,6 +640,13 @@ def simulate(
         controller = TableIIController(*compensator)
     if controller is not None and not isinstance(controller, AbstractController):
         raise TypeError(f"controller must be an mrhs_jax.AbstractController, got {type(controller).__name__}")
+    shorthand = [n for n, v in (("controller", controller), ("compensator", compensator), ("voltages", voltages)) if v is not None]
+    if drive is not None and shorthand:
+        raise ValueError(f"give drive= or its shorthand {shorthand[0]}=, not both")
+    if controller is not None and voltages is not None:
+        raise ValueError("controller= (or compensator=) does nothing in a replay of voltages: give one or the other")
+    if drive is not None and not isinstance(drive, AbstractDrive):
+        raise TypeError(f"drive must be an mrhs_jax.AbstractDrive (ClosedLoop, Replay, Observer), got {type(drive).__name__}")
     if sensors is not None and not isinstance(sensors, Sensors):
         raise TypeError(f"sensors must be an mrhs_jax.Sensors, got {type(sensors).__name__}")
     if sensors is not None and not quantization:
@@ -654,7 +659,6 @@ def simulate(
         solver=solver if solver is not None else ModalRK4(),
         adjoint=adjoint if adjoint is not None else (TickAdjoint() if friction == SMOOTH else diffrax.RecursiveCheckpointAdjoint()),
         sensors=sensors if sensors is not None else Sensors(quantization=bool(quantization)),
-        controller=controller if controller is not None else TableIIController(),
     )
     y_init = None
     if initial_state is not None:
@@ -662,21 +666,18 @@ def simulate(
         if q0.shape != (params.n_modes + 2,) or qd0.shape != q0.shape:
             raise ValueError(f"initial_state must be (q, qd) of shape ({params.n_modes + 2},) each: theta_w, theta_a, {params.n_modes} modes")
         y_init = jnp.concatenate([q0, qd0])
-    V_seq = None
-    if voltages is not None:
-        V_seq = jnp.stack([jnp.asarray(v, dtype=jnp.float64) for v in voltages], axis=1)
-        if V_seq.shape != (reference.t.shape[0], 2):
-            raise ValueError(f"voltages must be two arrays of {reference.t.shape[0]} samples (one per tick), got shape {V_seq.shape}")
-    fb = None
-    if voltage_feedback is not None:
-        if V_seq is None:
-            raise ValueError("voltage_feedback needs voltages (it corrects a replay)")
-        tw, ta, gains = voltage_feedback
-        meas = jnp.stack([jnp.asarray(tw, dtype=jnp.float64), jnp.asarray(ta, dtype=jnp.float64)], axis=1)
-        if meas.shape != V_seq.shape:
-            raise ValueError(f"voltage_feedback angles must be two arrays of {V_seq.shape[0]} samples, got shape {meas.shape}")
-        fb = (meas, jnp.asarray(gains, dtype=jnp.float64))
-    outs, status, fail_index = _run(params, reference, cfg, jnp.asarray(smoothing, dtype=jnp.float64), y_init, V_seq, fb)
+    if voltage_feedback is not None and voltages is None:
+        raise ValueError("voltage_feedback needs voltages (it corrects a replay)")
+    if drive is None:
+        if voltage_feedback is not None:
+            tw, ta, gains = voltage_feedback
+            drive = Observer(voltages, (tw, ta), gains)
+        elif voltages is not None:
+            drive = Replay(voltages)
+        else:
+            drive = ClosedLoop(controller if controller is not None else TableIIController())
+    drive.check(int(reference.t.shape[0]))
+    outs, status, fail_index = _run(params, reference, cfg, jnp.asarray(smoothing, dtype=jnp.float64), y_init, drive)
     k = output_substeps
     traced = isinstance(status, jax.core.Tracer)
     if check and not traced and int(status) != 0:

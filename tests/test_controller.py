@@ -1,6 +1,7 @@
 """Controllers as objects: a newcomer's controller is one class (state, FT reading, both
 motors at once); the loop saturates and delays whatever it commands; gradients flow
-through a controller's constants; the in-loop sensors."""
+through a controller's constants; the in-loop sensors; the drives (closed loop, replay,
+observer) as objects, the same runs as their shorthands."""
 
 import equinox as eqx
 import jax
@@ -171,3 +172,39 @@ def test_the_fit_runs_a_logs_controller_in_the_closed_loop(params1):
     V_a = np.asarray(sim.V_a)[::K_FINE]  # the fine grid's samples at the ticks
     np.testing.assert_array_equal(V_a[L : L + 5], 60.0)
     np.testing.assert_array_equal(V_a[L + 5 :], 0.0)
+
+
+def test_drives_are_the_shorthands(params1):
+    ref = mj.reference_preset(params1, "ring", duration=0.5)
+    closed = mj.simulate(params1, ref)
+    V = (np.asarray(closed.V_w), np.asarray(closed.V_a))
+    meas = (np.asarray(closed.theta_w), np.asarray(closed.theta_a) + 1e-3)
+    pairs = [
+        (mj.simulate(params1, ref, drive=mj.ClosedLoop()), closed),
+        (mj.simulate(params1, ref, drive=mj.Replay(np.stack(V, axis=1))), mj.simulate(params1, ref, voltages=V)),
+        (mj.simulate(params1, ref, drive=mj.Observer(V, meas, (30.0, 800.0))), mj.simulate(params1, ref, voltages=V, voltage_feedback=(*meas, (30.0, 800.0)))),
+    ]
+    for a, b in pairs:
+        for s in ("theta_w", "theta_a", "phi", "V_w", "V_a"):
+            np.testing.assert_array_equal(np.asarray(getattr(a, s)), np.asarray(getattr(b, s)))
+    # the replay of the closed loop's own voltages is the closed loop
+    np.testing.assert_array_equal(np.asarray(pairs[1][0].theta_a), np.asarray(closed.theta_a))
+
+
+def test_bad_drives_are_refused(params1):
+    ref = _still(params1)
+    K = int(ref.t.shape[0])
+    with pytest.raises(ValueError, match=f"{K} samples"):
+        mj.simulate(params1, ref, drive=mj.Replay(np.zeros((K + 1, 2))))
+    with pytest.raises(ValueError, match="two arrays"):
+        mj.Replay((np.zeros(K), np.zeros(K - 1)))
+    with pytest.raises(ValueError, match="gains"):
+        mj.simulate(params1, ref, drive=mj.Observer(np.zeros((K, 2)), np.zeros((K, 2)), (1.0, 2.0, 3.0)))
+    with pytest.raises(ValueError, match="not both"):
+        mj.simulate(params1, ref, drive=mj.ClosedLoop(), voltages=(np.zeros(K), np.zeros(K)))
+    with pytest.raises(ValueError, match="replay"):
+        mj.simulate(params1, ref, controller=mj.TableIIController(), voltages=(np.zeros(K), np.zeros(K)))
+    with pytest.raises(TypeError, match="AbstractDrive"):
+        mj.simulate(params1, ref, drive="closed")
+    with pytest.raises(TypeError, match="AbstractController"):
+        mj.ClosedLoop(controller=mj.DeadbandCompensator())

@@ -145,7 +145,7 @@ def test_a_plateau_the_scan_puts_lower_is_refitted_to_convergence(params1, exact
 
 
 def test_fit_cli_ends_with_the_exact_stage(tmp_path, params1, exact_log):
-    """The whole pipeline (stage 2a, then stage 3) through the CLI, report included."""
+    """The whole pipeline (ObserverReplay, then ExactFrictionReplay) through the CLI, report included."""
     import json
 
     from mrhs_cli import main
