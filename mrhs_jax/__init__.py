@@ -111,5 +111,6 @@ from ._simulate import SimulationResult as SimulationResult
 from ._simulate import default_substeps as default_substeps
 from ._simulate import simulate as simulate
 from ._solver import RK4 as RK4
+from ._solver import AbstractPlantSolver as AbstractPlantSolver
 
 __version__ = "0.1.0"

@@ -46,8 +46,10 @@ from typing import ClassVar
 import equinox.internal as eqxi
 import jax
 import jax.numpy as jnp
-from diffrax import RESULTS, AbstractSolver, ODETerm
+from diffrax import RESULTS, ODETerm
 from diffrax._local_interpolation import AbstractLocalInterpolation
+
+from ._solver import AbstractPlantSolver
 
 _TAYLOR_TERMS = 17
 
@@ -138,7 +140,7 @@ class _ModalInterpolation(AbstractLocalInterpolation):
         return self._at(t1) - self._at(t0)
 
 
-class ModalRK4(AbstractSolver):
+class ModalRK4(AbstractPlantSolver):
     """Krogstad's exponential RK4 with the rod's clamped-free modes propagated exactly (the default).
 
     Use it with ``diffrax.ConstantStepSize``. The state is y = [q, q_d] whose last n
@@ -244,10 +246,11 @@ class ModalRK4(AbstractSolver):
         dense = dict(y0=y0, a=a, omega=self.omega, zeta=self.zeta)
         return y1, None, dense, None, RESULTS.successful
 
-    def nominal_step(self, terms, t0, y0, args):
-        """y at t0 + h_nominal: one step of the length given to :meth:`with_step`, its
-        propagators reused without the length check of :meth:`step` (fixed-step loops)."""
-        return self._step(self.table, terms, t0, self.h_nominal, y0, args)[0]
+    def fixed_step(self, terms, t0, h, y0, args, state):
+        """One step of the nominal length given to :meth:`with_step` (`h` is that length),
+        its propagators reused without the length check of :meth:`step` (fixed-step loops)."""
+        del h
+        return self._step(self.table, terms, t0, self.h_nominal, y0, args)[0], state
 
     def func(self, terms, t0, y0, args):
         return terms.vf(t0, y0, args)

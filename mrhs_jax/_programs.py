@@ -17,7 +17,9 @@ function's name and the text of its file, the source of ``mrhs_jax`` and
 ``identification`` (a hash of every module's text), the versions of JAX and of the
 libraries it traces through, the 64-bit flag, the backend and its device count, the static arguments (dataclasses by their
 compared fields, tuples, numbers, strings), the structure of the array arguments and
-their shapes, dtypes and weak types. An argument that cannot be written stably (a function, an
+their shapes, dtypes and weak types, and the text of the file of every class in the
+arguments from outside those packages (a user's controller: edited, it is another
+program though its name is the same). An argument that cannot be written stably (a function, an
 object without a value representation), an array argument that is a tracer (the call
 inside another transformation) or spread over several devices, or a store that is off
 all make the call the plain ``equinox.filter_jit`` one: nothing is stored and the result
@@ -37,6 +39,7 @@ from __future__ import annotations
 
 import dataclasses
 import enum
+import functools
 import hashlib
 import importlib.metadata
 import importlib.util
@@ -93,8 +96,8 @@ _UNSTABLE_REPR = ("<", "...", "array(", "Array(")
 
 
 def _file_hash(fn) -> str | None:
-    """A hash of the text of the file that defines `fn` (None where it has none, e.g. a
-    function typed at the prompt: such a program is not stored)."""
+    """A hash of the text of the file that defines `fn`, a function or a class (None where
+    it has none, e.g. one typed at the prompt: such a program is not stored)."""
     try:
         path = inspect.getsourcefile(fn)
         return hashlib.sha256(Path(path).read_bytes()).hexdigest() if path else None
@@ -131,6 +134,46 @@ def _stable(x) -> str:
         fields = [f for f in dataclasses.fields(x) if f.compare]
         return f"{t.__module__}.{t.__qualname__}(" + ",".join(f"{f.name}={_stable(getattr(x, f.name))}" for f in fields) + ")"
     raise _NotStable(type(x).__qualname__)
+
+
+# packages whose source the key holds already (by _source_hash and the library versions)
+_KNOWN_PACKAGES = ("mrhs_jax", "identification", "jax", "jaxlib", "equinox", "diffrax", "lineax", "optimistix", "numpy", "builtins")
+
+
+@functools.lru_cache(maxsize=None)
+def _class_file_hash(t: type) -> str | None:
+    """:func:`_file_hash` of a class, read once per class object (a class edited and run again
+    is a new class object)."""
+    return _file_hash(t)
+
+
+def _external_sources(args) -> str | None:
+    """A hash of the text of the file of every class in `args` from outside the packages
+    the key holds already (a user's controller, compensator or solver): a program traced
+    through a class's methods is another program when that class's file changes, though
+    its name does not. None where such a class has no file to read (defined at the prompt)."""
+    seen, files = set(), {}
+
+    def walk(x):
+        t = type(x)
+        if t not in seen:
+            seen.add(t)
+            if t.__module__.split(".")[0] not in _KNOWN_PACKAGES:
+                files[t.__module__ + "." + t.__qualname__] = _class_file_hash(t)
+        if isinstance(x, (tuple, list)):
+            for v in x:
+                walk(v)
+        elif isinstance(x, dict):
+            for v in x.values():
+                walk(v)
+        elif dataclasses.is_dataclass(x) and not isinstance(x, type):
+            for f in dataclasses.fields(x):
+                walk(getattr(x, f.name, None))
+
+    walk(args)
+    if any(h is None for h in files.values()):
+        return None
+    return ",".join(f"{k}:{v}" for k, v in sorted(files.items()))
 
 
 def _on_one_device(x) -> bool:
@@ -184,8 +227,11 @@ class StoredProgram:
             st = _stable(jax.tree_util.tree_leaves(static))
         except _NotStable:
             return None, leaves, treedef, static
+        ext = _external_sources(args)
+        if ext is None:
+            return None, leaves, treedef, static
         h = hashlib.sha256()
-        for part in (self._name, self._file_hash, _source_hash(), str(jax.config.jax_enable_x64), jax.default_backend(), str(jax.device_count()), td, st,
+        for part in (self._name, self._file_hash, _source_hash(), str(jax.config.jax_enable_x64), jax.default_backend(), str(jax.device_count()), td, st, ext,
                      ",".join(f"{x.shape}{x.dtype.str}{'w' if getattr(x, 'weak_type', False) else ''}" for x in leaves)):
             h.update(part.encode())
             h.update(b"\0")

@@ -62,7 +62,7 @@ from ._params import Params
 from ._programs import StoredProgram
 from ._reference import Reference
 from ._sensors import Sensors
-from ._solver import RK4, FixedStep
+from ._solver import RK4, AbstractPlantSolver, FixedStep
 
 STATUS = {0: "ok", 1: "non-finite state", 2: "too many stick-slip events in one control period", 3: "the integrator failed in a control period"}
 
@@ -73,25 +73,23 @@ class SimulationError(MRHSError, RuntimeError):
 def default_substeps(n_modes: int, Ts: float = 0.01, solver: diffrax.AbstractSolver | None = None, friction: str = EXACT) -> int:
     """Solver steps per control period for `solver` (default :class:`ModalRK4`), from its own rule.
 
-    A solver with a ``default_substeps(n_modes, Ts, friction)`` method sets its own
+    An :class:`~mrhs_jax.AbstractPlantSolver` sets its own
     (:class:`ModalRK4`: 8 per 10 ms with exact friction, 16 with smooth, any n;
     :class:`mrhs_jax.RK4`: omega_max h <= 1, at least 16); any other diffrax solver gets
     RK4's rule.
     """
     solver = ModalRK4() if solver is None else solver
-    rule = getattr(solver, "default_substeps", None)
-    if rule is None:
-        rule = RK4().default_substeps
+    rule = solver.default_substeps if isinstance(solver, AbstractPlantSolver) else RK4().default_substeps
     return int(rule(n_modes, Ts, friction))
 
 
 def _bind(solver, params, m, dt):
-    """The solver given the plant's modes and its nominal step `dt`, for solvers that use
-    them (:meth:`ModalRK4.for_plant`, :meth:`ModalRK4.with_step`)."""
-    for_plant = getattr(solver, "for_plant", None)
-    solver = solver if for_plant is None else for_plant(params, m)
-    with_step = getattr(solver, "with_step", None)
-    return solver if with_step is None else with_step(dt)
+    """The solver given the plant's modes and its nominal step `dt`
+    (:meth:`AbstractPlantSolver.for_plant`, :meth:`~AbstractPlantSolver.with_step`; another
+    diffrax solver as it is)."""
+    if not isinstance(solver, AbstractPlantSolver):
+        return solver
+    return solver.for_plant(params, m).with_step(dt)
 
 
 class SimulationResult(eqx.Module):
@@ -337,13 +335,13 @@ def _fixed_steps(solver, term, y, args, n, dt):
     """`n` steps of length `dt` of `solver` from t = 0, as ``diffeqsolve`` with a constant step
     takes them, in a plain ``lax.scan`` (forward and reverse mode both; :class:`TickAdjoint`)."""
     state = solver.init(term, 0.0, dt, y, args)
-    nominal = getattr(solver, "nominal_step", None)
+    plant_solver = isinstance(solver, AbstractPlantSolver)
 
     def body(c, i):
         y, state = c
         t0 = i * dt
-        if nominal is not None:  # every step has the bound solver's nominal length
-            return (nominal(term, t0, y, args), state), None
+        if plant_solver:  # every step has the bound solver's nominal length
+            return solver.fixed_step(term, t0, dt, y, args, state), None
         y1, _, _, state, _ = solver.step(term, t0, t0 + dt, y, args, state, False)
         return (y1, state), None
 

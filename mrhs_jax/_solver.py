@@ -21,6 +21,7 @@ polynomial through y0, y1, f(y0), f(y1): both slopes are stages already computed
 
 from __future__ import annotations
 
+import abc
 import math
 from typing import ClassVar
 
@@ -36,7 +37,41 @@ _tmap = jax.tree_util.tree_map
 _NOMINAL_OMEGA_MAX = {1: 63.3, 2: 396.7, 3: 1110.7, 4: 2176.6}
 
 
-class RK4(AbstractSolver):
+class AbstractPlantSolver(AbstractSolver):
+    """A fixed-step diffrax solver of the simulator: what the closed loop asks of it.
+
+    - :meth:`default_substeps`: its own steps per control period (abstract);
+    - :meth:`for_plant`: the solver given the plant's modes (identity by default);
+    - :meth:`with_step`: the solver given its nominal step, to precompute what depends
+      on it (identity by default);
+    - :meth:`fixed_step`: one step of that nominal length in a fixed-step loop (by
+      default :meth:`step` from t0 to t0 + h).
+
+    Any other diffrax solver is taken too, with :class:`RK4`'s step rule and the defaults
+    above (:func:`mrhs_jax.default_substeps`).
+    """
+
+    @abc.abstractmethod
+    def default_substeps(self, n_modes: int, Ts: float = 0.01, friction: str = "exact") -> int:
+        raise NotImplementedError
+
+    def for_plant(self, params, m) -> "AbstractPlantSolver":
+        """This solver for the plant `params` with modes `m` (:class:`mrhs_jax.Modes`)."""
+        del params, m
+        return self
+
+    def with_step(self, h) -> "AbstractPlantSolver":
+        """This solver with its nominal step `h` (s)."""
+        del h
+        return self
+
+    def fixed_step(self, terms, t0, h, y0, args, state):
+        """``(y1, state)``: one step of length `h` (the nominal one) from `t0`."""
+        y1, _, _, state, _ = self.step(terms, t0, t0 + h, y0, args, state, False)
+        return y1, state
+
+
+class RK4(AbstractPlantSolver):
     """Classical RK4, stages written out (4 evaluations per step with FSAL); stable for |omega h| < 2.83.
 
     No error estimate: use it with ``diffrax.ConstantStepSize`` (as the simulator does).

@@ -226,3 +226,30 @@ def test_the_programs_folder_keeps_the_latest_sources(tmp_path, monkeypatch):
     assert np.asarray(_programs.StoredProgram(_stored_fn)(jnp.arange(2.0), idn.SimOptions(friction="exact"))).tolist() == [-0.0, -1.0]
     names = sorted(f.name.split("-")[0] for f in tmp_path.glob("*.jaxexport"))
     assert names == ["b" * 16, "c" * 16, "c" * 16, "c" * 16, "d" * 16], names  # the oldest other source went
+
+
+def test_a_users_class_edited_is_another_program(tmp_path, params1):
+    """A controller defined outside the packages keys the stored program by its file's text:
+    edited under the same name, it is not the old program read back."""
+    import importlib.util
+
+    def load(text):
+        f = tmp_path / "user_controller.py"
+        f.write_text(text)
+        spec = importlib.util.spec_from_file_location("user_controller", f)
+        mod = importlib.util.module_from_spec(spec)
+        sys.modules["user_controller"] = mod  # as an import would
+        spec.loader.exec_module(mod)
+        return mod.Push()
+
+    body = "import jax.numpy as jnp, mrhs_jax as mj\nclass Push(mj.AbstractController):\n    def init(self, p, o): return ()\n    def __call__(self, p, o, s, r): return jnp.stack([0.0 * o.enc_w, {v} + 0.0 * o.enc_a]), s\n"
+    ref = mj.reference_preset(params1, "rest", duration=0.1)
+    cfg = lambda c: _simulate._Config(friction="exact", substeps=8, output_substeps=1, max_events=8, solver=mj.ModalRK4(), adjoint=diffrax.RecursiveCheckpointAdjoint(),  # noqa: E731
+                                      sensors=mj.Sensors())
+    keys = []
+    for v in ("10.0", "20.0"):
+        drive = mj.ClosedLoop(load(body.format(v=v)))
+        keys.append(_simulate._run.key(params1, ref, cfg(None), jnp.zeros((2, 2)), None, drive))
+    assert keys[0] is not None and keys[1] is not None and keys[0] != keys[1]
+    # the package's own classes need no file of their own in the key: the default drive is keyed as before
+    assert _simulate._run.key(params1, ref, cfg(None), jnp.zeros((2, 2)), None, mj.ClosedLoop()) is not None

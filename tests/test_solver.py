@@ -1,6 +1,8 @@
 """The RK4 solver written out (mrhs_jax.RK4) against its Butcher tableau and known answers;
 its own default step (solver=RK4())."""
 
+from typing import ClassVar
+
 import diffrax
 import jax
 import jax.numpy as jnp
@@ -83,3 +85,45 @@ def test_rk4_default_substeps_bound_the_highest_mode():
     assert RK4().default_substeps(4) == 22 and RK4().default_substeps(1) == 16
     assert mj.default_substeps(4, solver=RK4()) == 22
     assert mj.default_substeps(4, solver=diffrax.Tsit5()) == 22  # any other solver: RK4's rule
+
+
+class Heun(mj.AbstractPlantSolver):
+    """A newcomer's solver, one class: Heun's second-order method with its own step rule."""
+
+    term_structure: ClassVar = diffrax.ODETerm
+    interpolation_cls: ClassVar = diffrax.LocalLinearInterpolation
+
+    def default_substeps(self, n_modes, Ts=0.01, friction="exact"):
+        return 200
+
+    def order(self, terms):
+        return 2
+
+    def init(self, terms, t0, t1, y0, args):
+        return None
+
+    def step(self, terms, t0, t1, y0, args, solver_state, made_jump):
+        h = t1 - t0
+        k1 = terms.vf(t0, y0, args)
+        k2 = terms.vf(t1, y0 + h * k1, args)
+        y1 = y0 + 0.5 * h * (k1 + k2)
+        return y1, None, dict(y0=y0, y1=y1), None, diffrax.RESULTS.successful
+
+    def func(self, terms, t0, y0, args):
+        return terms.vf(t0, y0, args)
+
+
+def test_a_newcomers_solver_is_one_class(params1):
+    assert mj.default_substeps(1, solver=Heun()) == 200
+    ref = mj.reference_preset(params1, "paper-like", duration=0.5)
+    a = mj.simulate(params1, ref, friction="smooth", quantization=False, solver=Heun())
+    b = mj.simulate(params1, ref, friction="smooth", quantization=False, solver=RK4())
+    np.testing.assert_allclose(np.asarray(a.theta_a), np.asarray(b.theta_a), rtol=0, atol=1e-6)
+    np.testing.assert_allclose(np.asarray(a.w_tip), np.asarray(b.w_tip), rtol=0, atol=1e-6)
+
+    class NoRule(mj.AbstractPlantSolver):  # without its step rule it cannot be made
+        term_structure: ClassVar = diffrax.ODETerm
+        interpolation_cls: ClassVar = diffrax.LocalLinearInterpolation
+
+    with pytest.raises(TypeError):
+        NoRule()
