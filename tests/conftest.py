@@ -54,6 +54,7 @@ MODULE_SECONDS = {
     "test_fit.py": 77, "test_breakaway.py": 65, "test_batch.py": 54, "test_antenna.py": 53, "test_adjoint.py": 41,
     "test_cache.py": 40, "test_design.py": 38, "test_accuracy.py": 35, "test_fit_stages.py": 65, "test_multihost.py": 25,
     "test_cli.py": 20, "test_solver.py": 19, "test_shaping.py": 12, "test_bad_input.py": 11,
+    "test_golden_runs.py": 60, "test_controller.py": 60,
 }
 
 
