@@ -29,7 +29,7 @@ import jax.numpy as jnp
 import numpy as np
 
 import mrhs_jax as mj
-from mrhs_jax._simulate import steps_per_period
+from mrhs_jax.toolkit import steps_per_period
 
 from ._data import K_FINE, prepare_all
 from ._freeset import FreeSet

@@ -38,7 +38,8 @@ import jax.numpy as jnp
 import numpy as np
 
 import mrhs_jax as mj
-from mrhs_jax._params import get_value, resolve_name, set_value
+from mrhs_jax import get_value, set_value
+from mrhs_jax.toolkit import resolve_name
 
 from ._data import default_sigma
 

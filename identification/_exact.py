@@ -13,7 +13,8 @@ import time
 
 import numpy as np
 
-from mrhs_jax._params import get_value, resolve_name, set_value, unit_of
+from mrhs_jax import get_value, set_value
+from mrhs_jax.toolkit import resolve_name, unit_of
 
 from ._data import MEASURED, n_nuisance, n_samples, prepare, prepare_all
 from ._freeset import DEFAULT_FREE, value_of

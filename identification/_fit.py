@@ -19,7 +19,7 @@ import time
 
 import numpy as np
 
-from mrhs_jax._params import resolve_name
+from mrhs_jax.toolkit import resolve_name
 
 from ._ahead import NONE, CompileAhead
 from ._bounds import bounds_at_limits

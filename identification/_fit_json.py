@@ -11,7 +11,7 @@ from pathlib import Path
 
 import numpy as np
 
-from mrhs_jax._textfile import unique_keys
+from mrhs_jax.toolkit import unique_keys
 
 from ._errors import FitError
 
@@ -75,7 +75,8 @@ def _check_parameter(k: str, e: dict, where: str) -> None:
     draw one standard error away would otherwise leave physics)."""
     import math
 
-    from mrhs_jax._params import SPEC, ParameterError, resolve_name, unit_of
+    from mrhs_jax import SPEC, ParameterError
+    from mrhs_jax.toolkit import resolve_name, unit_of
 
     try:
         full = resolve_name(k)

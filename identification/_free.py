@@ -9,7 +9,7 @@ parameters that are not fitted (delays, encoder resolutions, controller constant
 
 from __future__ import annotations
 
-from mrhs_jax._params import resolve_name
+from mrhs_jax.toolkit import resolve_name
 
 from ._fit import FitError
 

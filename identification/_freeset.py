@@ -27,7 +27,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from mrhs_jax._params import SPEC, VIRTUAL, get_value, resolve_name, set_value
+from mrhs_jax import SPEC, get_value, set_value
+from mrhs_jax.toolkit import VIRTUAL, resolve_name
 
 from ._errors import FitError
 

@@ -14,7 +14,7 @@ import diffrax
 import jax.numpy as jnp
 import numpy as np
 
-from mrhs_jax._params import resolve_name
+from mrhs_jax.toolkit import resolve_name
 
 from ._data import MEASURED, n_nuisance, n_samples, prepare, prepare_all
 from ._errors import FitError

@@ -29,10 +29,10 @@ from pathlib import Path
 
 import numpy as np
 
-from mrhs_jax._textfile import parse_header as _parse_header
-from mrhs_jax._textfile import parse_number as _parse_number
-from mrhs_jax._textfile import read_text as _read_text
-from mrhs_jax._textfile import separator_hint, split_cells
+from mrhs_jax.toolkit import parse_header as _parse_header
+from mrhs_jax.toolkit import parse_number as _parse_number
+from mrhs_jax.toolkit import read_text as _read_text
+from mrhs_jax.toolkit import separator_hint, split_cells
 
 from ._logdata import CHANNELS, MEASURED, SI, ExperimentLog, Locator, LogError, build_log
 from ._logdata import factor as _channel_factor

@@ -36,8 +36,8 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from mrhs_jax import MRHSError
-from mrhs_jax._textfile import unique_keys
-from mrhs_jax._units import UnitError, convert
+from mrhs_jax.toolkit import unique_keys
+from mrhs_jax.toolkit import UnitError, convert
 
 from ._plausibility import check_cross_channels, tip_from_axle
 

@@ -17,7 +17,8 @@ import diffrax
 import jax.numpy as jnp
 import numpy as np
 
-from mrhs_jax._params import get_value, resolve_name, set_value, unit_of
+from mrhs_jax import get_value, set_value
+from mrhs_jax.toolkit import resolve_name, unit_of
 
 from ._data import prepare_all
 from ._freeset import FreeSet

@@ -8,7 +8,8 @@ from pathlib import Path
 import numpy as np
 
 import mrhs_jax as mj
-from mrhs_jax._params import MODEL_OPTIONS, SPEC, unit_of
+from mrhs_jax import SPEC
+from mrhs_jax.toolkit import MODEL_OPTIONS, unit_of
 
 from ._data import REPORT_UNITS
 from ._log import ExperimentLog
@@ -20,7 +21,7 @@ def params_from_meta(log: ExperimentLog):
     raw = log.meta.get("params")
     if not raw:
         return None
-    from mrhs_jax._textfile import unique_keys
+    from mrhs_jax.toolkit import unique_keys
 
     from ._log import LogError
 
@@ -129,7 +130,7 @@ def markdown(result, reference, ref_label: str, logs, validation=None) -> str:
 
 def plot_fit(result, logs, options: SimOptions, outdir: Path):
     """trajectories_N.png (simulated against logged), residuals_N.png, correlation.png."""
-    from mrhs_jax._plotting import _plt, plot_simulation, save_figure
+    from mrhs_jax.toolkit import pyplot as _plt, plot_simulation, save_figure
 
     plt = _plt()
     files = []

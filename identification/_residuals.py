@@ -31,7 +31,7 @@ import jax.numpy as jnp
 import numpy as np
 
 import mrhs_jax as mj
-from mrhs_jax._programs import StoredProgram
+from mrhs_jax.toolkit import StoredProgram
 
 from ._data import K_FINE, REPORT_UNITS, LogData, _Stacked, pad_like, prepare, prepare_all
 from ._freeset import DEFAULT_FREE, FreeSet

@@ -7,7 +7,8 @@ import dataclasses
 
 import numpy as np
 
-from mrhs_jax._params import get_value, unit_of
+from mrhs_jax import get_value
+from mrhs_jax.toolkit import unit_of
 
 
 def plain(x):

@@ -40,7 +40,7 @@ from pathlib import Path
 
 import numpy as np
 
-from mrhs_jax._errors import MissingDependencyError
+from mrhs_jax.toolkit import MissingDependencyError
 
 from ._logdata import CHANNELS, ExperimentLog, Locator, LogError, build_log
 
@@ -59,7 +59,7 @@ def _rosbags():
 
 def read_mapping(path: str | Path) -> dict:
     """The mapping file, checked: ``{"time": ..., "meta": {...}, "channels": {name: {topic, field, unit, scale}}}``."""
-    from mrhs_jax._textfile import read_text
+    from mrhs_jax.toolkit import read_text
 
     path = Path(path)
     try:

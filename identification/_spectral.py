@@ -15,7 +15,7 @@ import math
 import numpy as np
 
 import mrhs_jax as mj
-from mrhs_jax._params import get_value, set_value
+from mrhs_jax import get_value, set_value
 
 from ._data import K_FINE, _on_ticks, lacks_encoders, lacks_voltages
 from ._progress import as_progress

@@ -25,7 +25,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from mrhs_jax._params import resolve_name, set_value
+from mrhs_jax import set_value
+from mrhs_jax.toolkit import resolve_name
 
 from . import _profile
 from ._data import lacks_encoders, lacks_voltages, prepare_all

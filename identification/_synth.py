@@ -21,7 +21,8 @@ import json
 import numpy as np
 
 import mrhs_jax as mj
-from mrhs_jax._params import SPEC, get_file_value
+from mrhs_jax import SPEC
+from mrhs_jax.toolkit import get_file_value
 
 from ._log import ExperimentLog
 

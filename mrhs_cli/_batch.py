@@ -72,7 +72,7 @@ def check_spec(spec: dict, path) -> None:
 
 def check_batch_size(p, ref, n_runs: int, what: str) -> None:
     """The whole batch's results are held on the host: refuse, with the estimate, one beyond the memory bound."""
-    from mrhs_jax._reference import MAX_SIMULATION_BYTES, SIM_BYTES_PER_TICK
+    from mrhs_jax.toolkit import MAX_SIMULATION_BYTES, SIM_BYTES_PER_TICK
 
     need = n_runs * int(ref.n_ticks) * SIM_BYTES_PER_TICK
     if need > MAX_SIMULATION_BYTES:
@@ -102,7 +102,7 @@ def metrics(res) -> dict[str, np.ndarray]:
 
 
 def _samples(spec: dict, path) -> dict[str, np.ndarray]:
-    from mrhs_jax._params import resolve_name
+    from mrhs_jax.toolkit import resolve_name
 
     if "grid" in spec and "random" in spec:
         raise UsageError(f"{path}: give either [grid] or [random], not both")
@@ -135,7 +135,8 @@ def check_runs(p, samples: dict, path) -> None:
     """Each run's parameters through :func:`mrhs_jax.check_params`, as a parameter file's
     are (ranges, e < R, whole-period delays, the rod's small deflections): the first run
     refused is named with its values."""
-    from mrhs_jax._params import ParameterError, check_params, unit_of
+    from mrhs_jax import ParameterError, check_params
+    from mrhs_jax.toolkit import unit_of
 
     n = len(next(iter(samples.values())))
     for i in range(n):
@@ -147,10 +148,12 @@ def check_runs(p, samples: dict, path) -> None:
 
 
 def cmd_sweep(args) -> int:
-    from mrhs_jax._batch import batch_params, batch_simulate
-    from mrhs_jax._params import SPEC, load_params, resolve_name
-    from mrhs_jax._reference import preset, read_reference_csv
-    from mrhs_jax._units import DEG
+    from mrhs_jax import batch_params, batch_simulate
+    from mrhs_jax import SPEC, load_params
+    from mrhs_jax.toolkit import resolve_name
+    from mrhs_jax import read_reference_csv
+    from mrhs_jax.toolkit import preset
+    from mrhs_jax.toolkit import DEG
 
     path = Path(args.spec)
     check_out_dir(args.out, inputs=[path, *(args.params or [])])
@@ -182,7 +185,7 @@ def cmd_sweep(args) -> int:
     m = metrics(res)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    from mrhs_jax._params import unit_of
+    from mrhs_jax.toolkit import unit_of
 
     cols = [(k, samples[k], unit_of(k)) for k in samples] + [(k, v, METRICS[k][0]) for k, v in m.items()]
     cols.append(("status", np.asarray(res.status), "1"))
@@ -194,7 +197,7 @@ def cmd_sweep(args) -> int:
     n_bad = int(np.sum(np.asarray(res.status) != 0))
     print(f"{len(cols[0][1])} runs in {dt:.1f} s ({n_bad} failed) -> {out / 'sweep.csv'}")
     try:
-        from mrhs_jax._plotting import _plt, save_figure
+        from mrhs_jax.toolkit import pyplot as _plt, save_figure
 
         plt = _plt()
         names = list(samples)
@@ -212,9 +215,10 @@ def cmd_sweep(args) -> int:
 
 
 def cmd_sensitivity(args) -> int:
-    from mrhs_jax._batch import sensitivities
-    from mrhs_jax._params import load_params, resolve_name
-    from mrhs_jax._reference import preset
+    from mrhs_jax import sensitivities
+    from mrhs_jax import load_params
+    from mrhs_jax.toolkit import resolve_name
+    from mrhs_jax.toolkit import preset
 
     check_out_dir(args.out, inputs=args.params or [])
     names = [s.strip() for s in args.names.split(",")]
@@ -247,7 +251,7 @@ def cmd_sensitivity(args) -> int:
         top = out["ranking"][c][:3]
         print(f"  {c:16s} " + ", ".join(f"{n} {v:.3g}" for n, v in top))
     try:
-        from mrhs_jax._plotting import _plt, save_figure
+        from mrhs_jax.toolkit import pyplot as _plt, save_figure
 
         plt = _plt()
         fig, ax = plt.subplots(figsize=(1.2 * len(names) + 3, 0.5 * len(chans) + 2))
@@ -267,9 +271,10 @@ def cmd_sensitivity(args) -> int:
 
 def cmd_montecarlo(args) -> int:
     from identification import covariance_from_fit, read_fit_json, unidentifiable_in_fit
-    from mrhs_jax._batch import monte_carlo
-    from mrhs_jax._params import load_params, set_value, unit_of
-    from mrhs_jax._reference import preset
+    from mrhs_jax import monte_carlo
+    from mrhs_jax import load_params, set_value
+    from mrhs_jax.toolkit import unit_of
+    from mrhs_jax.toolkit import preset
 
     check_out_dir(args.out, inputs=[args.fit, *(args.params or [])])
     p = load_params(*(args.params or []))
@@ -282,7 +287,7 @@ def cmd_montecarlo(args) -> int:
     # the fitted values are the centre; the fit's other settings stay as in --params. The
     # centre goes through a parameter file's checks (VfK below VfS, the rod's small
     # deflections, ...) with the fit's values on these --params
-    from mrhs_jax._params import ParameterError, check_params
+    from mrhs_jax import ParameterError, check_params
 
     centre = p
     for n, v in zip(names, np.asarray(mean, dtype=float)):
@@ -309,13 +314,13 @@ def cmd_montecarlo(args) -> int:
     for n, v, s in zip(names, mean, np.sqrt(np.diag(cov))):
         print(f"  {n:22s} {v:.6g} +- {s:.3g} {unit_of(n)}")
     if "w_tip" in mc["bands"]:
-        from mrhs_jax._params import small_deflection_warning
+        from mrhs_jax.toolkit import small_deflection_warning
 
         warn = small_deflection_warning(p, mc["bands"]["w_tip"])  # the band's edges: draws the linear beam does not describe
         if warn:
             print(f"warning: within the {mc['percentiles'][0]:g}-{mc['percentiles'][-1]:g}% band of the draws {warn}")
     try:
-        from mrhs_jax._plotting import _plt, save_figure
+        from mrhs_jax.toolkit import pyplot as _plt, save_figure
 
         plt = _plt()
         fig, ax = plt.subplots(len(mc["bands"]), 1, figsize=(10, 2.3 * len(mc["bands"])), sharex=True)

@@ -56,7 +56,7 @@ def experiment_control(args, p):
     """The parameters with the controller constants of the experiment: the preset's own
     (e.g. ``breakaway`` turns the wheel's minimum push off), then ``--control`` JSON."""
     from mrhs_jax import ParameterError, preset_control, with_control
-    from mrhs_jax._textfile import unique_keys
+    from mrhs_jax.toolkit import unique_keys
 
     if not getattr(args, "reference", None):
         pc = preset_control(args.preset)
@@ -210,7 +210,7 @@ def write_json(path: str | Path, obj) -> None:
     NumPy/JAX values become plain numbers; infinities and NaN are written as JSON's
     ``Infinity``/``NaN`` tokens, which Python's ``json`` reads back.
     """
-    from identification._result import plain
+    from identification.toolkit import plain
 
     text = json.dumps(plain(obj), indent=2)
     _atomic_write(Path(path), lambda fh: fh.write(text))

@@ -107,7 +107,7 @@ def cmd_design(args) -> int:
 
 
 def _plot_design(ref, paper, se_d, se_p, names, path):
-    from mrhs_jax._plotting import _plt, save_figure
+    from mrhs_jax.toolkit import pyplot as _plt, save_figure
 
     plt = _plt()
     fig, ax = plt.subplots(1, 3, figsize=(15, 4))
@@ -229,7 +229,7 @@ def cmd_shape(args) -> int:
         write_json(args.json, dict(move=vars(move), residual=rows, coefficients=sm.coefficients, history=sm.history, convergence=check,
                                    limits_usage=sm.limits_usage, optimised_loop=dict(loop=args.loop, n_modes=model.n_modes, before=sm.before, after=sm.after)))
     if args.plot:
-        from mrhs_jax._plotting import _plt, save_figure
+        from mrhs_jax.toolkit import pyplot as _plt, save_figure
 
         plt = _plt()
         fig, ax = plt.subplots(1, 3, figsize=(15, 4))

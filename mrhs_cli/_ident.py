@@ -25,9 +25,9 @@ def _sensor_model(text):
     """``--sensors`` JSON as a SensorModel: known names, finite values >= 0, fractions <= 1."""
     import math
 
-    from identification._synth import SensorModel
+    from identification import SensorModel
 
-    from mrhs_jax._textfile import unique_keys
+    from mrhs_jax.toolkit import unique_keys
 
     try:
         ov = json.loads(text, object_pairs_hook=unique_keys("--sensors", UsageError))
@@ -55,10 +55,11 @@ def _sensor_model(text):
 
 def cmd_synth(args) -> int:
     import mrhs_jax as mj
-    from identification._log import write_log
-    from identification._synth import SensorModel, synthesize
-    from mrhs_jax._params import unit_of
-    from mrhs_jax._reference import PRESETS, preset, read_reference_csv
+    from identification import write_log
+    from identification import SensorModel, synthesize
+    from mrhs_jax.toolkit import unit_of
+    from mrhs_jax import read_reference_csv
+    from mrhs_jax.toolkit import PRESETS, preset
 
     from ._model import check_reference_options
 
@@ -93,7 +94,8 @@ def check_init(init, base, free, path):
     '# control:' line), not applied without a word."""
     import numpy as np
 
-    from mrhs_jax._params import MODEL_OPTIONS, SPEC, control_names, get_file_value, unit_of
+    from mrhs_jax import SPEC
+    from mrhs_jax.toolkit import MODEL_OPTIONS, control_names, get_file_value, unit_of
 
     for k in MODEL_OPTIONS:
         if getattr(init, k) != getattr(base, k):
@@ -144,11 +146,12 @@ def rig_model(text: str):
 def cmd_fit(args) -> int:
     import mrhs_jax as mj
     from identification import DEFAULT_FREE, Progress, SimOptions, fit
-    from identification._data import lacks_voltages, prepare
-    from identification._free import check_free
-    from identification._log import MEASURED, read_log
-    from identification._report import params_from_meta, write_report
-    from identification._residuals import channel_rmse
+    from identification.toolkit import lacks_voltages, prepare
+    from identification import check_free
+    from identification import read_log
+    from identification.toolkit import MEASURED
+    from identification.toolkit import params_from_meta, write_report
+    from identification.toolkit import channel_rmse
 
     inputs = [*(args.params or []), *args.logs, *(args.exact_only or []), *(args.validate or []), args.init]
     check_writable(args.out, inputs=inputs)
@@ -221,8 +224,8 @@ def cmd_fit(args) -> int:
             progress.doing(None)
     print(f"{'converged' if res.converged else 'NOT converged'} after {res.iterations} iterations, loss {res.initial_loss:.4g} -> {res.loss:.4g}, "
           f"{res.elapsed_s:.1f} s -> {args.out}")
-    from identification._bounds import bound_text
-    from identification._rig import term_line
+    from identification.toolkit import bound_text
+    from identification.toolkit import term_line
 
     for n, e in out["parameters"].items():
         rel = e.get("relative_error")

@@ -12,7 +12,7 @@ from ._common import UsageError, add_params, check_plot, check_writable, experim
 
 
 def cmd_params(args) -> int:
-    from mrhs_jax._params import params_to_toml
+    from mrhs_jax import params_to_toml
 
     p = load_cli_params(args)
     src = ", ".join(args.params) if args.params else "defaults"
@@ -22,16 +22,8 @@ def cmd_params(args) -> int:
 
 def modes_report(p) -> dict:
     """beta_i L, omega_i, f_i, mass fractions, static sag and base torque, as a dict."""
-    from mrhs_jax._modal import (
-        coupling_torque_printed,
-        effective_mass_fractions,
-        modal_constants,
-        modes,
-        static_base_torque_closed_form,
-        static_modal_state,
-        static_sag_closed_form,
-        tip_deflection,
-    )
+    from mrhs_jax import coupling_torque_printed, effective_mass_fractions, modes, static_modal_state, tip_deflection
+    from mrhs_jax.toolkit import modal_constants, static_base_torque_closed_form, static_sag_closed_form
 
     m = modes(p)
     c = modal_constants(p.n_modes)
@@ -79,7 +71,8 @@ def check_reference_options(args) -> None:
 
 
 def _reference(args, p):
-    from mrhs_jax._reference import preset, read_reference_csv
+    from mrhs_jax import read_reference_csv
+    from mrhs_jax.toolkit import preset
 
     if args.reference:
         return read_reference_csv(p, args.reference)
@@ -88,7 +81,7 @@ def _reference(args, p):
 
 def cmd_simulate(args) -> int:
     from mrhs_jax import simulate
-    from mrhs_jax._reference import PRESETS, check_duration
+    from mrhs_jax.toolkit import PRESETS, check_duration
 
     check_reference_options(args)
     inputs = [*(args.params or []), args.reference]
@@ -96,7 +89,7 @@ def cmd_simulate(args) -> int:
     p = experiment_control(args, load_cli_params(args))
     if args.plot:
         check_plot(args.plot, "--plot", inputs=inputs + [args.out])
-        from mrhs_jax._plotting import _plt
+        from mrhs_jax.toolkit import pyplot as _plt
 
         _plt()  # matplotlib missing: refused before the run, not after the CSV
     if not args.reference and args.preset in PRESETS:  # the memory bound with the output substeps, before the reference is made
@@ -117,13 +110,13 @@ def cmd_simulate(args) -> int:
     ]
     write_csv(out, sel.columns(), meta)
     print(f"simulated {float(ref.t[-1] - ref.t[0]):.2f} s ({ref.n_ticks} ticks, {res.friction} friction) in {dt:.2f} s -> {out}")
-    from mrhs_jax._params import small_deflection_warning
+    from mrhs_jax.toolkit import small_deflection_warning
 
     warn = small_deflection_warning(p, res.w_tip)
     if warn:
         print(f"warning: {warn}")
     if args.plot:
-        from mrhs_jax._plotting import plot_simulation
+        from mrhs_jax.toolkit import plot_simulation
 
         plot_simulation(res, args.plot)
         print(f"figures -> {args.plot}")
