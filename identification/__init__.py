@@ -47,6 +47,11 @@ from ._fit_json import unidentifiable_in_fit as unidentifiable_in_fit
 from ._free import check_free as check_free
 from ._freeset import DEFAULT_FREE as DEFAULT_FREE
 from ._least_squares import fit_stage as fit_stage
+from ._lm import AbstractLeastSquaresSolver as AbstractLeastSquaresSolver
+from ._lm import LeastSquaresProblem as LeastSquaresProblem
+from ._lm import LevenbergMarquardt as LevenbergMarquardt
+from ._lm import SolveResult as SolveResult
+from ._lm import solve as solve_least_squares
 from ._log import CHANNELS as CHANNELS
 from ._log import ExperimentLog as ExperimentLog
 from ._log import LogError as LogError

@@ -161,3 +161,66 @@ def test_a_trial_point_expected_to_end_the_run_that_does_not_gets_its_jacobian()
     kinds = [k for k, _ in calls]
     assert kinds == ["rj", "rj", "r", "rj", "r"]
     assert calls[2][1] == calls[3][1]  # the Jacobian at the accepted point that did not end the run
+
+
+def test_a_newcomers_solver_is_one_class():
+    """Gauss-Newton with step halving, written against the protocol, driven by the same loop."""
+    import dataclasses
+
+    from identification._lm import AbstractLeastSquaresSolver, LeastSquaresProblem, LMResult, SolveResult, solve
+
+    @dataclasses.dataclass(frozen=True)
+    class State:
+        z: np.ndarray
+        loss: float
+        k: int
+        history: list
+        result: SolveResult | None = None
+
+    class GaussNewton(AbstractLeastSquaresSolver):
+        def init(self, problem, z0, active):
+            z = np.array(z0, float)
+            r = problem.residuals(z)
+            return State(z, 0.5 * float(r @ r), 0, [{"iteration": 0, "loss": 0.5 * float(r @ r)}])
+
+        def step(self, problem, s):
+            r, J = problem.residuals_and_jacobian(s.z)
+            h = np.linalg.lstsq(J, -r, rcond=None)[0]
+            t = 1.0
+            while True:
+                zt = s.z + t * h
+                rt = problem.residuals(zt)
+                lt = 0.5 * float(rt @ rt)
+                if lt < s.loss or t < 1e-8:
+                    break
+                t *= 0.5
+            result = SolveResult.DECREASE if s.loss - lt <= 1e-14 * s.loss else None
+            return State(zt, lt, s.k + 1, s.history + [{"iteration": s.k + 1, "loss": lt, "accepted": True}], result)
+
+        def terminate(self, problem, s):
+            if s.result is not None:
+                return True, s.result
+            return (s.k >= 100, SolveResult.MAX_STEPS if s.k >= 100 else None)
+
+        def postprocess(self, problem, s, result):
+            r, J = problem.residuals_and_jacobian(s.z)
+            return LMResult(s.z, s.loss, result.converged, s.k, s.k, r, J, result.text(s.k), s.history, result)
+
+    res, rj = _rosenbrock()
+    shown = []
+    out = solve(GaussNewton(), LeastSquaresProblem(res, rj), [-1.2, 1.0], show=lambda *a: shown.append(a))
+    assert out.converged and out.result is SolveResult.DECREASE
+    np.testing.assert_allclose(out.z, [1.0, 1.0], atol=1e-8)
+    assert len(shown) == out.steps
+
+
+def test_why_a_solve_ended_is_a_value():
+    from identification._lm import SolveResult
+
+    res, rj = _rosenbrock()
+    out = levenberg_marquardt(res, rj, [-1.2, 1.0], max_steps=3)
+    assert out.result is SolveResult.MAX_STEPS and not out.converged and out.reason == "3 iterations"
+    out = levenberg_marquardt(res, rj, [1.0, 1.0])
+    assert out.result is SolveResult.GRADIENT and out.converged and out.reason == "gradient below tolerance"
+    out = levenberg_marquardt(res, rj, [-1.2, 1.0], active=[False, False])
+    assert out.result is SolveResult.NOTHING_TO_FIT and out.converged and out.steps == 0
