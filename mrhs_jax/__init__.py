@@ -42,6 +42,9 @@ from ._excitation import ExcitationSpace as ExcitationSpace
 from ._excitation import Held as Held
 from ._excitation import Multisine as Multisine
 from ._exponential import ModalRK4 as ModalRK4
+from ._friction import AbstractFriction as AbstractFriction
+from ._friction import ExactFriction as ExactFriction
+from ._friction import SmoothFriction as SmoothFriction
 from ._friction import smooth_friction as smooth_friction
 from ._kinematics import axle_position as axle_position
 from ._kinematics import platform_derivatives as platform_derivatives

@@ -19,10 +19,101 @@ Two implementations of one law:
 
 from __future__ import annotations
 
+import abc
+import math
+from typing import ClassVar
+
+import equinox as eqx
+import jax
 import jax.numpy as jnp
 
 EXACT = "exact"
 SMOOTH = "smooth"
+
+
+class AbstractFriction(eqx.Module):
+    """The motors' friction law in the simulation (``simulate(..., friction=...)``).
+
+    ``name`` is what a result records (``result.friction``); ``stick_slip`` whether the
+    simulator tracks a mode per motor with events (the exact law) or integrates a smooth
+    field. ``table(params)`` gives the law's constants for a run (computed once);
+    ``terms(params, table, v, mode)`` the friction voltages (2,) cu at the motor velocities
+    `v` (u/s) and modes, and which motors are held stuck (2,).
+    """
+
+    name: ClassVar[str]
+    stick_slip: ClassVar[bool]
+
+    @abc.abstractmethod
+    def table(self, params):
+        raise NotImplementedError
+
+    @abc.abstractmethod
+    def terms(self, params, table, v, mode):
+        raise NotImplementedError
+
+
+class ExactFriction(AbstractFriction):
+    """Stick-slip (the default): V_f^K sign(theta_d) while slipping, held at rest while the
+    voltage needed is within V_f^S; a mode per motor switched at located events, at most
+    `max_events` switches in one control period (more is reported as a failure)."""
+
+    max_events: int = eqx.field(static=True, default=8)
+    name: ClassVar[str] = EXACT
+    stick_slip: ClassVar[bool] = True
+
+    def __check_init__(self):
+        if not isinstance(self.max_events, int) or isinstance(self.max_events, bool) or self.max_events < 1:
+            raise ValueError(f"ExactFriction.max_events must be a whole number >= 1, got {self.max_events!r}")
+
+    def table(self, params):
+        return None
+
+    def terms(self, params, table, v, mode):
+        Vf = jnp.stack([kinetic_friction(mode[0], params.wheel_motor.VfK), kinetic_friction(mode[1], params.antenna_motor.VfK)])
+        return Vf, mode == 0
+
+
+class SmoothFriction(AbstractFriction):
+    """The smooth law of :func:`smooth_friction` for gradients, with the smoothing scales
+    v_s (u/s) of (wheel, antenna)."""
+
+    scales: jax.Array
+    name: ClassVar[str] = SMOOTH
+    stick_slip: ClassVar[bool] = False
+
+    def __init__(self, scales=(5.0, 100.0)):
+        if not isinstance(scales, jax.core.Tracer):
+            vals = [float(x) for x in (scales if hasattr(scales, "__len__") else [scales])]
+            if len(vals) != 2 or not all(math.isfinite(x) and x > 0 for x in vals):
+                raise ValueError(f"SmoothFriction.scales must be two smoothing velocities (wheel, antenna) > 0 in u/s, got {scales!r}")
+        self.scales = jnp.asarray(scales, dtype=jnp.float64)
+
+    def table(self, params):
+        """[[v_s, c] per motor]: the hump heights computed once per run."""
+        wm, am, sc = params.wheel_motor, params.antenna_motor, self.scales
+        return jnp.stack([jnp.stack([sc[0], hump_height(wm.VfS, wm.VfK, sc[0], wm.B / wm.A)]),
+                          jnp.stack([sc[1], hump_height(am.VfS, am.VfK, sc[1], am.B / am.A)])])
+
+    def terms(self, params, table, v, mode):
+        wm, am = params.wheel_motor, params.antenna_motor
+        Vf = jnp.stack([smooth_friction(v[0], wm.VfS, wm.VfK, table[0, 0], c=table[0, 1]),
+                        smooth_friction(v[1], am.VfS, am.VfK, table[1, 0], c=table[1, 1])])
+        return Vf, jnp.zeros(2, dtype=bool)
+
+
+def friction_law(friction, smoothing=None, max_events=None) -> AbstractFriction:
+    """The law `friction` names: an :class:`AbstractFriction` as it is (then `smoothing` and
+    `max_events` must be None: they are its own), or ``"exact"`` / ``"smooth"`` with them."""
+    if isinstance(friction, AbstractFriction):
+        if smoothing is not None or max_events is not None:
+            raise ValueError(f"smoothing= and max_events= belong to the friction object ({type(friction).__name__}(...)): give them there")
+        return friction
+    if friction == EXACT:
+        return ExactFriction(8 if max_events is None else int(max_events))
+    if friction == SMOOTH:
+        return SmoothFriction((5.0, 100.0) if smoothing is None else smoothing)
+    raise ValueError(f"friction must be mrhs_jax.ExactFriction(), mrhs_jax.SmoothFriction(scales) or 'exact' / 'smooth', got {friction!r}")
 
 
 def hump_height(VfS, VfK, v_s, b=0.0):

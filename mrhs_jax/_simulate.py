@@ -49,7 +49,7 @@ from ._devices import check_memory_maps
 from ._dynamics import accelerations, motor_velocities, split_state
 from ._errors import MRHSError
 from ._exponential import ModalRK4
-from ._friction import EXACT, SMOOTH, hump_height, kinetic_friction, smooth_friction
+from ._friction import EXACT, SMOOTH, AbstractFriction, friction_law
 from ._kinematics import platform_derivatives, platform_position, tip_position
 from ._modal import (
     coupling_torque_balance,
@@ -184,7 +184,6 @@ class _Config(eqx.Module):
     friction: str = eqx.field(static=True)
     substeps: int = eqx.field(static=True)
     output_substeps: int = eqx.field(static=True)
-    max_events: int = eqx.field(static=True)
     solver: diffrax.AbstractSolver
     adjoint: diffrax.AbstractAdjoint | TickAdjoint
     sensors: Sensors
@@ -211,16 +210,10 @@ def _initial_state(params: Params, ref: Reference, m):
     return jnp.concatenate([q, jnp.zeros_like(q)])
 
 
-def _friction_terms(params: Params, cfg: _Config, smoothing, qd, mode):
-    wm, am = params.wheel_motor, params.antenna_motor
-    if cfg.friction == SMOOTH:
-        v = motor_velocities(params, qd)
-        # smoothing = [[v_s, c] per motor]: the hump heights are computed once per run
-        Vf = jnp.stack([smooth_friction(v[0], wm.VfS, wm.VfK, smoothing[0, 0], c=smoothing[0, 1]),
-                        smooth_friction(v[1], am.VfS, am.VfK, smoothing[1, 0], c=smoothing[1, 1])])
-        return Vf, jnp.zeros(2, dtype=bool)
-    Vf = jnp.stack([kinetic_friction(mode[0], wm.VfK), kinetic_friction(mode[1], am.VfK)])
-    return Vf, mode == 0
+def _friction_terms(params: Params, friction: AbstractFriction, table, qd, mode):
+    """The friction voltages (2,) cu and which motors are held, by the law `friction`
+    (`table`: its constants for the run, :meth:`AbstractFriction.table`)."""
+    return friction.terms(params, table, motor_velocities(params, qd), mode)
 
 
 def _update_modes(params: Params, m, y, V, mode, triggered=(False, False)):
@@ -353,22 +346,22 @@ def _fixed_steps(solver, term, y, args, n, dt):
     return y
 
 
-def _integrate(params: Params, m, cfg: _Config, solver, smoothing, y, V, mode, h):
+def _integrate(params: Params, m, cfg: _Config, friction: AbstractFriction, solver, table, y, V, mode, h):
     """Integrate the plant over [0, h] under the held voltages V (`solver` bound to the plant and its step)."""
 
     def field(t, y, args):
         V, mode = args
         q, qd = split_state(params, y)
-        Vf, stuck = _friction_terms(params, cfg, smoothing, qd, mode)
+        Vf, stuck = _friction_terms(params, friction, table, qd, mode)
         qdd, _ = accelerations(params, m, q, qd, V, Vf, stuck)
         return jnp.concatenate([qd, qdd])
 
     term = diffrax.ODETerm(field)
     n = _steps_per_interval(cfg)
     dt = h / n
-    if cfg.friction == SMOOTH and isinstance(cfg.adjoint, TickAdjoint):
+    if not friction.stick_slip and isinstance(cfg.adjoint, TickAdjoint):
         return _fixed_steps(solver, term, y, (V, mode), n, dt), mode, jnp.asarray(0)
-    if cfg.friction == SMOOTH:
+    if not friction.stick_slip:
         # throw=False: a failed solve is reported through the status (an error check would be a
         # host callback, which keeps the program out of the persistent compilation cache)
         sol = diffrax.diffeqsolve(term, solver, 0.0, h, None, y, args=(V, mode), saveat=diffrax.SaveAt(t1=True),
@@ -410,7 +403,7 @@ def _integrate(params: Params, m, cfg: _Config, solver, smoothing, y, V, mode, h
 
     def seg_cond(c):
         t, y, mode, nseg = c
-        return (h - t > 1e-12 * h) & (nseg < cfg.max_events)
+        return (h - t > 1e-12 * h) & (nseg < friction.max_events)
 
     t, y, mode, nseg = jax.lax.while_loop(seg_cond, seg_body, (jnp.asarray(0.0, y.dtype), y, mode, jnp.asarray(0)))
     return y, mode, jnp.where(h - t > 1e-12 * h, 2, 0)
@@ -466,9 +459,9 @@ def _segment(term, solver, cond_fns, t0, t_end, dt, y0, args):
     return t_prev, t_last, y1, interp, [fired[0], fired[1]]
 
 
-def _record(params: Params, m, cfg: _Config, smoothing, y, V, mode):
+def _record(params: Params, m, friction: AbstractFriction, table, y, V, mode):
     q, qd = split_state(params, y)
-    Vf, stuck = _friction_terms(params, cfg, smoothing, qd, mode)
+    Vf, stuck = _friction_terms(params, friction, table, qd, mode)
     qdd, loads = accelerations(params, m, q, qd, V, Vf, stuck)
     th_w, th_a, phi = q[0], q[1], q[2:]
     p_b, h_b = platform_position(params, th_w)
@@ -489,13 +482,12 @@ TRACE_COUNT = [0]  # incremented each time the closed loop is traced (tests chec
 
 
 @StoredProgram  # jitted; kept traced on disk where the compilation cache is on (mrhs_jax/_programs.py)
-def _run(params: Params, ref: Reference, cfg: _Config, smoothing, y_init, drive: AbstractDrive):
+def _run(params: Params, ref: Reference, cfg: _Config, friction: AbstractFriction, y_init, drive: AbstractDrive):
     TRACE_COUNT[0] += 1
     check_memory_maps()  # a new program is about to be compiled (Linux: warn near vm.max_map_count)
     m = modes(params)
     wm, am = params.wheel_motor, params.antenna_motor
-    smoothing = jnp.stack([jnp.stack([smoothing[0], hump_height(wm.VfS, wm.VfK, smoothing[0], wm.B / wm.A)]),
-                           jnp.stack([smoothing[1], hump_height(am.VfS, am.VfK, smoothing[1], am.B / am.A)])])
+    table = friction.table(params)  # the law's constants, once per run (the smooth law's hump heights)
     sensors = cfg.sensors
     y0 = _initial_state(params, ref, m) if y_init is None else y_init
     buf_w = jnp.zeros(params.delay_ticks(wm))
@@ -516,13 +508,13 @@ def _run(params: Params, ref: Reference, cfg: _Config, smoothing, y_init, drive:
         V_w, buf_w = push_delay(carry.buffer_w, u_w)
         V_a, buf_a = push_delay(carry.buffer_a, u_a)
         V = drive.applied(params, jnp.stack([V_w, V_a]), x, q)
-        if cfg.friction == EXACT:
+        if friction.stick_slip:
             y, mode = _update_modes(params, m, y, V, mode)
 
         def sub(c, _):
             y, mode, bad = c
-            out = _record(params, m, cfg, smoothing, y, V, mode)
-            y, mode, fail = _integrate(params, m, cfg, solver, smoothing, y, V, mode, h)
+            out = _record(params, m, friction, table, y, V, mode)
+            y, mode, fail = _integrate(params, m, cfg, friction, solver, table, y, V, mode, h)
             out["fail"] = fail  # 0, or the STATUS code of the failure
             return (y, mode, bad | (fail > 0)), out
 
@@ -549,8 +541,8 @@ def simulate(
     params: Params,
     reference: Reference,
     *,
-    friction: str = EXACT,
-    smoothing: tuple[float, float] = (5.0, 100.0),
+    friction: AbstractFriction | str = EXACT,
+    smoothing: tuple[float, float] | None = None,
     substeps: int | None = None,
     output_substeps: int = 1,
     compensator: tuple[AbstractCompensator, AbstractCompensator] | None = None,
@@ -559,7 +551,7 @@ def simulate(
     sensors: Sensors | None = None,
     solver: diffrax.AbstractSolver | None = None,
     adjoint: diffrax.AbstractAdjoint | None = None,
-    max_events: int = 8,
+    max_events: int | None = None,
     quantization: bool = True,
     initial_state=None,
     voltages=None,
@@ -572,9 +564,11 @@ def simulate(
 
     - `params`: :class:`Params`.
     - `reference`: :class:`Reference` (ticks, p_b*, theta_w*, theta_a*).
-    - `friction`: ``"exact"`` stick-slip (default; simulation fidelity) or ``"smooth"``
-      (for gradients). The result records which ran (``result.friction``).
-    - `smoothing`: smoothing scales v_s (u/s) of the smooth friction, (wheel, antenna).
+    - `friction`: the law (:class:`ExactFriction` stick-slip, the default, simulation
+      fidelity; :class:`SmoothFriction` for gradients), or its name ``"exact"`` /
+      ``"smooth"``. The result records which ran (``result.friction``, the name).
+    - `smoothing`: with ``friction="smooth"``, its smoothing scales v_s (u/s), (wheel,
+      antenna); default (5, 100). Shorthand for ``SmoothFriction(scales)``.
     - `substeps`: fixed solver steps per period (default :func:`default_substeps` of the solver).
     - `output_substeps`: also record the state this many times per period (``result.fine``).
     - `controller`: the control law of both motors (:class:`AbstractController`: it reads
@@ -597,7 +591,8 @@ def simulate(
       ``diffeqsolve``. With exact friction the period's steps are not a ``diffeqsolve``
       (:func:`_segment`) and no adjoint is used: forward mode differentiates the run,
       reverse mode does not.
-    - `max_events`: stick-slip switches allowed per period before failing.
+    - `max_events`: with ``friction="exact"``, the stick-slip switches allowed per period
+      before failing (default 8). Shorthand for ``ExactFriction(max_events)``.
     - `quantization`: read the encoders to the nearest count (default). ``False`` feeds
       the exact angles back (for accuracy and gradient studies without count flips).
       Shorthand for ``sensors=Sensors(quantization=...)``.
@@ -624,8 +619,8 @@ def simulate(
     **Returns:** a :class:`SimulationResult` at the control ticks (its ``fine`` attribute
     at ``output_substeps`` samples per period when that is > 1).
     """
-    if friction not in (EXACT, SMOOTH):
-        raise ValueError(f"friction must be 'exact' or 'smooth', got {friction!r}")
+    law = friction_law(friction, smoothing, max_events)
+    friction = law.name
     if output_substeps < 1:
         raise ValueError("output_substeps must be >= 1")
     if isinstance(adjoint, TickAdjoint) and friction != SMOOTH:
@@ -653,7 +648,6 @@ def simulate(
         friction=friction,
         substeps=int(substeps or default_substeps(params.n_modes, params.Ts, solver, friction)),
         output_substeps=int(output_substeps),
-        max_events=int(max_events),
         solver=solver if solver is not None else ModalRK4(),
         adjoint=adjoint if adjoint is not None else (TickAdjoint() if friction == SMOOTH else diffrax.RecursiveCheckpointAdjoint()),
         sensors=sensors if sensors is not None else Sensors(quantization=bool(quantization)),
@@ -675,7 +669,7 @@ def simulate(
         else:
             drive = ClosedLoop(controller if controller is not None else TableIIController())
     drive.check(int(reference.t.shape[0]))
-    outs, status, fail_index = _run(params, reference, cfg, jnp.asarray(smoothing, dtype=jnp.float64), y_init, drive)
+    outs, status, fail_index = _run(params, reference, cfg, law, y_init, drive)
     k = output_substeps
     traced = isinstance(status, jax.core.Tracer)
     if check and not traced and int(status) != 0:

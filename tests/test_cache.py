@@ -244,12 +244,12 @@ def test_a_users_class_edited_is_another_program(tmp_path, params1):
 
     body = "import jax.numpy as jnp, mrhs_jax as mj\nclass Push(mj.AbstractController):\n    def init(self, p, o): return ()\n    def __call__(self, p, o, s, r): return jnp.stack([0.0 * o.enc_w, {v} + 0.0 * o.enc_a]), s\n"
     ref = mj.reference_preset(params1, "rest", duration=0.1)
-    cfg = lambda c: _simulate._Config(friction="exact", substeps=8, output_substeps=1, max_events=8, solver=mj.ModalRK4(), adjoint=diffrax.RecursiveCheckpointAdjoint(),  # noqa: E731
+    cfg = lambda c: _simulate._Config(friction="exact", substeps=8, output_substeps=1, solver=mj.ModalRK4(), adjoint=diffrax.RecursiveCheckpointAdjoint(),  # noqa: E731
                                       sensors=mj.Sensors())
     keys = []
     for v in ("10.0", "20.0"):
         drive = mj.ClosedLoop(load(body.format(v=v)))
-        keys.append(_simulate._run.key(params1, ref, cfg(None), jnp.zeros((2, 2)), None, drive))
+        keys.append(_simulate._run.key(params1, ref, cfg(None), mj.ExactFriction(), None, drive))
     assert keys[0] is not None and keys[1] is not None and keys[0] != keys[1]
     # the package's own classes need no file of their own in the key: the default drive is keyed as before
-    assert _simulate._run.key(params1, ref, cfg(None), jnp.zeros((2, 2)), None, mj.ClosedLoop()) is not None
+    assert _simulate._run.key(params1, ref, cfg(None), mj.ExactFriction(), None, mj.ClosedLoop()) is not None

@@ -208,3 +208,33 @@ def test_bad_drives_are_refused(params1):
         mj.simulate(params1, ref, drive="closed")
     with pytest.raises(TypeError, match="AbstractController"):
         mj.ClosedLoop(controller=mj.DeadbandCompensator())
+
+
+def test_friction_laws_are_the_shorthands(params1):
+    ref = mj.reference_preset(params1, "ring", duration=0.5)
+    pairs = [
+        (mj.simulate(params1, ref, friction=mj.ExactFriction()), mj.simulate(params1, ref, friction="exact")),
+        (mj.simulate(params1, ref, friction=mj.SmoothFriction((3.0, 50.0))), mj.simulate(params1, ref, friction="smooth", smoothing=(3.0, 50.0))),
+    ]
+    for a, b in pairs:
+        assert a.friction == b.friction
+        for s in ("theta_a", "phi", "V_a", "gamma_c"):
+            np.testing.assert_array_equal(np.asarray(getattr(a, s)), np.asarray(getattr(b, s)))
+    assert pairs[1][0].friction == "smooth"
+    # one allowed switch per period is too few for the ring's stick-slip: the run says so
+    with pytest.raises(mj.SimulationError, match="too many stick-slip events"):
+        mj.simulate(params1, mj.reference_preset(params1, "paper-like", duration=3.0), friction=mj.ExactFriction(max_events=1))
+
+
+def test_bad_friction_laws_are_refused(params1):
+    ref = _still(params1)
+    with pytest.raises(ValueError, match="belong to the friction object"):
+        mj.simulate(params1, ref, friction=mj.SmoothFriction(), smoothing=(1.0, 1.0))
+    with pytest.raises(ValueError, match="friction must be"):
+        mj.simulate(params1, ref, friction="coulomb")
+    for bad in [(0.0, 1.0), (1.0,), (float("nan"), 1.0), (-1.0, 2.0)]:
+        with pytest.raises(ValueError, match="smoothing velocities"):
+            mj.SmoothFriction(bad)
+    for bad in (0, -2, 1.5, True):
+        with pytest.raises(ValueError, match="max_events"):
+            mj.ExactFriction(max_events=bad)
