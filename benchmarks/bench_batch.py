@@ -10,7 +10,7 @@ single device; the ratios are taken against the faster of the two.
 
 Simulations per second of ``batch_simulate`` (vmap, default chunks of 512 per device,
 each device running its shard), of a Python loop over the single jitted run, and of the NumPy/SciPy
-baseline (tests/numpy_model.py, DOP853 rtol 1e-6, one run measured), all in this run;
+baseline (tests/support/numpy_model.py, DOP853 rtol 1e-6, one run measured), all in this run;
 peak resident memory after each batch size. The parameters vary across the batch
 (EI and rho by +-10%) so that no run is a copy of another.
 """
@@ -28,7 +28,7 @@ from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "tests"))
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "tests" / "support"))
 
 
 def rss():

@@ -9,10 +9,10 @@ error is measured on the unquantised exact-friction run against RK4 at 400 steps
 period; their run times (median and range of ``repeat`` calls) on the default run
 (exact stick-slip, quantised) and on the smooth unquantised one. With exact friction
 also both defaults with the event segments stepped by ``diffrax.diffeqsolve``
-(tests/diffeqsolve_segment.py) as the baseline.
+(tests/support/diffeqsolve_segment.py) as the baseline.
 
 Both implementations are measured in this run, on this machine. The baseline is
-tests/numpy_model.py (the same equations, written independently in NumPy, modes
+tests/support/numpy_model.py (the same equations, written independently in NumPy, modes
 eliminated by hand, solve_ivp between the 10 ms ticks). Accuracy is judged on
 unquantised runs with smooth friction (quantised feedback turns tiny numerical
 differences into count flips, docs/performance.md), against SciPy DOP853 at rtol 1e-10.
@@ -31,7 +31,7 @@ from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "tests"))
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "tests" / "support"))
 
 import jax  # noqa: E402
 from diffeqsolve_segment import diffeqsolve_stepping  # noqa: E402
@@ -99,7 +99,7 @@ def main(argv=None):
                         "substeps": k or mj.default_substeps(p.n_modes, p.Ts, sv, kw.get("friction", "exact"))}
             if key == "modal_default_smooth_unquantised":
                 jax_sm = r
-    # --- exact friction with the event segments stepped by diffeqsolve (tests/diffeqsolve_segment.py):
+    # --- exact friction with the event segments stepped by diffeqsolve (tests/support/diffeqsolve_segment.py):
     # the baseline of the written-out steps
     with diffeqsolve_stepping():
         for name, (sv, k) in (("modal_default", solvers["modal_default"]), ("rk4_default", solvers["rk4_default"])):

@@ -1,6 +1,13 @@
-"""Strict test configuration: float64 on, shared fixtures, an independent FE beam."""
+"""Strict test configuration: float64 on, shared fixtures, the helpers in tests/support on the path."""
+
+import sys
+from pathlib import Path
 
 import jax
+
+# the test helpers (the independent models, the logs made by them, the bad-input corpus) are
+# modules of tests/support, imported by name
+sys.path.insert(0, str(Path(__file__).resolve().parent / "support"))
 
 jax.config.update("jax_enable_x64", True)
 
@@ -20,7 +27,7 @@ def params():
 
 
 @pytest.fixture(scope="session")
-def params1():
+def params_one_mode():
     return mj.default_params(n_modes=1)
 
 

@@ -1,6 +1,6 @@
 """Accuracy of mrhs_jax.simulate at its default settings against the independent reference.
 
-The reference is tests/numpy_model.py's exact stick-slip closed loop (n = 4 modes,
+The reference is tests/support/numpy_model.py's exact stick-slip closed loop (n = 4 modes,
 switches located by solve_ivp events, DOP853 at rtol 1e-9), run with the same quantised
 controllers. The loops are compared count for count: the encoder sequences must agree
 (a count flip is reported as such, not as an accuracy failure), then

@@ -4,8 +4,8 @@ The presets of tests/test_accuracy.py are gentle; these are not: three random dr
 ``mrhs_jax.ExcitationSpace.at_limits()`` (short platform moves reversing often and antenna
 oscillations of 2-5 Hz, both at 0.8-1.0 of their acceleration bounds) and the project's own
 minimax experiment design (benchmarks/results/design_minimax_exact_q_reference.csv), each
-against the independent model (tests/numpy_model.py: exact stick-slip by events, DOP853 at
-rtol 1e-11). Bounds (tests/accuracy_support.py): Gamma_c 0.005 mN m RMS, positions 0.005 mm,
+against the independent model (tests/support/numpy_model.py: exact stick-slip by events, DOP853 at
+rtol 1e-11). Bounds (tests/support/accuracy_support.py): Gamma_c 0.005 mN m RMS, positions 0.005 mm,
 
 - on the replay of the independent run's voltages (the fit's path) and on the closed loop
   with the exact angles fed back: everywhere;

@@ -1,4 +1,4 @@
-"""The bad-input corpus (tests/bad_input_corpus.py) through each entry point.
+"""The bad-input corpus (tests/support/bad_input_corpus.py) through each entry point.
 
 For a malformed input: the right error class (an MRHSError), a message of one or two
 lines naming the file (for a log, line and column: the corpus' words say which), exit
@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-sys.path.insert(0, str(Path(__file__).parent))
+sys.path.insert(0, str(Path(__file__).parent / "support"))
 
 from bad_input_corpus import GOOD_LOG, cases, expand, materialize  # noqa: E402
 

@@ -15,15 +15,15 @@ from mrhs_jax._batch import batch_params, batch_simulate, monte_carlo, sensitivi
 
 
 @pytest.fixture(scope="module")
-def setup(params1):
-    ref = mj.reference_preset(params1, "paper-like", duration=0.8)
-    pb = batch_params(params1, {"EI": jnp.array([0.07, 0.08671, 0.1, 0.12, 0.09]), "antenna_motor.k_t": jnp.array([8e-4, 1e-3, 1.2e-3, 1e-3, 9e-4])})
-    return params1, ref, pb
+def five_plant_batch(params_one_mode):
+    ref = mj.reference_preset(params_one_mode, "paper-like", duration=0.8)
+    pb = batch_params(params_one_mode, {"EI": jnp.array([0.07, 0.08671, 0.1, 0.12, 0.09]), "antenna_motor.k_t": jnp.array([8e-4, 1e-3, 1.2e-3, 1e-3, 9e-4])})
+    return params_one_mode, ref, pb
 
 
 @pytest.mark.parametrize("friction", ["smooth", "exact"])
-def test_batch_equals_loop(setup, friction):
-    p, ref, pb = setup
+def test_batch_equals_loop(five_plant_batch, friction):
+    p, ref, pb = five_plant_batch
     res = batch_simulate(pb, ref, friction=friction, chunk_size=8)
     for i in range(5):
         q = p.replace(EI=float(pb.antenna.E[i] * pb.antenna.I[i]), **{"antenna_motor.k_t": float(pb.antenna_motor.k_t[i])})
@@ -35,8 +35,8 @@ def test_batch_equals_loop(setup, friction):
     assert res.theta_a.shape == (5, ref.t.shape[0])
 
 
-def test_chunking_does_not_change_results(setup):
-    p, ref, pb = setup
+def test_chunking_does_not_change_results(five_plant_batch):
+    p, ref, pb = five_plant_batch
     a = batch_simulate(pb, ref, friction="smooth", chunk_size=2)  # 3 chunks, the last padded
     b = batch_simulate(pb, ref, friction="smooth", chunk_size=5)
     np.testing.assert_array_equal(np.asarray(a.p_t), np.asarray(b.p_t))
@@ -88,8 +88,8 @@ def test_use_cpu_cores_gives_host_devices_and_refuses_when_too_late():
     assert "CORES-OK" in out.stdout
 
 
-def test_failures_in_a_batch_are_reported(setup):
-    p, ref, _ = setup
+def test_failures_in_a_batch_are_reported(five_plant_batch):
+    p, ref, _ = five_plant_batch
     # member 1 has a negative stiffness (set past the checks): its state turns non-finite
     pb = batch_params(p, {"antenna.E": jnp.array([1.15e11, -1.15e11, 1.2e11])})
     with pytest.raises(mj.SimulationError, match=r"1 of 3 simulations failed \(member 1: non-finite state"):
@@ -98,8 +98,8 @@ def test_failures_in_a_batch_are_reported(setup):
     assert list(np.asarray(res.status)) == [0, 1, 0]
 
 
-def test_monte_carlo_zero_covariance_collapses_onto_nominal(setup):
-    p, ref, _ = setup
+def test_monte_carlo_zero_covariance_collapses_onto_nominal(five_plant_batch):
+    p, ref, _ = five_plant_batch
     mc = monte_carlo(p, ref, ["EI", "rho"], [0.08671, 5.3e-3], np.zeros((2, 2)), 6, friction="smooth")
     nominal = mj.simulate(p, ref, friction="smooth")
     for band in mc["bands"]["p_t"]:
@@ -109,10 +109,10 @@ def test_monte_carlo_zero_covariance_collapses_onto_nominal(setup):
     assert np.all(lo <= mid + 1e-15) and np.all(mid <= hi + 1e-15) and np.max(hi - lo) > 0
 
 
-def test_sensitivities_of_a_failing_run_raise(params1):
+def test_sensitivities_of_a_failing_run_raise(params_one_mode):
     # a stiff antenna motor: the run is unstable at the default step; the message is the run's own
-    ref = mj.reference_preset(params1, "paper-like", duration=0.3)
-    stiff = params1.replace(**{"antenna_motor.A": 1e9})
+    ref = mj.reference_preset(params_one_mode, "paper-like", duration=0.3)
+    stiff = params_one_mode.replace(**{"antenna_motor.A": 1e9})
     with pytest.raises(mj.SimulationError) as run:
         mj.simulate(stiff, ref, friction="smooth", quantization=False)
     when = str(run.value).removeprefix("simulation failed: ").removesuffix("; no result returned")
@@ -121,26 +121,26 @@ def test_sensitivities_of_a_failing_run_raise(params1):
         sensitivities(stiff, ref, ["EI"])
 
 
-def test_sensitivities_match_finite_differences(params1):
+def test_sensitivities_match_finite_differences(params_one_mode):
     # without the dead band and the minimum push (and unquantised) the loop is smooth, so finite
     # differences are a fair judge; with it, a perturbed run can switch the dead band at
     # some tick, which no derivative sees
-    params1 = params1.replace(**{"wheel_control.e_min": 0.0, "antenna_control.e_min": 0.0, "wheel_control.Vf_min": 0.0, "wheel_control.Vf_ff": 0.0})
-    ref = mj.reference_preset(params1, "paper-like", duration=0.6)
+    params_one_mode = params_one_mode.replace(**{"wheel_control.e_min": 0.0, "antenna_control.e_min": 0.0, "wheel_control.Vf_min": 0.0, "wheel_control.Vf_ff": 0.0})
+    ref = mj.reference_preset(params_one_mode, "paper-like", duration=0.6)
     names = ["EI", "antenna_motor.A", "wheel_motor.B"]
     # p_t rather than p_b: the platform is at rest for the first second of the preset, so
     # p_b is a creep of nanometres against the friction's slope at rest, whose RMS (the
     # scale of the scaled sensitivity) is so small that finite differences drown in rounding
-    out = sensitivities(params1, ref, names, channels=("theta_a", "gamma_c_balance", "p_t"))
+    out = sensitivities(params_one_mode, ref, names, channels=("theta_a", "gamma_c_balance", "p_t"))
     for c in ("theta_a", "gamma_c_balance", "p_t"):
         y = out["outputs"][c]
         scale = np.sqrt(np.mean((y - y.mean()) ** 2))
         for j, n in enumerate(names):
-            th = float(mj.get_value(params1, n))
+            th = float(mj.get_value(params_one_mode, n))
             h = 1e-5  # the closed loop is stiff: the FD error falls as h^2 down to here (checked)
 
             def run(f):
-                r = mj.simulate(params1.replace(**{n: th * f}), ref, friction="smooth", quantization=False)
+                r = mj.simulate(params_one_mode.replace(**{n: th * f}), ref, friction="smooth", quantization=False)
                 return np.asarray(getattr(r, c))
 
             fd = (run(np.exp(h)) - run(np.exp(-h))) / (2 * h) / scale

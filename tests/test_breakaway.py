@@ -25,27 +25,27 @@ QUIET = idn.SensorModel(ft_noise=0.0, ft_offset=3e-4, ft_drop=0.0, mocap_noise=0
 
 
 @pytest.fixture(scope="module")
-def breakaway_log(params1, tmp_path_factory):
-    p = mj.with_control(params1, mj.preset_control("breakaway"))
+def breakaway_log(params_one_mode, tmp_path_factory):
+    p = mj.with_control(params_one_mode, mj.preset_control("breakaway"))
     ref = mj.reference_preset(p, "breakaway", duration=3.2)
     log = idn.synthesize(p, ref, seed=5, sensors=QUIET, friction="exact")
     f = idn.write_log(tmp_path_factory.mktemp("brk") / "breakaway.csv", log, params=p)
-    return idn.read_log(f, params1)
+    return idn.read_log(f, params_one_mode)
 
 
-def test_the_log_carries_the_experiments_controller(params1, breakaway_log):
+def test_the_log_carries_the_experiments_controller(params_one_mode, breakaway_log):
     rec = json.loads(breakaway_log.meta["control"])
     assert rec["wheel_control.Vf_min"] == 0.0 and rec["wheel_control.Kc"] == 40.0
     # the fit's parameters say 350 cu (Table II); the prepared log says what the experiment ran
-    assert float(params1.wheel_control.Vf_min) == 350.0
-    d = prepare(breakaway_log, params1, loop="closed")
+    assert float(params_one_mode.wheel_control.Vf_min) == 350.0
+    d = prepare(breakaway_log, params_one_mode, loop="closed")
     assert float(d.control[0].Vf_min) == 0.0 and float(d.control[1].Kc) == 0.45
 
 
-def test_the_push_rises_slowly_through_the_breakaway_level(params1, breakaway_log):
+def test_the_push_rises_slowly_through_the_breakaway_level(params_one_mode, breakaway_log):
     t, V = breakaway_log.channel("V_w")
     _, th = breakaway_log.channel("theta_w")
-    counts = np.round(th / float(params1.wheel_motor.rad_per_count))
+    counts = np.round(th / float(params_one_mode.wheel_motor.rad_per_count))
     first = int(np.argmax(counts != counts[0]))
     assert first > 0, "the wheel never moved"
     # before the first breakaway the push grows in steps far below V_f^S (no 350 cu jump) ...
@@ -56,9 +56,9 @@ def test_the_push_rises_slowly_through_the_breakaway_level(params1, breakaway_lo
     assert 330.0 < pre.max() < 360.0
 
 
-def test_the_exact_replay_bounds_the_wheels_static_friction(params1, breakaway_log):
+def test_the_exact_replay_bounds_the_wheels_static_friction(params_one_mode, breakaway_log):
     opts = SimOptions(friction="exact", loop="replay")
-    start = mj.set_value(params1, "wheel_motor.VfS", 340.0 * 1.06)
+    start = mj.set_value(params_one_mode, "wheel_motor.VfS", 340.0 * 1.06)
     prof = profile_scan([breakaway_log], start, "wheel_motor.VfS", opts)
     lo, hi = prof["interval"]
     assert lo is not None and hi is not None, prof["interval"]
@@ -66,12 +66,12 @@ def test_the_exact_replay_bounds_the_wheels_static_friction(params1, breakaway_l
     assert prof["value"] == pytest.approx(340.0, rel=0.01)
 
 
-def test_bad_control_lines_name_the_file(params1, breakaway_log, tmp_path):
+def test_bad_control_lines_name_the_file(params_one_mode, breakaway_log, tmp_path):
     for text, words in (("not json", "not valid JSON"), ('{"wheel_motor.A": 1}', "not a controller constant"),
                         ('{"wheel_control.Vf_min": -1}', "outside physics"), ('{"wheel_control.Kc": {"value": 40, "unit": "m"}}', "unit")):
         lg = idn.ExperimentLog(t=breakaway_log.t, data=breakaway_log.data, meta={**breakaway_log.meta, "control": text}, path="lab/run7.csv")
         with pytest.raises(idn.LogError, match="lab/run7.csv") as exc:
-            prepare(lg, params1, loop="closed")
+            prepare(lg, params_one_mode, loop="closed")
         assert words in str(exc.value)
 
 
@@ -92,12 +92,12 @@ def test_synth_cli_marks_the_breakaway_log(tmp_path, capsys):
     assert "--control: not valid JSON" in capsys.readouterr().err
 
 
-def test_fit_with_an_exact_only_breakaway_log_identifies_the_wheel(params1, breakaway_log):
+def test_fit_with_an_exact_only_breakaway_log_identifies_the_wheel(params_one_mode, breakaway_log):
     """The closed-loop log alone leaves the wheel's V_f^S unbounded below; with the
     breakaway log (stage 3 only) the fit bounds it and recovers it."""
-    paper = idn.synthesize(params1, mj.reference_preset(params1, "paper-like", duration=2.0), seed=6, sensors=QUIET, friction="exact")
+    paper = idn.synthesize(params_one_mode, mj.reference_preset(params_one_mode, "paper-like", duration=2.0), seed=6, sensors=QUIET, friction="exact")
     assert idn.exact_only_log(breakaway_log) is False  # written by synthesize(), not by the CLI: not marked ...
-    start = mj.set_value(mj.set_value(params1, "wheel_motor.VfS", 340.0 * 0.8), "wheel_motor.A", 8.698 * 1.1)
+    start = mj.set_value(mj.set_value(params_one_mode, "wheel_motor.VfS", 340.0 * 0.8), "wheel_motor.A", 8.698 * 1.1)
     free = ["wheel_motor.A", "wheel_motor.VfS"]
     r = idn.fit([paper, breakaway_log], start, free=free, exact_only=[breakaway_log], strategy=idn.Strategy.default(closed_loop_steps=3, observer_steps=3),
                 max_steps=20)  # ... so named here

@@ -39,7 +39,7 @@ def _has_callback(lowered) -> bool:
 
 
 @pytest.mark.parametrize("friction", ["exact", "smooth"])
-def test_the_closed_loop_has_no_host_callback(params1, friction, monkeypatch):
+def test_the_closed_loop_has_no_host_callback(params_one_mode, friction, monkeypatch):
     seen = []
     run = _simulate._run
 
@@ -48,19 +48,19 @@ def test_the_closed_loop_has_no_host_callback(params1, friction, monkeypatch):
         return run(*a, **k)
 
     monkeypatch.setattr(_simulate, "_run", spy)
-    mj.simulate(params1, mj.reference_preset(params1, "paper-like", duration=0.2), friction=friction)
+    mj.simulate(params_one_mode, mj.reference_preset(params_one_mode, "paper-like", duration=0.2), friction=friction)
     assert seen == [False]
 
 
 @pytest.mark.parametrize("friction", ["exact", "smooth"])
-def test_the_replays_jacobian_has_no_host_callback(params1, friction):
+def test_the_replays_jacobian_has_no_host_callback(params_one_mode, friction):
     # the exact replay's event times get their derivative without a linear solve
     # (mrhs_jax._simulate._locate_event), so its Jacobian is cacheable too
-    ref = mj.reference_preset(params1, "paper-like", duration=0.3)
-    log = idn.synthesize(params1, ref, seed=1, friction="exact")
-    fs = FreeSet.build(params1, ["antenna_motor.A", "antenna.EI"])
-    data = prepare_all([log], params1, loop="replay")
-    args = (fs, params1, data, idn.SimOptions(friction=friction, loop="replay"), diffrax.ForwardMode())
+    ref = mj.reference_preset(params_one_mode, "paper-like", duration=0.3)
+    log = idn.synthesize(params_one_mode, ref, seed=1, friction="exact")
+    fs = FreeSet.build(params_one_mode, ["antenna_motor.A", "antenna.EI"])
+    data = prepare_all([log], params_one_mode, loop="replay")
+    args = (fs, params_one_mode, data, idn.SimOptions(friction=friction, loop="replay"), diffrax.ForwardMode())
     assert not _has_callback(_RJ.lower(jnp.zeros(2), args))
 
 
@@ -171,7 +171,7 @@ def _stored_fn(x, options):
     return x * options.smoothing[0] if options.friction == "smooth" else -x
 
 
-def test_the_stored_programs_key(params1, tmp_path, monkeypatch):
+def test_the_stored_programs_key(params_one_mode, tmp_path, monkeypatch):
     import jax
 
     monkeypatch.setattr(_programs, "_FOLDER", [tmp_path])
@@ -184,7 +184,7 @@ def test_the_stored_programs_key(params1, tmp_path, monkeypatch):
     assert k != prog.key(x.astype(jnp.float32), smooth)
     assert k != prog.key(x, idn.SimOptions(smoothing=(5.0 + 1e-12, 100.0)))  # floats exactly
     # the free set's starting values (reports only, not compared) are not part of it
-    a, b = FreeSet.build(params1, ["antenna.EI"]), FreeSet.build(mj.set_value(params1, "antenna.EI", 0.2), ["antenna.EI"])
+    a, b = FreeSet.build(params_one_mode, ["antenna.EI"]), FreeSet.build(mj.set_value(params_one_mode, "antenna.EI", 0.2), ["antenna.EI"])
     assert a == b and prog.key(x, a) == prog.key(x, b)
     # what cannot be keyed is not stored, and runs as the plain program
     assert prog.key(x, lambda: 0) is None
@@ -228,7 +228,7 @@ def test_the_programs_folder_keeps_the_latest_sources(tmp_path, monkeypatch):
     assert names == ["b" * 16, "c" * 16, "c" * 16, "c" * 16, "d" * 16], names  # the oldest other source went
 
 
-def test_a_users_class_edited_is_another_program(tmp_path, params1):
+def test_a_users_class_edited_is_another_program(tmp_path, params_one_mode):
     """A controller defined outside the packages keys the stored program by its file's text:
     edited under the same name, it is not the old program read back."""
     import importlib.util
@@ -243,13 +243,13 @@ def test_a_users_class_edited_is_another_program(tmp_path, params1):
         return mod.Push()
 
     body = "import jax.numpy as jnp, mrhs_jax as mj\nclass Push(mj.AbstractController):\n    def init(self, p, o): return ()\n    def __call__(self, p, o, s, r): return jnp.stack([0.0 * o.enc_w, {v} + 0.0 * o.enc_a]), s\n"
-    ref = mj.reference_preset(params1, "rest", duration=0.1)
+    ref = mj.reference_preset(params_one_mode, "rest", duration=0.1)
     cfg = lambda c: _simulate._Config(friction="exact", substeps=8, output_substeps=1, solver=mj.ModalRK4(), adjoint=diffrax.RecursiveCheckpointAdjoint(),  # noqa: E731
                                       sensors=mj.Sensors())
     keys = []
     for v in ("10.0", "20.0"):
         drive = mj.ClosedLoop(load(body.format(v=v)))
-        keys.append(_simulate._run.key(params1, ref, cfg(None), mj.ExactFriction(), None, drive))
+        keys.append(_simulate._run.key(params_one_mode, ref, cfg(None), mj.ExactFriction(), None, drive))
     assert keys[0] is not None and keys[1] is not None and keys[0] != keys[1]
     # the package's own classes need no file of their own in the key: the default drive is keyed as before
-    assert _simulate._run.key(params1, ref, cfg(None), mj.ExactFriction(), None, mj.ClosedLoop()) is not None
+    assert _simulate._run.key(params_one_mode, ref, cfg(None), mj.ExactFriction(), None, mj.ClosedLoop()) is not None

@@ -43,10 +43,10 @@ class TorqueFeedback(mj.AbstractController):
         return jnp.stack([jnp.zeros(()), self.gain * observation.gamma_c]), state
 
 
-def test_a_controller_with_state_is_one_class(params1):
-    ref = _still(params1)
-    r = mj.simulate(params1, ref, controller=Burst(V=60.0, n=5))
-    L = params1.delay_ticks(params1.antenna_motor)
+def test_a_controller_with_state_is_one_class(params_one_mode):
+    ref = _still(params_one_mode)
+    r = mj.simulate(params_one_mode, ref, controller=Burst(V=60.0, n=5))
+    L = params_one_mode.delay_ticks(params_one_mode.antenna_motor)
     V_a = np.asarray(r.V_a)
     # the loop's delay of Table II: the first command arrives L ticks later, held one period each
     np.testing.assert_array_equal(V_a[:L], 0.0)
@@ -55,18 +55,18 @@ def test_a_controller_with_state_is_one_class(params1):
     assert float(r.theta_a[-1]) > 1e-4  # 60 cu breaks the antenna away (V_f^S 18 cu + the rod's weight)
 
 
-def test_the_loop_saturates_what_a_controller_commands(params1):
-    r = mj.simulate(params1, _still(params1), controller=Burst(V=1e6, n=3))
-    assert float(np.max(np.asarray(r.V_a))) == float(params1.antenna_control.V_sat)
+def test_the_loop_saturates_what_a_controller_commands(params_one_mode):
+    r = mj.simulate(params_one_mode, _still(params_one_mode), controller=Burst(V=1e6, n=3))
+    assert float(np.max(np.asarray(r.V_a))) == float(params_one_mode.antenna_control.V_sat)
 
 
-def test_a_controller_reads_the_ft_sensor_with_its_offset(params1):
-    ref = _still(params1, 0.2)
+def test_a_controller_reads_the_ft_sensor_with_its_offset(params_one_mode):
+    ref = _still(params_one_mode, 0.2)
     offset = 2e-3  # N m
     gain = 1000.0  # cu / N m
-    base = mj.simulate(params1, ref, controller=TorqueFeedback(gain=0.0))
-    r = mj.simulate(params1, ref, controller=TorqueFeedback(gain=gain), sensors=mj.Sensors(ft_offset=offset))
-    L = params1.delay_ticks(params1.antenna_motor)
+    base = mj.simulate(params_one_mode, ref, controller=TorqueFeedback(gain=0.0))
+    r = mj.simulate(params_one_mode, ref, controller=TorqueFeedback(gain=gain), sensors=mj.Sensors(ft_offset=offset))
+    L = params_one_mode.delay_ticks(params_one_mode.antenna_motor)
     # at the first tick the rod hangs in static equilibrium: the command is gain (Gamma_c + offset)
     want = gain * (float(base.gamma_c[0]) + offset)
     assert float(r.V_a[L]) == pytest.approx(want, rel=1e-12)
@@ -74,13 +74,13 @@ def test_a_controller_reads_the_ft_sensor_with_its_offset(params1):
     np.testing.assert_allclose(np.asarray(r.V_a)[L:], gain * (np.asarray(r.gamma_c)[:-L] + offset), rtol=1e-12)
 
 
-def test_the_ft_sensors_noise_is_seeded_and_in_the_loop(params1):
-    ref = _still(params1, 0.2)
-    runs = [mj.simulate(params1, ref, controller=TorqueFeedback(gain=1000.0), sensors=mj.Sensors(ft_noise=1e-3, seed=s)) for s in (1, 1, 2)]
+def test_the_ft_sensors_noise_is_seeded_and_in_the_loop(params_one_mode):
+    ref = _still(params_one_mode, 0.2)
+    runs = [mj.simulate(params_one_mode, ref, controller=TorqueFeedback(gain=1000.0), sensors=mj.Sensors(ft_noise=1e-3, seed=s)) for s in (1, 1, 2)]
     V = [np.asarray(r.V_a) for r in runs]
     np.testing.assert_array_equal(V[0], V[1])
     assert not np.array_equal(V[0], V[2])
-    L = params1.delay_ticks(params1.antenna_motor)
+    L = params_one_mode.delay_ticks(params_one_mode.antenna_motor)
     noise = V[0][L:] / 1000.0 - np.asarray(runs[0].gamma_c)[:-L]
     assert 0.5e-3 < float(np.std(noise)) < 2e-3  # about the 1 mN m asked for
 
@@ -93,8 +93,8 @@ def test_table_ii_controller_is_the_default(params):
         np.testing.assert_array_equal(np.asarray(getattr(a, s)), np.asarray(getattr(b, s)))
 
 
-def test_gradient_through_a_controllers_constant_matches_finite_differences(params1):
-    ref = mj.reference_preset(params1, "ring", duration=1.0)
+def test_gradient_through_a_controllers_constant_matches_finite_differences(params_one_mode):
+    ref = mj.reference_preset(params_one_mode, "ring", duration=1.0)
 
     class Pd(mj.AbstractController):
         """Table II's wheel law, and on the antenna a proportional-derivative law on the encoder with a state (the last reading)."""
@@ -114,7 +114,7 @@ def test_gradient_through_a_controllers_constant_matches_finite_differences(para
             return jnp.stack([wheel, self.kp * e + self.kd * de]), observation.enc_a
 
     def loss(kp):
-        r = mj.simulate(params1, ref, controller=Pd(kp=kp, kd=jnp.asarray(2.0)), friction="smooth", quantization=False, check=False)
+        r = mj.simulate(params_one_mode, ref, controller=Pd(kp=kp, kd=jnp.asarray(2.0)), friction="smooth", quantization=False, check=False)
         return jnp.sum((r.theta_a - r.theta_a_ref) ** 2)
 
     kp = jnp.asarray(20.0)
@@ -125,16 +125,16 @@ def test_gradient_through_a_controllers_constant_matches_finite_differences(para
     assert abs(g) > 0
 
 
-def test_bad_controller_arguments_are_refused(params1):
-    ref = _still(params1)
+def test_bad_controller_arguments_are_refused(params_one_mode):
+    ref = _still(params_one_mode)
     with pytest.raises(ValueError, match="not both"):
-        mj.simulate(params1, ref, controller=mj.TableIIController(), compensator=(mj.DeadbandCompensator(), mj.DeadbandCompensator()))
+        mj.simulate(params_one_mode, ref, controller=mj.TableIIController(), compensator=(mj.DeadbandCompensator(), mj.DeadbandCompensator()))
     with pytest.raises(TypeError, match="AbstractController"):
-        mj.simulate(params1, ref, controller=lambda *a: None)
+        mj.simulate(params_one_mode, ref, controller=lambda *a: None)
     with pytest.raises(TypeError, match="pair"):
-        mj.simulate(params1, ref, compensator=(mj.DeadbandCompensator(),))
+        mj.simulate(params_one_mode, ref, compensator=(mj.DeadbandCompensator(),))
     with pytest.raises(ValueError, match="not both"):
-        mj.simulate(params1, ref, sensors=mj.Sensors(), quantization=False)
+        mj.simulate(params_one_mode, ref, sensors=mj.Sensors(), quantization=False)
     with pytest.raises(ValueError, match=">= 0"):
         mj.Sensors(ft_noise=-1.0)
     with pytest.raises(ValueError, match="finite"):
@@ -146,27 +146,27 @@ def test_bad_controller_arguments_are_refused(params1):
         Incomplete()
 
 
-def test_the_api_docs_controller_example_runs(params1):
+def test_the_api_docs_controller_example_runs(params_one_mode):
     import re
     from pathlib import Path
 
     text = (Path(__file__).resolve().parents[1] / "docs" / "api.md").read_text()
     block = next(b for b in re.findall(r"```python\n(.*?)```", text, flags=re.S) if "class Damping" in b)
-    ns = {"mj": mj, "p": params1, "ref": mj.reference_preset(params1, "ring", duration=0.6)}
+    ns = {"mj": mj, "p": params_one_mode, "ref": mj.reference_preset(params_one_mode, "ring", duration=0.6)}
     exec(block, ns)
     run = ns["run"]
     assert int(run.status) == 0
-    plain = mj.simulate(params1, ns["ref"])
+    plain = mj.simulate(params_one_mode, ns["ref"])
     assert not np.array_equal(np.asarray(run.V_a), np.asarray(plain.V_a))  # the damping term acts
 
 
-def test_the_fit_runs_a_logs_controller_in_the_closed_loop(params1):
+def test_the_fit_runs_a_logs_controller_in_the_closed_loop(params_one_mode):
     import identification as idn
 
-    ref = _still(params1, 0.3)
-    log = idn.synthesize(params1, ref, seed=0)
-    sim, _ = idn.simulate_log(params1, log, idn.SimOptions(loop="closed", friction="exact", controller=Burst(V=60.0, n=5)))
-    L = params1.delay_ticks(params1.antenna_motor)
+    ref = _still(params_one_mode, 0.3)
+    log = idn.synthesize(params_one_mode, ref, seed=0)
+    sim, _ = idn.simulate_log(params_one_mode, log, idn.SimOptions(loop="closed", friction="exact", controller=Burst(V=60.0, n=5)))
+    L = params_one_mode.delay_ticks(params_one_mode.antenna_motor)
     from identification._data import K_FINE
 
     V_a = np.asarray(sim.V_a)[::K_FINE]  # the fine grid's samples at the ticks
@@ -174,15 +174,15 @@ def test_the_fit_runs_a_logs_controller_in_the_closed_loop(params1):
     np.testing.assert_array_equal(V_a[L + 5 :], 0.0)
 
 
-def test_drives_are_the_shorthands(params1):
-    ref = mj.reference_preset(params1, "ring", duration=0.5)
-    closed = mj.simulate(params1, ref)
+def test_drives_are_the_shorthands(params_one_mode):
+    ref = mj.reference_preset(params_one_mode, "ring", duration=0.5)
+    closed = mj.simulate(params_one_mode, ref)
     V = (np.asarray(closed.V_w), np.asarray(closed.V_a))
     meas = (np.asarray(closed.theta_w), np.asarray(closed.theta_a) + 1e-3)
     pairs = [
-        (mj.simulate(params1, ref, drive=mj.ClosedLoop()), closed),
-        (mj.simulate(params1, ref, drive=mj.Replay(np.stack(V, axis=1))), mj.simulate(params1, ref, voltages=V)),
-        (mj.simulate(params1, ref, drive=mj.Observer(V, meas, (30.0, 800.0))), mj.simulate(params1, ref, voltages=V, voltage_feedback=(*meas, (30.0, 800.0)))),
+        (mj.simulate(params_one_mode, ref, drive=mj.ClosedLoop()), closed),
+        (mj.simulate(params_one_mode, ref, drive=mj.Replay(np.stack(V, axis=1))), mj.simulate(params_one_mode, ref, voltages=V)),
+        (mj.simulate(params_one_mode, ref, drive=mj.Observer(V, meas, (30.0, 800.0))), mj.simulate(params_one_mode, ref, voltages=V, voltage_feedback=(*meas, (30.0, 800.0)))),
     ]
     for a, b in pairs:
         for s in ("theta_w", "theta_a", "phi", "V_w", "V_a"):
@@ -191,30 +191,30 @@ def test_drives_are_the_shorthands(params1):
     np.testing.assert_array_equal(np.asarray(pairs[1][0].theta_a), np.asarray(closed.theta_a))
 
 
-def test_bad_drives_are_refused(params1):
-    ref = _still(params1)
+def test_bad_drives_are_refused(params_one_mode):
+    ref = _still(params_one_mode)
     K = int(ref.t.shape[0])
     with pytest.raises(ValueError, match=f"{K} samples"):
-        mj.simulate(params1, ref, drive=mj.Replay(np.zeros((K + 1, 2))))
+        mj.simulate(params_one_mode, ref, drive=mj.Replay(np.zeros((K + 1, 2))))
     with pytest.raises(ValueError, match="two arrays"):
         mj.Replay((np.zeros(K), np.zeros(K - 1)))
     with pytest.raises(ValueError, match="gains"):
-        mj.simulate(params1, ref, drive=mj.Observer(np.zeros((K, 2)), np.zeros((K, 2)), (1.0, 2.0, 3.0)))
+        mj.simulate(params_one_mode, ref, drive=mj.Observer(np.zeros((K, 2)), np.zeros((K, 2)), (1.0, 2.0, 3.0)))
     with pytest.raises(ValueError, match="not both"):
-        mj.simulate(params1, ref, drive=mj.ClosedLoop(), voltages=(np.zeros(K), np.zeros(K)))
+        mj.simulate(params_one_mode, ref, drive=mj.ClosedLoop(), voltages=(np.zeros(K), np.zeros(K)))
     with pytest.raises(ValueError, match="replay"):
-        mj.simulate(params1, ref, controller=mj.TableIIController(), voltages=(np.zeros(K), np.zeros(K)))
+        mj.simulate(params_one_mode, ref, controller=mj.TableIIController(), voltages=(np.zeros(K), np.zeros(K)))
     with pytest.raises(TypeError, match="AbstractDrive"):
-        mj.simulate(params1, ref, drive="closed")
+        mj.simulate(params_one_mode, ref, drive="closed")
     with pytest.raises(TypeError, match="AbstractController"):
         mj.ClosedLoop(controller=mj.DeadbandCompensator())
 
 
-def test_friction_laws_are_the_shorthands(params1):
-    ref = mj.reference_preset(params1, "ring", duration=0.5)
+def test_friction_laws_are_the_shorthands(params_one_mode):
+    ref = mj.reference_preset(params_one_mode, "ring", duration=0.5)
     pairs = [
-        (mj.simulate(params1, ref, friction=mj.ExactFriction()), mj.simulate(params1, ref, friction="exact")),
-        (mj.simulate(params1, ref, friction=mj.SmoothFriction((3.0, 50.0))), mj.simulate(params1, ref, friction="smooth", smoothing=(3.0, 50.0))),
+        (mj.simulate(params_one_mode, ref, friction=mj.ExactFriction()), mj.simulate(params_one_mode, ref, friction="exact")),
+        (mj.simulate(params_one_mode, ref, friction=mj.SmoothFriction((3.0, 50.0))), mj.simulate(params_one_mode, ref, friction="smooth", smoothing=(3.0, 50.0))),
     ]
     for a, b in pairs:
         assert a.friction == b.friction
@@ -223,15 +223,15 @@ def test_friction_laws_are_the_shorthands(params1):
     assert pairs[1][0].friction == "smooth"
     # one allowed switch per period is too few for the ring's stick-slip: the run says so
     with pytest.raises(mj.SimulationError, match="too many stick-slip events"):
-        mj.simulate(params1, mj.reference_preset(params1, "paper-like", duration=3.0), friction=mj.ExactFriction(max_events=1))
+        mj.simulate(params_one_mode, mj.reference_preset(params_one_mode, "paper-like", duration=3.0), friction=mj.ExactFriction(max_events=1))
 
 
-def test_bad_friction_laws_are_refused(params1):
-    ref = _still(params1)
+def test_bad_friction_laws_are_refused(params_one_mode):
+    ref = _still(params_one_mode)
     with pytest.raises(ValueError, match="belong to the friction object"):
-        mj.simulate(params1, ref, friction=mj.SmoothFriction(), smoothing=(1.0, 1.0))
+        mj.simulate(params_one_mode, ref, friction=mj.SmoothFriction(), smoothing=(1.0, 1.0))
     with pytest.raises(ValueError, match="friction must be"):
-        mj.simulate(params1, ref, friction="coulomb")
+        mj.simulate(params_one_mode, ref, friction="coulomb")
     for bad in [(0.0, 1.0), (1.0,), (float("nan"), 1.0), (-1.0, 2.0)]:
         with pytest.raises(ValueError, match="smoothing velocities"):
             mj.SmoothFriction(bad)

@@ -21,12 +21,12 @@ LOOP = idn.ClosedLoop()
 C0 = np.array([0.3, -0.2, 0.5, 0.4, -0.3, 0.2, 0.6, -0.4, 0.3, 0.5, -0.2, 0.4])
 
 
-def test_squashing_keeps_every_limit(params1):
+def test_squashing_keeps_every_limit(params_one_mode):
     lim = mj.MotionLimits()
     for scale in (0.01, 1.0, 1e3):
         c = scale * np.asarray(EXC.initial(__import__("jax").random.PRNGKey(3)))
-        ref = EXC.reference(params1, c, lim)
-        use = {k: float(v) for k, v in lim.usage(params1, ref).items()}
+        ref = EXC.reference(params_one_mode, c, lim)
+        use = {k: float(v) for k, v in lim.usage(params_one_mode, ref).items()}
         assert max(use.values()) <= 1.0 + 1e-9
         if scale == 1e3:
             assert max(use.values()) > 0.8  # large coefficients reach a limit
@@ -62,13 +62,13 @@ def test_worst_determined_is_a_soft_maximum_of_the_variances(q):
         idn.WorstDetermined(of=("a", "e"))(F, names)
 
 
-def test_information_of_the_exact_law(params1):
+def test_information_of_the_exact_law(params_one_mode):
     """friction="exact" on the loop object: F through the stick-slip events, symmetric and
     positive definite, and not the smooth law's; a friction law it does not know refused."""
-    ref = EXC.reference(params1, C0)
+    ref = EXC.reference(params_one_mode, C0)
     names = ["antenna_motor.A", "wheel_motor.A"]
-    F_s = idn.fisher_information(params1, ref, names, loop=idn.ClosedLoop())
-    F_e = idn.fisher_information(params1, ref, names, loop=idn.ClosedLoop(friction="exact"))
+    F_s = idn.fisher_information(params_one_mode, ref, names, loop=idn.ClosedLoop())
+    F_e = idn.fisher_information(params_one_mode, ref, names, loop=idn.ClosedLoop(friction="exact"))
     assert np.all(np.isfinite(F_e)) and np.allclose(F_e, F_e.T, rtol=1e-12) and np.all(np.linalg.eigvalsh(F_e) > 0)
     assert not np.allclose(F_e, F_s, rtol=1e-3)
     with pytest.raises(ValueError, match="'smooth' or 'exact'"):
@@ -100,55 +100,55 @@ def _channels(r):
     return {c: np.asarray(getattr(r, "gamma_c_balance" if c == "gamma_c" else c)) for c in ("gamma_c", "p_b", "h_b", "p_t", "h_t")}
 
 
-def test_information_of_a_failing_run_raises(params1):
-    ref = mj.reference_preset(params1, "paper-like", duration=0.3)
-    stiff = params1.replace(**{"antenna_motor.A": 1e9})  # unstable at the default step
+def test_information_of_a_failing_run_raises(params_one_mode):
+    ref = mj.reference_preset(params_one_mode, "paper-like", duration=0.3)
+    stiff = params_one_mode.replace(**{"antenna_motor.A": 1e9})  # unstable at the default step
     with pytest.raises(mj.SimulationError, match=r"^fisher_information: the simulation of the experiment at the given parameters failed: non-finite state"):
         idn.fisher_information(stiff, ref, ["antenna.EI"], loop=idn.ClosedLoop())
 
 
-def test_information_against_finite_differences(params1):
+def test_information_against_finite_differences(params_one_mode):
     """F of the closed loop from a central-difference Jacobian of mj.simulate, assembled by hand."""
-    ref = EXC.reference(params1, C0)
+    ref = EXC.reference(params_one_mode, C0)
     names = ["antenna.EI", "antenna_motor.B"]
-    F = idn.fisher_information(params1, ref, names, loop=idn.ClosedLoop())
-    F_fd = _fd_information(params1, names, lambda p: _channels(mj.simulate(p, ref, friction="smooth", quantization=False)))
+    F = idn.fisher_information(params_one_mode, ref, names, loop=idn.ClosedLoop())
+    F_fd = _fd_information(params_one_mode, names, lambda p: _channels(mj.simulate(p, ref, friction="smooth", quantization=False)))
     np.testing.assert_allclose(F, F_fd, rtol=1e-4)
     se = idn.predicted_stderr(F, names)
     np.testing.assert_allclose([se[n] for n in names], np.sqrt(np.diag(np.linalg.inv(F_fd))), rtol=1e-4)
 
 
-def test_the_exact_replay_is_of_the_quantised_loops_voltages(params1):
+def test_the_exact_replay_is_of_the_quantised_loops_voltages(params_one_mode):
     """Replay(friction="exact"): the information of replaying, with exact stick-slip, the
     voltages of the closed loop with quantised encoders (as a robot's log holds them),
     against central differences of that replay; unquantised on request, and then another F."""
     assert idn.Replay(friction="exact").quantised and not idn.Replay().quantised
     assert not idn.Replay(friction="exact", quantization=False).quantised and idn.ClosedLoop(quantization=True).quantised
-    ref = EXC.reference(params1, C0)
+    ref = EXC.reference(params_one_mode, C0)
     names = ["antenna_motor.A", "wheel_motor.A"]
-    F = idn.fisher_information(params1, ref, names, loop=idn.Replay(friction="exact"))
-    run = mj.simulate(params1, ref, friction="exact", quantization=True)
+    F = idn.fisher_information(params_one_mode, ref, names, loop=idn.Replay(friction="exact"))
+    run = mj.simulate(params_one_mode, ref, friction="exact", quantization=True)
     V = (run.V_w, run.V_a)
-    F_fd = _fd_information(params1, names, lambda p: _channels(mj.simulate(p, ref, friction="exact", voltages=V)), h=1e-6)
+    F_fd = _fd_information(params_one_mode, names, lambda p: _channels(mj.simulate(p, ref, friction="exact", voltages=V)), h=1e-6)
     np.testing.assert_allclose(F, F_fd, rtol=1e-4)
-    F_u = idn.fisher_information(params1, ref, names, loop=idn.Replay(friction="exact", quantization=False))
+    F_u = idn.fisher_information(params_one_mode, ref, names, loop=idn.Replay(friction="exact", quantization=False))
     assert not np.allclose(F_u, F, rtol=1e-2)
 
 
-def test_objective_gradient_against_central_differences(params1):
+def test_objective_gradient_against_central_differences(params_one_mode):
     c = C0
-    v, g = idn.design_objective(params1, c, NAMES, excitation=EXC, loop=LOOP, gradient=True)
+    v, g = idn.design_objective(params_one_mode, c, NAMES, excitation=EXC, loop=LOOP, gradient=True)
     assert np.isfinite(v) and np.all(np.isfinite(g))
     rng = np.random.default_rng(0)
     h = 1e-4
     for d in (np.eye(12)[7], rng.standard_normal(12)):
-        fp = idn.design_objective(params1, c + h * d, NAMES, excitation=EXC, loop=LOOP, gradient=True)[0]
-        fm = idn.design_objective(params1, c - h * d, NAMES, excitation=EXC, loop=LOOP, gradient=True)[0]
+        fp = idn.design_objective(params_one_mode, c + h * d, NAMES, excitation=EXC, loop=LOOP, gradient=True)[0]
+        fm = idn.design_objective(params_one_mode, c - h * d, NAMES, excitation=EXC, loop=LOOP, gradient=True)[0]
         assert g @ d == pytest.approx((fp - fm) / (2 * h), rel=2e-4, abs=1e-6)
 
 
-def test_design_improves_its_objective(params1):
-    res = idn.design_experiment(params1, NAMES, excitation=EXC, loop=LOOP, starts=1, steps=4, learning_rate=0.2)
+def test_design_improves_its_objective(params_one_mode):
+    res = idn.design_experiment(params_one_mode, NAMES, excitation=EXC, loop=LOOP, starts=1, steps=4, learning_rate=0.2)
     h = res.history[0]
     assert max(h) > h[0] + 0.05
     assert res.log_det == pytest.approx(max(h), abs=1e-6)  # the best iterate is the one returned

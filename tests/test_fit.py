@@ -17,10 +17,10 @@ QUIET = idn.SensorModel(ft_noise=0.0, ft_offset=3e-4, ft_drop=0.0, mocap_noise=0
 
 
 @pytest.fixture(scope="module")
-def clean_log(params1):
-    ref = mj.reference_preset(params1, "paper-like", duration=1.5)
+def clean_log(params_one_mode):
+    ref = mj.reference_preset(params_one_mode, "paper-like", duration=1.5)
     # smooth friction: the fitted model reproduces it exactly (recovery to 1e-6)
-    return idn.synthesize(params1, ref, seed=3, sensors=QUIET, friction="smooth")
+    return idn.synthesize(params_one_mode, ref, seed=3, sensors=QUIET, friction="smooth")
 
 
 def _off(p, names, factor):
@@ -29,17 +29,17 @@ def _off(p, names, factor):
     return p
 
 
-def test_noise_free_recovery_to_high_precision(params1, clean_log):
+def test_noise_free_recovery_to_high_precision(params_one_mode, clean_log):
     # noise-free FT and motion capture (the encoders are left out: they are quantised)
     names = ["EI", "rho"]
-    start = _off(params1, names, 1.1)
+    start = _off(params_one_mode, names, 1.1)
     res = idn.fit([clean_log], start, free=names, strategy=idn.Strategy.replay(), channels=["gamma_c", "p_t", "h_t"], max_steps=40)
     assert res.converged
     for n, v in zip(res.names, res.values):
-        truth = float(mj.get_value(params1, n))
+        truth = float(mj.get_value(params_one_mode, n))
         assert abs(v / truth - 1) < 1e-6, (n, v, truth)
     assert res.loss < 1e-6
-    js = res.to_json(params1)
+    js = res.to_json(params_one_mode)
     e = js["parameters"]["antenna.EI"]
     assert set(e) >= {"value", "stderr", "unit", "initial"} and e["unit"] == "N m^2"
     assert e["initial"] == pytest.approx(1.1 * 0.08671)
@@ -48,7 +48,7 @@ def test_noise_free_recovery_to_high_precision(params1, clean_log):
     assert js["rmse"][0]["gamma_c"]["rmse"] < 1e-8  # the FT offset is eliminated
 
 
-def test_logs_of_one_duration_have_one_shape_whatever_their_sensors_dropped(params1):
+def test_logs_of_one_duration_have_one_shape_whatever_their_sensors_dropped(params_one_mode):
     """Two synthetic logs of one preset differ in how many motion-capture and FT samples
     their sensor models dropped; prepared, every channel is padded (masked) to K_FINE
     samples per tick (identification._data.channel_size), so both have the same shapes
@@ -59,9 +59,9 @@ def test_logs_of_one_duration_have_one_shape_whatever_their_sensors_dropped(para
     from identification import _data as D
     from identification import _residuals as R
 
-    ref = mj.reference_preset(params1, "paper-like", duration=0.6)
-    logs = [idn.synthesize(params1, ref, seed=s) for s in (1, 2)]
-    d1, d2 = (D.prepare(lg, params1, loop="replay") for lg in logs)
+    ref = mj.reference_preset(params_one_mode, "paper-like", duration=0.6)
+    logs = [idn.synthesize(params_one_mode, ref, seed=s) for s in (1, 2)]
+    d1, d2 = (D.prepare(lg, params_one_mode, loop="replay") for lg in logs)
     counts = [{c: int(np.sum(np.asarray(ch.mask))) for c, ch in d.channels.items()} for d in (d1, d2)]
     assert counts[0] != counts[1]  # the sensors dropped different samples ...
     shapes = [[a.shape for a in jax.tree_util.tree_leaves(d)] for d in (d1, d2)]
@@ -70,13 +70,13 @@ def test_logs_of_one_duration_have_one_shape_whatever_their_sensors_dropped(para
     assert all(ch.y.shape == (D.K_FINE * ticks,) for ch in d1.channels.values())
     assert D.n_samples((d1,)) == sum(counts[0].values())
     assert D.channel_size(D.K_FINE * ticks + 1, ticks) % D.SAMPLE_BLOCK == 0 and D.channel_size(5, ticks) == D.K_FINE * ticks
-    fs = FreeSet.build(params1, ["EI"])
-    r = np.asarray(R._RES(jnp.zeros(1), (fs, params1, (d1,), SimOptions(loop="replay"), diffrax.ForwardMode())))
+    fs = FreeSet.build(params_one_mode, ["EI"])
+    r = np.asarray(R._RES(jnp.zeros(1), (fs, params_one_mode, (d1,), SimOptions(loop="replay"), diffrax.ForwardMode())))
     mask = np.concatenate([np.asarray(d1.channels[c].mask) for c in sorted(d1.channels)])
     assert r.shape == mask.shape and np.all(r[mask == 0] == 0.0) and np.count_nonzero(r[mask > 0]) > 0.9 * D.n_samples((d1,))
 
 
-def test_logs_of_durations_in_one_bucket_share_one_shape(params1, monkeypatch):
+def test_logs_of_durations_in_one_bucket_share_one_shape(params_one_mode, monkeypatch):
     """A log's ticks are padded to their bucket (identification._data.tick_bucket: eight
     sizes per octave), so logs of different durations in one bucket share the compiled
     programs. The simulation is causal: the residuals on the log's own samples are those
@@ -87,9 +87,9 @@ def test_logs_of_durations_in_one_bucket_share_one_shape(params1, monkeypatch):
     from identification import _data as D
     from identification import _residuals as R
 
-    logs = [idn.synthesize(params1, mj.reference_preset(params1, "paper-like", duration=dur), seed=s) for dur, s in ((0.6, 1), (0.62, 2))]
-    own = [lg.ticks(params1.Ts).size for lg in logs]
-    d1, d2 = (D.prepare(lg, params1, loop="replay") for lg in logs)
+    logs = [idn.synthesize(params_one_mode, mj.reference_preset(params_one_mode, "paper-like", duration=dur), seed=s) for dur, s in ((0.6, 1), (0.62, 2))]
+    own = [lg.ticks(params_one_mode.Ts).size for lg in logs]
+    d1, d2 = (D.prepare(lg, params_one_mode, loop="replay") for lg in logs)
     assert own[0] != own[1] and D.tick_bucket(own[0]) == D.tick_bucket(own[1]) == d1.reference.t.shape[0] > max(own)
     avals = lambda d: [(a.shape, a.dtype, a.weak_type) for a in jax.tree_util.tree_leaves(d)]  # noqa: E731
     assert avals(d1) == avals(d2)
@@ -100,10 +100,10 @@ def test_logs_of_durations_in_one_bucket_share_one_shape(params1, monkeypatch):
     assert all(1 <= D.tick_bucket(n) / n <= 1.125 for n in range(17, 5000))
     np.testing.assert_array_equal(np.asarray(d1.reference.theta_a)[own[0]:], float(d1.reference.theta_a[own[0] - 1]))  # held
     monkeypatch.setattr(D, "TICK_STEPS_PER_OCTAVE", 0)
-    u1 = D.prepare(logs[0], params1, loop="replay")
+    u1 = D.prepare(logs[0], params_one_mode, loop="replay")
     assert u1.reference.t.shape[0] == own[0]
-    fs = FreeSet.build(params1, ["EI", "wheel_motor.A"])
-    args = lambda d: (fs, params1, (d,), SimOptions(loop="replay"), diffrax.ForwardMode())  # noqa: E731
+    fs = FreeSet.build(params_one_mode, ["EI", "wheel_motor.A"])
+    args = lambda d: (fs, params_one_mode, (d,), SimOptions(loop="replay"), diffrax.ForwardMode())  # noqa: E731
     z = jnp.asarray([0.02, -0.01])
     rp, ru = np.asarray(R._RES(z, args(d1))), np.asarray(R._RES(z, args(u1)))
     a = b = 0
@@ -115,9 +115,9 @@ def test_logs_of_durations_in_one_bucket_share_one_shape(params1, monkeypatch):
         a, b = a + n_p, b + n_u
     assert (a, b) == (rp.size, ru.size)
     monkeypatch.undo()
-    sim, d = idn.simulate_log(params1, logs[0], SimOptions(loop="closed", friction="smooth"))
+    sim, d = idn.simulate_log(params_one_mode, logs[0], SimOptions(loop="closed", friction="smooth"))
     assert sim.t.shape == sim.theta_a.shape == (D.K_FINE * own[0],) and d.reference.t.shape[0] == D.tick_bucket(own[0]) and int(sim.status) == 0
-    full = R._simulate_log(params1, d, SimOptions(loop="closed", friction="smooth"), None)
+    full = R._simulate_log(params_one_mode, d, SimOptions(loop="closed", friction="smooth"), None)
     np.testing.assert_array_equal(np.asarray(full.theta_a)[: D.K_FINE * own[0]], sim.theta_a)
     n = D.K_FINE * own[0]
     bad = lambda i: eqx.tree_at(lambda r: (r.status, r.fail_index), full, (jnp.asarray(1), jnp.asarray(i)))  # noqa: E731
@@ -125,11 +125,11 @@ def test_logs_of_durations_in_one_bucket_share_one_shape(params1, monkeypatch):
     assert int(R._own_ticks(bad(n - 1), n).status) == 1 and int(R._own_ticks(bad(n - 1), n).fail_index) == n - 1
 
 
-def test_loss_gradient_matches_finite_differences(params1, clean_log):
+def test_loss_gradient_matches_finite_differences(params_one_mode, clean_log):
     names = ["EI", "wheel_motor.A", "antenna_motor.B", "wheel_motor.VfK"]
-    fs = FreeSet.build(params1, names)
-    d = (prepare(clean_log, params1, loop="replay"),)
-    args = (fs, params1, d, SimOptions(loop="replay"), None)
+    fs = FreeSet.build(params_one_mode, names)
+    d = (prepare(clean_log, params_one_mode, loop="replay"),)
+    args = (fs, params_one_mode, d, SimOptions(loop="replay"), None)
     z = jnp.array([0.05, -0.03, 0.02, 0.04])
     loss = lambda zz: 0.5 * jnp.sum(residual_vector(zz, args) ** 2)
     g = jax.grad(loss)(z)
@@ -140,34 +140,34 @@ def test_loss_gradient_matches_finite_differences(params1, clean_log):
     # forward mode (what Levenberg-Marquardt uses) agrees with reverse mode
     import diffrax
 
-    args_f = (fs, params1, d, SimOptions(loop="replay"), diffrax.ForwardMode())
+    args_f = (fs, params_one_mode, d, SimOptions(loop="replay"), diffrax.ForwardMode())
     J = jax.jacfwd(residual_vector)(z, args_f)
     np.testing.assert_allclose(J.T @ residual_vector(z, args_f), np.asarray(g), rtol=1e-8)
 
 
-def test_E_and_I_are_only_identifiable_as_EI(params1, clean_log):
-    res = idn.fit([clean_log], params1, free=["antenna.E", "antenna.I", "rho"], strategy=idn.Strategy.replay(),
+def test_E_and_I_are_only_identifiable_as_EI(params_one_mode, clean_log):
+    res = idn.fit([clean_log], params_one_mode, free=["antenna.E", "antenna.I", "rho"], strategy=idn.Strategy.replay(),
                   channels=["gamma_c", "p_t"], max_steps=5)
     assert any("antenna.E" in u and "antenna.I" in u and "EI" in u for u in res.unidentifiable)
     i = res.names.index("antenna.E")
     assert not np.isfinite(res.stderr[i])
 
 
-def test_bounds_keep_parameters_physical(params1):
-    fs = FreeSet.build(params1, ["EI", "antenna.zeta" if False else "rho", "wheel_motor.VfK"])
+def test_bounds_keep_parameters_physical(params_one_mode):
+    fs = FreeSet.build(params_one_mode, ["EI", "antenna.zeta" if False else "rho", "wheel_motor.VfK"])
     for z in (jnp.array([-50.0, -50.0, -50.0]), jnp.array([50.0, 50.0, 50.0])):
-        v = fs.values(params1, z)
+        v = fs.values(params_one_mode, z)
         assert np.all(v > 0) and np.all(np.isfinite(v))
     with pytest.raises(idn.FitError, match="whole number of control periods"):
-        FreeSet.build(params1, ["wheel_motor.L"])
+        FreeSet.build(params_one_mode, ["wheel_motor.L"])
     with pytest.raises(idn.FitError, match="positive initial value"):
-        FreeSet.build(params1, ["antenna_motor.VfK"])  # 0 in Table II
+        FreeSet.build(params_one_mode, ["antenna_motor.VfK"])  # 0 in Table II
 
 
-def test_fit_cli_writes_json_and_report(tmp_path, params1, clean_log, capsys):
+def test_fit_cli_writes_json_and_report(tmp_path, params_one_mode, clean_log, capsys):
     from mrhs_cli import main
 
-    f = idn.write_log(tmp_path / "log.csv", clean_log, params=params1)
+    f = idn.write_log(tmp_path / "log.csv", clean_log, params=params_one_mode)
     ov = tmp_path / "p.toml"
     ov.write_text("[model]\nn_modes = 1\n")
     out = tmp_path / "fit.json"
@@ -186,14 +186,14 @@ def test_fit_cli_writes_json_and_report(tmp_path, params1, clean_log, capsys):
         assert (tmp_path / "rep" / png).stat().st_size > 5000
 
 
-def test_adam_first_order_fit_descends(params1, clean_log):
+def test_adam_first_order_fit_descends(params_one_mode, clean_log):
     names = ["EI", "rho"]
-    start = _off(params1, names, 1.1)
+    start = _off(params_one_mode, names, 1.1)
     res = idn.fit([clean_log], start, free=names, method="adam", strategy=idn.Strategy.replay(), channels=["gamma_c", "p_t", "h_t"],
                   max_steps=60, learning_rate=0.02)
     assert res.loss < res.initial_loss / 100
     for n, v in zip(res.names, res.values):
-        assert abs(v / float(mj.get_value(params1, n)) - 1) < 0.01
+        assert abs(v / float(mj.get_value(params_one_mode, n)) - 1) < 0.01
     assert len([h for h in res.history if "step" in h]) == res.iterations
 
 
@@ -222,12 +222,12 @@ def test_ring_frequency_of_a_damped_sinusoid():
     assert ring_frequency(t, x) == pytest.approx(f, abs=0.01)
 
 
-def test_spectral_stiffness_puts_EI_where_the_ring_is(params1):
+def test_spectral_stiffness_puts_EI_where_the_ring_is(params_one_mode):
     from identification import spectral_stiffness
 
-    ref = mj.reference_preset(params1, "paper-like")  # rings down after 6 s
-    log = idn.synthesize(params1, ref, seed=4, friction="smooth")
-    p, info = spectral_stiffness([log], _off(params1, ["EI"], 1.3))
+    ref = mj.reference_preset(params_one_mode, "paper-like")  # rings down after 6 s
+    log = idn.synthesize(params_one_mode, ref, seed=4, friction="smooth")
+    p, info = spectral_stiffness([log], _off(params_one_mode, ["EI"], 1.3))
     assert info["used"] and len(info["history"]) >= 2
     # from 30% off to within the noise of reading one line (0.25% in frequency)
     assert float(mj.get_value(p, "EI")) == pytest.approx(0.08671, rel=0.015)
@@ -308,7 +308,7 @@ def test_cycle_rescan_finds_the_frequency_at_the_other_estimates():
     assert cand2 is None or f1(cand2) == pytest.approx(f1(truth), rel=0.003)
 
 
-def test_several_logs_stack_into_one_simulation(params1, monkeypatch):
+def test_several_logs_stack_into_one_simulation(params_one_mode, monkeypatch):
     """Logs of one kind are padded and stacked (one compiled simulation over the logs at once):
     the same residuals as one simulation per log, the padding not counted."""
     import diffrax
@@ -317,16 +317,16 @@ def test_several_logs_stack_into_one_simulation(params1, monkeypatch):
     from identification import _data as D
     from identification import _residuals as R
 
-    logs = [idn.synthesize(params1, mj.reference_preset(params1, "paper-like", duration=0.8), seed=1),
-            idn.synthesize(params1, mj.reference_preset(params1, "validation", duration=0.5), seed=2)]
-    fs = FreeSet.build(params1, ["EI", "wheel_motor.A", "antenna_motor.B"])
+    logs = [idn.synthesize(params_one_mode, mj.reference_preset(params_one_mode, "paper-like", duration=0.8), seed=1),
+            idn.synthesize(params_one_mode, mj.reference_preset(params_one_mode, "validation", duration=0.5), seed=2)]
+    fs = FreeSet.build(params_one_mode, ["EI", "wheel_motor.A", "antenna_motor.B"])
     opts = SimOptions(loop="replay")
-    tup = tuple(D.prepare(lg, params1, loop="replay") for lg in logs)
+    tup = tuple(D.prepare(lg, params_one_mode, loop="replay") for lg in logs)
     st = D.stack_data(tup)
     assert isinstance(st, D._Stacked) and st.n_logs == 2
     z = jnp.asarray([0.01, -0.02, 0.03])
-    r1, J1 = (np.asarray(a) for a in R._RJ(z, (fs, params1, tup, opts, diffrax.ForwardMode())))
-    r2, J2 = (np.asarray(a) for a in R._RJ(z, (fs, params1, st, opts, diffrax.ForwardMode())))
+    r1, J1 = (np.asarray(a) for a in R._RJ(z, (fs, params_one_mode, tup, opts, diffrax.ForwardMode())))
+    r2, J2 = (np.asarray(a) for a in R._RJ(z, (fs, params_one_mode, st, opts, diffrax.ForwardMode())))
     assert r2.size > r1.size  # the shorter log is padded ...
     # ... and the padding is not counted
     assert D.n_samples(st) == D.n_samples(tup) == int(sum(np.sum(np.asarray(ch.mask)) for d in tup for ch in d.channels.values()))
@@ -334,7 +334,7 @@ def test_several_logs_stack_into_one_simulation(params1, monkeypatch):
     np.testing.assert_allclose(np.sort(r2[keep]), np.sort(r1[np.abs(r1) > 0]), rtol=1e-12, atol=1e-12)  # in units of sigma
     # as the fit calls it: one call per log of one program (the logs padded alike), in threads
     monkeypatch.setattr(R, "LOG_THREADS", 2)
-    r3, J3 = R.by_log(R._RJ, z, (fs, params1, st, opts, diffrax.ForwardMode()))
+    r3, J3 = R.by_log(R._RJ, z, (fs, params_one_mode, st, opts, diffrax.ForwardMode()))
     np.testing.assert_allclose(r3, r2, rtol=1e-12, atol=1e-12)
     np.testing.assert_allclose(J3, J2, rtol=1e-10, atol=1e-12 * np.abs(J2).max())
     assert [p.reference.t.shape for p in st.parts()] == [st.d.reference.t.shape[1:]] * 2
@@ -344,9 +344,9 @@ def test_several_logs_stack_into_one_simulation(params1, monkeypatch):
     np.testing.assert_allclose(J2.T @ J2, A1, rtol=1e-10, atol=1e-12 * np.abs(A1).max())
 
 
-def test_fit_stage_holds_the_fixed_names(params1, clean_log):
+def test_fit_stage_holds_the_fixed_names(params_one_mode, clean_log):
     """fit_stage(free=..., fixed=...): the held parameter stays, the others are fitted."""
-    start = mj.set_value(mj.set_value(params1, "antenna_motor.A", 11956.0 * 1.1), "antenna_motor.B", 200.0 * 1.05)
+    start = mj.set_value(mj.set_value(params_one_mode, "antenna_motor.A", 11956.0 * 1.1), "antenna_motor.B", 200.0 * 1.05)
     r = idn.fit_stage([clean_log], start, free=["antenna_motor.A", "antenna_motor.B"], fixed=["antenna_motor.B"],
                       options=SimOptions(loop="replay"), max_steps=20, final=True, report=False)
     assert r.names == ["antenna_motor.A"]
@@ -356,41 +356,41 @@ def test_fit_stage_holds_the_fixed_names(params1, clean_log):
         idn.fit_stage([clean_log], start, free=["antenna_motor.A"], fixed=["antenna_motor.B"], options=SimOptions(loop="replay"))
 
 
-def test_the_convergence_check_catches_a_too_coarse_step(params1):
+def test_the_convergence_check_catches_a_too_coarse_step(params_one_mode):
     """The fit's check of its own simulation (identification.ConvergenceCheck): with smooth
     friction the motor rows need 16 steps per period (mrhs_jax.ModalRK4.default_substeps);
     a fit at 8 steps passes nothing silently: the loss at the estimates moves by hundreds
     at 16 steps and the warning names the remedy; at the default 16 the check passes (32
     steps move the estimates by less than 0.1 of their standard errors)."""
-    ref = mj.reference_preset(params1, "paper-like", duration=1.5)
-    log = idn.synthesize(params1, ref, seed=3, friction="smooth")
+    ref = mj.reference_preset(params_one_mode, "paper-like", duration=1.5)
+    log = idn.synthesize(params_one_mode, ref, seed=3, friction="smooth")
     kw = dict(free=["EI", "rho", "wheel_motor.A"], strategy=idn.Strategy.replay(spectral=False), max_steps=20)
-    ok = idn.fit([log], params1, **kw)
+    ok = idn.fit([log], params_one_mode, **kw)
     c = ok.convergence
     assert c["passed"] and (c["substeps"], c["fine_substeps"]) == (16, 32)
     assert abs(c["loss_change"]) < 0.5 and c["largest_shift_in_stderr"] < 0.1
     assert set(c["shifts"]) == set(ok.names) and ok.to_json()["convergence"]["passed"] is True
-    coarse = idn.fit([log], params1, sim=SimOptions(substeps=8), **kw)
+    coarse = idn.fit([log], params_one_mode, sim=SimOptions(substeps=8), **kw)
     c = coarse.convergence
     assert not c["passed"] and (c["substeps"], c["fine_substeps"]) == (8, 16) and abs(c["loss_change"]) > 10
     assert any("too coarse" in w and "--substeps 16" in w for w in coarse.warnings), coarse.warnings
     # off on request
-    assert idn.fit([log], params1, convergence=None, **kw).convergence == {}
+    assert idn.fit([log], params_one_mode, convergence=None, **kw).convergence == {}
 
 
-def test_a_method_that_a_stage_cannot_honour_is_said(params1, clean_log):
+def test_a_method_that_a_stage_cannot_honour_is_said(params_one_mode, clean_log):
     """--method reaches every stage that can take it and the others say so: optimistix's
     solve cannot hold parameters of the free set (the exact law's observer holds the V_f^S),
     so such a stage runs Levenberg-Marquardt and its result notes it, where it raised before;
     the exact stage always runs LM, and the fit's notes say that too."""
     from identification import fit_stage
 
-    r = fit_stage([clean_log], params1, free=["EI", "rho"], fixed=["rho"], method="optimistix", options=SimOptions(loop="replay"),
+    r = fit_stage([clean_log], params_one_mode, free=["EI", "rho"], fixed=["rho"], method="optimistix", options=SimOptions(loop="replay"),
                   max_steps=3, channels=["gamma_c", "p_t", "h_t"])
     assert r.method == "lm" and any("cannot hold antenna.rho" in n for n in r.notes), r.notes
     assert r.names == ["antenna.EI"]
-    log = idn.synthesize(params1, mj.reference_preset(params1, "paper-like", duration=0.8), seed=5)
-    res = idn.fit([log], params1, free=["EI", "wheel_motor.A"], method="adam", max_steps=2, convergence=None,
+    log = idn.synthesize(params_one_mode, mj.reference_preset(params_one_mode, "paper-like", duration=0.8), seed=5)
+    res = idn.fit([log], params_one_mode, free=["EI", "wheel_motor.A"], method="adam", max_steps=2, convergence=None,
                   strategy=idn.Strategy((idn.ExactFrictionReplay(rounds=1, steps=2, propagate=False, fallback=None, ahead=False),), closed_loop_rmse=False))
     assert res.friction == "exact"
     assert any("method 'adam': ExactFrictionReplay runs Levenberg-Marquardt" in n for n in res.notes), res.notes

@@ -20,20 +20,20 @@ QUIET = idn.SensorModel(ft_noise=0.0, ft_offset=3e-4, ft_drop=0.0, mocap_noise=0
 
 
 @pytest.fixture(scope="module")
-def exact_log(params1):
-    ref = mj.reference_preset(params1, "paper-like", duration=2.0)
-    return idn.synthesize(params1, ref, seed=3, sensors=QUIET, friction="exact")
+def exact_log(params_one_mode):
+    ref = mj.reference_preset(params_one_mode, "paper-like", duration=2.0)
+    return idn.synthesize(params_one_mode, ref, seed=3, sensors=QUIET, friction="exact")
 
 
-def test_profile_scans_bound_the_static_friction_levels(params1, exact_log):
+def test_profile_scans_bound_the_static_friction_levels(params_one_mode, exact_log):
     opts = SimOptions(friction="exact", loop="replay")
-    wheel = profile_scan([exact_log], params1, "wheel_motor.VfS", opts)
+    wheel = profile_scan([exact_log], params_one_mode, "wheel_motor.VfS", opts)
     lo, hi = wheel["interval"]
     # nothing below: the loss is flat down to the scan's edge (70% of 340 cu)
     assert lo is None
     # above: a push of 350 cu minus the wheel's load must break away
     assert hi is not None and 340.0 < hi < 380.0
-    antenna = mj.set_value(params1, "antenna_motor.VfS", 18.0 * 1.08)
+    antenna = mj.set_value(params_one_mode, "antenna_motor.VfS", 18.0 * 1.08)
     prof = profile_scan([exact_log], antenna, "antenna_motor.VfS", opts)
     lo, hi = prof["interval"]
     assert lo is not None and hi is not None and lo < 18.0 < hi
@@ -48,13 +48,13 @@ def test_profile_scans_bound_the_static_friction_levels(params1, exact_log):
         assert 0.5 * float(r @ r) == pytest.approx(loss, rel=1e-12, abs=1e-12), v
 
 
-def test_batched_scan_equals_one_replay_at_a_time(params1, exact_log, monkeypatch):
+def test_batched_scan_equals_one_replay_at_a_time(params_one_mode, exact_log, monkeypatch):
     """The scan's grid replayed in vmapped batches (the default) gives the grid, losses and
     estimate of the scan that replays one point at a time."""
     from identification import _profile
 
     opts = SimOptions(friction="exact", loop="replay")
-    antenna = mj.set_value(params1, "antenna_motor.VfS", 18.0 * 1.08)
+    antenna = mj.set_value(params_one_mode, "antenna_motor.VfS", 18.0 * 1.08)
     assert _profile.SCAN_BATCH > 1
     batched = profile_scan([exact_log], antenna, "antenna_motor.VfS", opts)
     # the batched program not ready yet (compiling in the background): one point at a time
@@ -71,8 +71,8 @@ def test_batched_scan_equals_one_replay_at_a_time(params1, exact_log, monkeypatc
     assert alone["replays"] <= batched["replays"] <= len(batched["grid"])
 
 
-def test_exact_polish_recovers_the_antenna_motor(params1, exact_log):
-    start = mj.set_value(mj.set_value(params1, "antenna_motor.A", 11956.0 * 1.03), "antenna_motor.VfS", 18.0 * 0.92)
+def test_exact_polish_recovers_the_antenna_motor(params_one_mode, exact_log):
+    start = mj.set_value(mj.set_value(params_one_mode, "antenna_motor.A", 11956.0 * 1.03), "antenna_motor.VfS", 18.0 * 0.92)
     r = idn.exact_polish([exact_log], start, free=["antenna_motor.A", "antenna_motor.VfS"], rounds=2)
     assert r.friction == "exact"
     A, VfS = (float(v) for v in r.values)
@@ -86,7 +86,7 @@ def test_exact_polish_recovers_the_antenna_motor(params1, exact_log):
     # point replayed in a batch and one replayed alone differ by rounding)
     on = g[np.abs(L - L.min()) <= 1e-12 * max(L.min(), 1.0)]
     assert VfS == pytest.approx(math.sqrt(on.min() * on.max()), rel=1e-9)
-    js = r.to_json(params1)
+    js = r.to_json(params_one_mode)
     assert js["friction"] == "exact" and "antenna_motor.VfS" in js["profiles"]
     assert js["parameters"]["antenna_motor.VfS"]["unit"] == "cu"
 
@@ -103,7 +103,7 @@ def test_plateau_middle():
     assert plateau_middle(prof, 20.0, 0.01) is None
 
 
-def test_a_plateau_the_scan_puts_lower_is_refitted_to_convergence(params1, exact_log, monkeypatch):
+def test_a_plateau_the_scan_puts_lower_is_refitted_to_convergence(params_one_mode, exact_log, monkeypatch):
     """A V_f^S plateau that the linearised profile puts lower than the current one by more
     than 2 sigma is refitted for `steps` LM steps, not POLISH_ROUND: the others may have
     far to go (robustness trial 11: the wheel's A and B 9%, V_f^K 20%; four steps ended
@@ -135,7 +135,7 @@ def test_a_plateau_the_scan_puts_lower_is_refitted_to_convergence(params1, exact
 
     monkeypatch.setattr(_exact, "profile_scan", scan)
     monkeypatch.setattr(_exact, "fit_stage", fit)
-    r = idn.exact_polish([exact_log], params1, free=["antenna_motor.A", name], rounds=1, steps=7, propagate=False)
+    r = idn.exact_polish([exact_log], params_one_mode, free=["antenna_motor.A", name], rounds=1, steps=7, propagate=False)
     est = float(r.values[1])
     faked = [(v, k) for v, k in refits if v > 1.03 * 18.0 * 1.001]
     assert faked and all(k == 7 for _, k in faked), refits
@@ -144,13 +144,13 @@ def test_a_plateau_the_scan_puts_lower_is_refitted_to_convergence(params1, exact
     assert est == pytest.approx(18.0, rel=0.03)
 
 
-def test_fit_cli_ends_with_the_exact_stage(tmp_path, params1, exact_log):
+def test_fit_cli_ends_with_the_exact_stage(tmp_path, params_one_mode, exact_log):
     """The whole pipeline (ObserverReplay, then ExactFrictionReplay) through the CLI, report included."""
     import json
 
     from mrhs_cli import main
 
-    f = idn.write_log(tmp_path / "log.csv", exact_log, params=params1)
+    f = idn.write_log(tmp_path / "log.csv", exact_log, params=params_one_mode)
     ov = tmp_path / "p.toml"
     ov.write_text("[model]\nn_modes = 1\n")
     init = tmp_path / "init.toml"
@@ -199,12 +199,12 @@ def _fit_cli(tmp_path, log_path, *extra):
     return idn.read_fit_json(out), text, buf.getvalue()
 
 
-def test_fit_cli_retries_a_fit_that_misses(tmp_path, params1, exact_log):
+def test_fit_cli_retries_a_fit_that_misses(tmp_path, params_one_mode, exact_log):
     """A model mismatch (rho held 15% off) makes the first path miss by the misfit test:
     the retry runs (ClosedLoopFit first), then the rescue (the exact law's observer), every
     path is recorded, the miss is printed with its channels, and fit.json is written whole
     and read back."""
-    f = idn.write_log(tmp_path / "log.csv", exact_log, params=params1)
+    f = idn.write_log(tmp_path / "log.csv", exact_log, params=params_one_mode)
     held = tmp_path / "held.toml"
     held.write_text("[antenna]\nrho = 6.095e-3\n")  # +15%, held (a held value comes from --params; --init refuses it)
     js, text, printed = _fit_cli(tmp_path, f, "--params", str(held))
@@ -219,10 +219,10 @@ def test_fit_cli_retries_a_fit_that_misses(tmp_path, params1, exact_log):
     assert json.loads(text) == js
 
 
-def test_fit_cli_without_voltages_fits_the_closed_loop(tmp_path, params1, exact_log):
+def test_fit_cli_without_voltages_fits_the_closed_loop(tmp_path, params_one_mode, exact_log):
     lg = idn.ExperimentLog(t=exact_log.t, data={k: v for k, v in exact_log.data.items() if k not in ("V_w", "V_a")}, meta=dict(exact_log.meta),
                            path="novolt.csv")
-    f = idn.write_log(tmp_path / "novolt.csv", lg, params=params1)
+    f = idn.write_log(tmp_path / "novolt.csv", lg, params=params_one_mode)
     js, _, printed = _fit_cli(tmp_path, f, "--init", str(_init(tmp_path)), "--max-steps", "8")
     ran = [s["stage"] for s in js["stages"] if s["ran"]]
     assert ran == ["ClosedLoopFit"] and js["friction"] == "smooth"
@@ -231,10 +231,10 @@ def test_fit_cli_without_voltages_fits_the_closed_loop(tmp_path, params1, exact_
     assert "misfit test" in printed
 
 
-def test_fit_cli_smooth_replay_paths(tmp_path, params1, exact_log):
+def test_fit_cli_smooth_replay_paths(tmp_path, params_one_mode, exact_log):
     """--no-exact-stage (ObserverReplay, then SmoothReplay) and --loop replay
     (SmoothReplay alone): smooth-friction estimates, the stages recorded."""
-    f = idn.write_log(tmp_path / "log.csv", exact_log, params=params1)
+    f = idn.write_log(tmp_path / "log.csv", exact_log, params=params_one_mode)
     js, _, _ = _fit_cli(tmp_path, f, "--init", str(_init(tmp_path)), "--no-exact-stage", "--no-retry")
     assert [s["stage"] for s in js["stages"] if s["ran"]] == ["ObserverReplay", "SmoothReplay"] and js["friction"] == "smooth"
     js2, _, _ = _fit_cli(tmp_path, f, "--init", str(_init(tmp_path)), "--loop", "replay")
@@ -250,7 +250,7 @@ def _init(tmp_path):
     return init
 
 
-def test_a_shorter_log_padded_to_a_longer_ones_shapes_has_the_same_rmse(params1, exact_log):
+def test_a_shorter_log_padded_to_a_longer_ones_shapes_has_the_same_rmse(params_one_mode, exact_log):
     """`mrhs fit --validate`: a validation log no longer than a fitted one is padded to its
     shapes (identification._data.pad_like), so its closed loop runs the program compiled
     for the fit; the padding is masked out and the loop is causal, so the RMSE per channel
@@ -259,20 +259,20 @@ def test_a_shorter_log_padded_to_a_longer_ones_shapes_has_the_same_rmse(params1,
     from identification._log import MEASURED
     from identification._residuals import channel_rmse
 
-    short = idn.synthesize(params1, mj.reference_preset(params1, "paper-like", duration=1.5), seed=4, sensors=QUIET, friction="exact")
-    like = [prepare(exact_log, params1, channels=list(MEASURED), loop="closed")]
-    d = prepare(short, params1, channels=list(MEASURED), loop="closed")
+    short = idn.synthesize(params_one_mode, mj.reference_preset(params_one_mode, "paper-like", duration=1.5), seed=4, sensors=QUIET, friction="exact")
+    like = [prepare(exact_log, params_one_mode, channels=list(MEASURED), loop="closed")]
+    d = prepare(short, params_one_mode, channels=list(MEASURED), loop="closed")
     padded = pad_like(d, like)
     assert padded.reference.t.shape == like[0].reference.t.shape
     assert all(padded.channels[c].y.shape == like[0].channels[c].y.shape for c in d.channels)
     assert n_samples((padded,)) == n_samples((d,)) == sum(short.channel(c)[0].size for c in d.channels)
     np.testing.assert_array_equal(padded.reference.t[: d.reference.t.shape[0]], d.reference.t)
     assert pad_like(like[0], [d]) is like[0]  # longer than every shape offered: itself
-    assert pad_like(d, [prepare(exact_log, params1, channels=["theta_a"], loop="closed")]) is d  # other channels: itself
+    assert pad_like(d, [prepare(exact_log, params_one_mode, channels=["theta_a"], loop="closed")]) is d  # other channels: itself
     opts = SimOptions(loop="closed", friction="exact")
     # simulated 5% off the log's parameters: RMSE well above rounding
-    off = mj.set_value(mj.set_value(params1, "antenna.EI", 1.05 * float(mj.get_value(params1, "antenna.EI"))),
-                       "antenna_motor.A", 0.95 * float(mj.get_value(params1, "antenna_motor.A")))
+    off = mj.set_value(mj.set_value(params_one_mode, "antenna.EI", 1.05 * float(mj.get_value(params_one_mode, "antenna.EI"))),
+                       "antenna_motor.A", 0.95 * float(mj.get_value(params_one_mode, "antenna_motor.A")))
     plain, = channel_rmse(off, [d], [short], opts)
     reused, = channel_rmse(off, [d], [short], opts, like=like)
     assert plain["gamma_c"]["rmse"] > 0.1 * plain["gamma_c"]["noise"] and plain["theta_a"]["rmse"] > 0.1 * plain["theta_a"]["noise"]

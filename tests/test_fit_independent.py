@@ -1,6 +1,6 @@
 """The fit of a log made by the independent NumPy/SciPy implementation, at the paper's configuration.
 
-The log (tests/independent_log.py): n = 4 modes, exact stick-slip friction located by
+The log (tests/support/independent_log.py): n = 4 modes, exact stick-slip friction located by
 events, DOP853 at rtol 1e-9; the paper-like run (10 s: motion, sweep, 4 s at rest for
 the ring-down) through the sensor model of identification.synthesize; the truth 5-10%
 away from Tables II-III in the nine parameters of Tables II-III (mixed signs). The fit

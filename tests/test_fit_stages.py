@@ -16,8 +16,8 @@ QUIET_SENSORS = idn.SensorModel(ft_noise=0.0, ft_offset=3e-4, ft_drop=0.0, mocap
 
 
 @pytest.fixture(scope="module")
-def short_log(params1):
-    return idn.synthesize(params1, mj.reference_preset(params1, "paper-like", duration=0.5), seed=2, sensors=QUIET_SENSORS, friction="smooth")
+def short_log(params_one_mode):
+    return idn.synthesize(params_one_mode, mj.reference_preset(params_one_mode, "paper-like", duration=0.5), seed=2, sensors=QUIET_SENSORS, friction="smooth")
 
 
 def _without(log, names, path):
@@ -64,13 +64,13 @@ def test_observer_needs_the_encoders_and_spectral_start_a_ring_down(short_log):
     assert idn.SpectralStart().needs(_problem([noft])) == ["lab/noft.csv: no gamma_c column (the FT sensor)"]
 
 
-def test_cycle_rescan_runs_without_a_ring_down_or_on_a_misfit(short_log, params1):
+def test_cycle_rescan_runs_without_a_ring_down_or_on_a_misfit(short_log, params_one_mode):
     assert idn.CycleRescan().needs(_problem([short_log], free=("rho",))) == ["antenna.EI is not free"]
     novolt = _without(short_log, {"V_w", "V_a"}, "lab/run3.csv")
     (msg,) = idn.CycleRescan().needs(_problem([novolt]))
     assert msg.startswith("lab/run3.csv: no V_w and no V_a column")
     assert idn.CycleRescan().needs(_problem([short_log])) == []  # 0.5 s of motion, no ring-down
-    ring = idn.synthesize(params1, mj.reference_preset(params1, "ring", duration=1.5), seed=3, sensors=QUIET_SENSORS, friction="smooth")
+    ring = idn.synthesize(params_one_mode, mj.reference_preset(params_one_mode, "ring", duration=1.5), seed=3, sensors=QUIET_SENSORS, friction="smooth")
     ring.path = "lab/ring.csv"
     (msg,) = idn.CycleRescan().needs(_problem([short_log, ring]))
     assert msg.startswith("lab/ring.csv: a ring-down") and msg.endswith("passes the misfit test")
@@ -79,17 +79,17 @@ def test_cycle_rescan_runs_without_a_ring_down_or_on_a_misfit(short_log, params1
     assert idn.CycleRescan(on_misfit=False).needs(_problem([short_log, ring]), misfit_passed=False) != []
 
 
-def test_the_driver_refuses_before_any_work(short_log, params1):
+def test_the_driver_refuses_before_any_work(short_log, params_one_mode):
     bad = _without(short_log, {"V_w", "V_a"}, "lab/run3.csv")
     # the default strategy: the optional observer is skipped, the exact stage refuses
     with pytest.raises(idn.FitError, match="ExactFrictionReplay cannot run: lab/run3.csv"):
-        idn.fit([bad], params1, free=["antenna_motor.A"], strategy=idn.Strategy.default())
+        idn.fit([bad], params_one_mode, free=["antenna_motor.A"], strategy=idn.Strategy.default())
     with pytest.raises(idn.FitError, match="no stage that fits"):
-        idn.fit([short_log], params1, free=["rho"], strategy=idn.Strategy((idn.SpectralStart(),)))
+        idn.fit([short_log], params_one_mode, free=["rho"], strategy=idn.Strategy((idn.SpectralStart(),)))
     with pytest.raises(idn.FitError, match="exact-only logs are fitted by ExactFrictionReplay"):
-        idn.fit([short_log], params1, free=["rho"], strategy=idn.Strategy.replay(), exact_only=[_without(short_log, set(), "lab/brk.csv")])
+        idn.fit([short_log], params_one_mode, free=["rho"], strategy=idn.Strategy.replay(), exact_only=[_without(short_log, set(), "lab/brk.csv")])
     with pytest.raises(idn.FitError, match="every log is exact-only"):
-        idn.fit([short_log], params1, free=["rho"], exact_only=[short_log])
+        idn.fit([short_log], params_one_mode, free=["rho"], exact_only=[short_log])
 
 
 def test_default_strategy_and_its_retry_are_stage_objects():
@@ -112,13 +112,13 @@ def test_default_strategy_and_its_retry_are_stage_objects():
     assert idn.Strategy.default(retry=False).rescue is None and idn.Strategy.default(exact=False).rescue is None
 
 
-def test_the_exact_observer_holds_the_static_friction_levels(params1):
+def test_the_exact_observer_holds_the_static_friction_levels(params_one_mode):
     """ObserverReplay(friction="exact"): the replay with stick-slip events, corrected
     towards the encoders; V_f^S held (zero gradient), the others fitted towards the truth."""
     from identification._stages import FitState
 
-    log = idn.synthesize(params1, mj.reference_preset(params1, "paper-like", duration=2.0), seed=4, friction="exact")
-    start = mj.set_value(mj.set_value(params1, "antenna_motor.A", 1.05 * 11956.0), "antenna_motor.VfS", 16.0)
+    log = idn.synthesize(params_one_mode, mj.reference_preset(params_one_mode, "paper-like", duration=2.0), seed=4, friction="exact")
+    start = mj.set_value(mj.set_value(params_one_mode, "antenna_motor.A", 1.05 * 11956.0), "antenna_motor.VfS", 16.0)
     problem = _problem([log], free=("antenna_motor.A", "antenna_motor.VfS"))
     st = idn.ObserverReplay(10, friction="exact").run(problem, FitState(params=start), final=False)
     assert st.sim.friction == "exact" and st.sim.loop == "replay"
@@ -146,7 +146,7 @@ def test_damping_is_one_shared_ratio(params):
         FreeSet.build(mixed, ["antenna.zeta"])
 
 
-def test_result_json_is_plain(params1):
+def test_result_json_is_plain(params_one_mode):
     from identification._result import plain
 
     obj = {"a": np.bool_(True), "b": [np.float64(1.5), np.int64(3)], "c": (np.arange(2),), "d": {"e": np.array([[1.0]])}}
@@ -155,13 +155,13 @@ def test_result_json_is_plain(params1):
     assert type(out["a"]) is bool
 
 
-def test_a_damped_rods_ratio_is_recovered(params1):
+def test_a_damped_rods_ratio_is_recovered(params_one_mode):
     """A short log of a damped rod (zeta = 1%, a ring-down after an antenna step; FT and
     motion-capture noise as shipped), fitted from the undamped rod: zeta within 10% and 3
     standard errors of the truth."""
-    truth = mj.set_value(params1, "antenna.zeta", 0.01)
+    truth = mj.set_value(params_one_mode, "antenna.zeta", 0.01)
     log = idn.synthesize(truth, mj.reference_preset(truth, "ring", duration=2.0), seed=8, friction="smooth")
-    res = idn.fit([log], params1, free=["antenna.zeta", "EI"], strategy=idn.Strategy((idn.SmoothReplay(),), closed_loop_rmse=False), max_steps=30)
+    res = idn.fit([log], params_one_mode, free=["antenna.zeta", "EI"], strategy=idn.Strategy((idn.SmoothReplay(),), closed_loop_rmse=False), max_steps=30)
     i = res.names.index("antenna.zeta")
     z, se = float(res.values[i]), float(res.stderr[i])
     assert 0 < se < 0.001
@@ -171,15 +171,15 @@ def test_a_damped_rods_ratio_is_recovered(params1):
     assert js["parameters"]["antenna.zeta"]["reference"] == 0.01 and js["stages"][0]["stage"] == "SmoothReplay"
 
 
-def test_an_undamped_rods_ratio_is_a_one_sided_bound(params1, capsys):
+def test_an_undamped_rods_ratio_is_a_one_sided_bound(params_one_mode, capsys):
     """The same log of an undamped rod: zeta ends at its bound 0, where a standard error
     means nothing; the fit reports the one-sided 95% bound instead (the loss scanned up to
     its rise of 1.353, the others held), in the result, fit.json and the summary: a ring of
     2 s at the shipped noise excludes a damping ratio of a few 1e-5. (With this noise seed
     the estimate is clamped at 0; with seed 8 it ends at 5.0e-5 +- 2.5e-5, off the bound,
     and is reported as an estimate with its standard error.)"""
-    log = idn.synthesize(params1, mj.reference_preset(params1, "ring", duration=2.0), seed=4, friction="smooth")
-    res = idn.fit([log], params1, free=["antenna.zeta", "EI"], strategy=idn.Strategy((idn.SmoothReplay(),), closed_loop_rmse=False), max_steps=30)
+    log = idn.synthesize(params_one_mode, mj.reference_preset(params_one_mode, "ring", duration=2.0), seed=4, friction="smooth")
+    res = idn.fit([log], params_one_mode, free=["antenna.zeta", "EI"], strategy=idn.Strategy((idn.SmoothReplay(),), closed_loop_rmse=False), max_steps=30)
     i = res.names.index("antenna.zeta")
     assert float(res.values[i]) == 0.0
     b = res.bounds["antenna.zeta"]
@@ -192,13 +192,13 @@ def test_an_undamped_rods_ratio_is_a_one_sided_bound(params1, capsys):
     assert bound_text("antenna.zeta", b, "1").startswith(f"antenna.zeta < {b['upper_95']:.3g} 1 (95%, one-sided")
 
 
-def test_the_exact_stage_frees_the_damping_ratio(params1):
+def test_the_exact_stage_frees_the_damping_ratio(params_one_mode):
     """ExactFrictionReplay with antenna.zeta free (one ratio for every mode) ends with a
     result (it crashed converting the per-mode start to a number: the robustness trial's
     damped log)."""
-    truth = mj.set_value(params1, "antenna.zeta", 0.01)
+    truth = mj.set_value(params_one_mode, "antenna.zeta", 0.01)
     log = idn.synthesize(truth, mj.reference_preset(truth, "ring", duration=1.0), seed=9, friction="exact")
-    res = idn.fit([log], params1, free=["antenna.zeta", "EI"], strategy=idn.Strategy((idn.ExactFrictionReplay(rounds=1, steps=6),), closed_loop_rmse=False),
+    res = idn.fit([log], params_one_mode, free=["antenna.zeta", "EI"], strategy=idn.Strategy((idn.ExactFrictionReplay(rounds=1, steps=6),), closed_loop_rmse=False),
                   max_steps=6)
     i = res.names.index("antenna.zeta")
     assert res.friction == "exact" and float(res.initial[i]) == 0.0
@@ -233,7 +233,7 @@ class _Traces(list):
         self.main += threading.current_thread() is threading.main_thread()
 
 
-def _count_traces(monkeypatch, params1):
+def _count_traces(monkeypatch, params_one_mode):
     """The closed loops traced from here on counted (and those of the main thread); no
     program read back traced from an earlier run; and the short exact-friction log the
     compilation-ahead tests fit."""
@@ -242,11 +242,11 @@ def _count_traces(monkeypatch, params1):
     traces = _Traces()
     monkeypatch.setattr(_simulate, "TRACE_COUNT", traces)
     monkeypatch.setattr(_programs, "_FOLDER", [None])
-    truth = params1.replace(**{"antenna.EI": 0.95 * params1.antenna.EI})
+    truth = params_one_mode.replace(**{"antenna.EI": 0.95 * params_one_mode.antenna.EI})
     return traces, idn.synthesize(truth, mj.reference_preset(truth, "paper-like", duration=0.6), seed=4, friction="exact")
 
 
-def test_the_first_fitting_stage_is_compiled_ahead_while_the_start_stages_run(params1, monkeypatch):
+def test_the_first_fitting_stage_is_compiled_ahead_while_the_start_stages_run(params_one_mode, monkeypatch):
     """Where start stages (SpectralStart, here a stand-in that fits nothing) run before the
     first fitting stage, that stage's programs (ObserverReplay's residuals and Jacobian)
     compile in the background beside them: on empty caches ObserverReplay traces no
@@ -266,7 +266,7 @@ def test_the_first_fitting_stage_is_compiled_ahead_while_the_start_stages_run(pa
         def run(self, problem, state, final):
             return state
 
-    traces, log = _count_traces(monkeypatch, params1)
+    traces, log = _count_traces(monkeypatch, params_one_mode)
     traced = []
     real = _stages.fit_stage
 
@@ -280,7 +280,7 @@ def test_the_first_fitting_stage_is_compiled_ahead_while_the_start_stages_run(pa
 
     def run(stages):
         stream = io.StringIO()
-        res = idn.fit([log], params1, free=["EI", "antenna_motor.A"], strategy=idn.Strategy(stages), max_steps=3, progress=idn.Progress(stream))
+        res = idn.fit([log], params_one_mode, free=["EI", "antenna_motor.A"], strategy=idn.Strategy(stages), max_steps=3, progress=idn.Progress(stream))
         return res, stream.getvalue()
 
     jax.clear_caches()
@@ -318,7 +318,7 @@ def test_compile_ahead_says_what_it_waits_for_when_closed():
     assert "waiting" not in again.getvalue()
 
 
-def test_the_exact_stage_is_compiled_ahead(params1, monkeypatch):
+def test_the_exact_stage_is_compiled_ahead(params_one_mode, monkeypatch):
     """With ExactFrictionReplay after another stage, its programs compile in a background
     thread while the first stage runs (identification/_ahead.py), and so do those of the
     report's closed loop: on empty caches neither traces a closed loop in the main thread
@@ -330,7 +330,7 @@ def test_the_exact_stage_is_compiled_ahead(params1, monkeypatch):
 
     from identification import _fit, _stages
 
-    traces, log = _count_traces(monkeypatch, params1)
+    traces, log = _count_traces(monkeypatch, params_one_mode)
     traced = {}
 
     def counting(key, fn):
@@ -349,7 +349,7 @@ def test_the_exact_stage_is_compiled_ahead(params1, monkeypatch):
         stream = io.StringIO()
         strategy = idn.Strategy((idn.ObserverReplay(3), idn.ExactFrictionReplay(rounds=1, steps=3, propagate=False, ahead=ahead)))
         before = traces[0]
-        res = idn.fit([log], params1, free=["EI", "antenna_motor.A"], strategy=strategy, max_steps=3, progress=idn.Progress(stream))
+        res = idn.fit([log], params_one_mode, free=["EI", "antenna_motor.A"], strategy=strategy, max_steps=3, progress=idn.Progress(stream))
         return res, traces[0] - before, stream.getvalue()
 
     jax.clear_caches()  # nothing compiled by the tests before

@@ -1,5 +1,5 @@
 """The simulator's runs against the outputs it gave before a structural change
-(tests/data/golden_runs.npz, written once by tests/golden_runs.py): every drive, both
+(tests/data/golden_runs.npz, written once by tests/support/golden_runs.py): every drive, both
 friction laws, fine output, the exact angles fed back, a replaced compensator and a
 gradient. On the machine that wrote the file they agree bit for bit (checked when it was
 written); the tolerance here, 1e-12 of each signal's scale, admits another CPU's rounding

@@ -1,4 +1,4 @@
-"""mrhs_jax.simulate against the independent NumPy/SciPy implementation (tests/numpy_model.py)."""
+"""mrhs_jax.simulate against the independent NumPy/SciPy implementation (tests/support/numpy_model.py)."""
 
 import numpy as np
 import pytest

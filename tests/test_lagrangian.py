@@ -19,14 +19,14 @@ def _state(seed, n=4, w_scale=1.0):
 
 
 @pytest.fixture(scope="module")
-def pm():
+def params_and_modes():
     p = mj.default_params().replace(**{"antenna.J_a": 2e-5})
     return p, mj.modes(p)
 
 
 @pytest.mark.parametrize("seed", [0, 1, 2])
-def test_derived_equals_corrected_printed(pm, seed):
-    p, m = pm
+def test_derived_equals_corrected_printed(params_and_modes, seed):
+    p, m = params_and_modes
     Q, Qd, Qdd = _state(seed)
     E = mj.generalized_forces(p, m, Q, Qd, Qdd, full=False)
     P = mj.printed_equations_corrected(p, m, Q, Qd, Qdd)
@@ -34,9 +34,9 @@ def test_derived_equals_corrected_printed(pm, seed):
     np.testing.assert_allclose(E, P, atol=1e-12 * float(jnp.max(scale)))
 
 
-def test_printed_11_12_misprints_are_real(pm):
+def test_printed_11_12_misprints_are_real(params_and_modes):
     """The printed (11)-(12) differ from the derivation exactly by the corrected terms."""
-    p, m = pm
+    p, m = params_and_modes
     Q, Qd, Qdd = _state(3)
     E = mj.generalized_forces(p, m, Q, Qd, Qdd, full=False)
     Pr = printed_equations_as_printed(p, m, Q, Qd, Qdd)
@@ -47,16 +47,16 @@ def test_printed_11_12_misprints_are_real(pm):
     np.testing.assert_allclose(E[2:], Pr[2:], rtol=1e-12, atol=1e-15)  # (13) and (26) as printed hold
 
 
-def test_modal_rows_are_eq26(pm):
-    p, m = pm
+def test_modal_rows_are_eq26(params_and_modes):
+    p, m = params_and_modes
     Q, Qd, Qdd = _state(4)
     E = mj.generalized_forces(p, m, Q, Qd, Qdd, full=False)
     u = mj.u_vector(Q[2], Qdd[2], Qdd[0], Qdd[1])
     np.testing.assert_allclose(E[3:], Qdd[3:] + mj.W_matrix(m) @ Q[3:] - mj.P_matrix(p, m) @ u, rtol=1e-11, atol=1e-14)
 
 
-def test_full_kinetics_differs_at_second_order_and_by_centrifugal_term(pm):
-    p, m = pm
+def test_full_kinetics_differs_at_second_order_and_by_centrifugal_term(params_and_modes):
+    p, m = params_and_modes
     diffs = []
     for eps in (1e-1, 1e-2):
         Q, Qd, Qdd = _state(5, w_scale=eps)
@@ -69,9 +69,9 @@ def test_full_kinetics_differs_at_second_order_and_by_centrifugal_term(pm):
     assert diffs[0] / diffs[1] == pytest.approx(100.0, rel=0.05)
 
 
-def test_gravity_equilibrium_from_lagrangian(pm):
+def test_gravity_equilibrium_from_lagrangian(params_and_modes):
     """At rest, the modal rows vanish at the static state W phi = P u(0)."""
-    p, m = pm
+    p, m = params_and_modes
     th = 0.35
     phi = mj.static_modal_state(p, th, m)
     Q = jnp.concatenate([jnp.array([0.0, 0.02, th]), phi])

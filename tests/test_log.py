@@ -10,18 +10,18 @@ from identification import LogError, read_log, synthesize, write_log
 
 
 @pytest.fixture(scope="module")
-def short_log(params1):
-    ref = mj.reference_preset(params1, "paper-like", duration=1.0)
-    return synthesize(params1, ref, seed=7)
+def short_log(params_one_mode):
+    ref = mj.reference_preset(params_one_mode, "paper-like", duration=1.0)
+    return synthesize(params_one_mode, ref, seed=7)
 
 
-def test_synthetic_log_is_labelled_and_round_trips(tmp_path, short_log, params1):
-    f = write_log(tmp_path / "log.csv", short_log, params=params1)
+def test_synthetic_log_is_labelled_and_round_trips(tmp_path, short_log, params_one_mode):
+    f = write_log(tmp_path / "log.csv", short_log, params=params_one_mode)
     text = f.read_text()
     assert "# synthetic: true" in text and "# seed: 7" in text and "SYNTHETIC DATA" in text
     assert "t [s],theta_w [count],theta_a [count],gamma_c [N m],p_b [mm]" in text
     before = f.read_bytes()
-    back = read_log(f, params1)
+    back = read_log(f, params_one_mode)
     assert f.read_bytes() == before  # the reader never modifies its input
     assert back.synthetic and back.meta["seed"] == "7"
     rec = json.loads(back.meta["params"])
@@ -34,7 +34,7 @@ def test_synthetic_log_is_labelled_and_round_trips(tmp_path, short_log, params1)
     t_moc, _ = back.channel("p_b")
     assert np.allclose(np.diff(t_enc), 0.01) and np.median(np.diff(t_moc)) == pytest.approx(1 / 120, rel=1e-6)
     # encoders read whole counts
-    counts = back.data["theta_a"][np.isfinite(back.data["theta_a"])] / float(params1.antenna_motor.rad_per_count)
+    counts = back.data["theta_a"][np.isfinite(back.data["theta_a"])] / float(params_one_mode.antenna_motor.rad_per_count)
     np.testing.assert_allclose(counts, np.round(counts), atol=1e-6)
 
 
@@ -83,16 +83,16 @@ def test_missing_samples_and_missing_channel(tmp_path):
         lg.ticks(0.01)
 
 
-def test_the_tip_is_about_the_rods_length_from_the_axle(tmp_path, params1):
+def test_the_tip_is_about_the_rods_length_from_the_axle(tmp_path, params_one_mode):
     """The motion capture's platform and tip in the right units, millimetres or metres, read
     alike; the same numbers in metres under a 'mm' header are refused with the hint
-    (tests/bad_input_corpus.py), and so is another robot's rod unless its parameters are
+    (tests/support/bad_input_corpus.py), and so is another robot's rod unless its parameters are
     given."""
     rows = [(0.0, 0.0, 22.2, 616.1, 82.2), (0.01, 0.1, 22.2, 616.2, 82.3), (0.02, 0.2, 22.3, 616.4, 82.1)]
     mm = _write(tmp_path, "t [s],p_b [mm],h_b [mm],p_t [mm],h_t [mm]\n" + "".join(",".join(map(str, r)) + "\n" for r in rows), "mm.csv")
     m = _write(tmp_path, "t [s],p_b [m],h_b [m],p_t [m],h_t [m]\n" + "".join(",".join(str(x if j == 0 else x / 1e3) for j, x in enumerate(r)) + "\n"
                                                                           for r in rows), "m.csv")
-    a, b = read_log(mm, params1), read_log(m, params1)
+    a, b = read_log(mm, params_one_mode), read_log(m, params_one_mode)
     for k in ("p_b", "h_b", "p_t", "h_t"):
         np.testing.assert_allclose(a.data[k], b.data[k], rtol=1e-12)
     # a rod three times as long (the tip three times as far from the axle): refused with the
@@ -100,32 +100,32 @@ def test_the_tip_is_about_the_rods_length_from_the_axle(tmp_path, params1):
     far = [(t, pb, hb, 3 * (pt - 142.3) + 142.3, 3 * (ht - 86.1) + 86.1) for t, pb, hb, pt, ht in rows]
     f = _write(tmp_path, "t [s],p_b [mm],h_b [mm],p_t [mm],h_t [mm]\n" + "".join(",".join(map(str, r)) + "\n" for r in far), "far.csv")
     with pytest.raises(LogError, match="pass the robot's own"):
-        read_log(f, params1)
-    assert read_log(f, mj.set_value(params1, "antenna.L", 3 * 0.474)).data["p_t"].size == 3
+        read_log(f, params_one_mode)
+    assert read_log(f, mj.set_value(params_one_mode, "antenna.L", 3 * 0.474)).data["p_t"].size == 3
 
 
-def test_the_platform_travels_as_the_wheel_rolls(tmp_path, params1):
+def test_the_platform_travels_as_the_wheel_rolls(tmp_path, params_one_mode):
     """p_b against the wheel encoder (eq. (1)): a platform rolled 200 mm read alike in
     millimetres and metres; the same metres under a 'mm' header refused with the hint; a
     wrong encoder resolution refused naming it; a short roll (under 20 mm) not judged."""
-    R = float(params1.platform.R)
+    R = float(params_one_mode.platform.R)
     th = np.linspace(0.0, -0.2 / R, 5)  # rad: 200 mm forwards
-    pb = -th * R + float(params1.platform.e) * np.cos(th + float(params1.platform.varphi))  # m, eq. (1)
+    pb = -th * R + float(params_one_mode.platform.e) * np.cos(th + float(params_one_mode.platform.varphi))  # m, eq. (1)
     def log(unit, scale, th_unit="rad", th_scale=1.0, name="x.csv"):
         w = [round(x * th_scale) if th_unit == "count" else x * th_scale for x in th]  # whole counts
         rows = "".join(f"{0.01 * k:.2f},{w[k]:.12g},{pb[k] * scale:.12g}\n" for k in range(5))
         return _write(tmp_path, f"t [s],theta_w [{th_unit}],p_b [{unit}]\n" + rows, name)
-    a, b = read_log(log("mm", 1e3, name="mm.csv"), params1), read_log(log("m", 1.0, name="m.csv"), params1)
+    a, b = read_log(log("mm", 1e3, name="mm.csv"), params_one_mode), read_log(log("m", 1.0, name="m.csv"), params_one_mode)
     np.testing.assert_allclose(a.data["p_b"], b.data["p_b"], rtol=1e-12)
     with pytest.raises(LogError, match=r"columns theta_w and p_b: .* rolls the platform 200 mm .* p_b spans 0\.1956 mm; read in m it fits: write its unit in the header as 'p_b \[m\]'"):
-        read_log(log("mm", 1.0, name="m_under_mm.csv"), params1)
+        read_log(log("mm", 1.0, name="m_under_mm.csv"), params_one_mode)
     # theta_w in counts read with 10x the resolution of the log's encoder
-    counts = log("mm", 1e3, th_unit="count", th_scale=1.0 / float(params1.wheel_motor.rad_per_count), name="counts.csv")
-    assert read_log(counts, params1).data["theta_w"].size == 5
+    counts = log("mm", 1e3, th_unit="count", th_scale=1.0 / float(params_one_mode.wheel_motor.rad_per_count), name="counts.csv")
+    assert read_log(counts, params_one_mode).data["theta_w"].size == 5
     with pytest.raises(LogError, match=r"encoder's resolution in the parameters \(wheel_motor.deg_per_count\)"):
-        read_log(counts, mj.set_value(params1, "wheel_motor.deg_per_count", 10 * float(mj.get_value(params1, "wheel_motor.deg_per_count"))))
+        read_log(counts, mj.set_value(params_one_mode, "wheel_motor.deg_per_count", 10 * float(mj.get_value(params_one_mode, "wheel_motor.deg_per_count"))))
     th = th / 20  # 10 mm of roll: not compared
-    assert read_log(log("mm", 1.0, name="short.csv"), params1).data["p_b"].size == 5
+    assert read_log(log("mm", 1.0, name="short.csv"), params_one_mode).data["p_b"].size == 5
 
 
 def test_references_off_the_control_grid_say_why(tmp_path):
@@ -141,7 +141,7 @@ def test_references_off_the_control_grid_say_why(tmp_path):
         read_log(_write(tmp_path, "t [s],theta_a [count],theta_a_ref [rad]\n" + rows, "t20.csv")).ticks(0.01)
 
 
-def test_a_log_is_written_whole_or_not_at_all(tmp_path, short_log, params1, monkeypatch):
+def test_a_log_is_written_whole_or_not_at_all(tmp_path, short_log, params_one_mode, monkeypatch):
     """write_log (mrhs synth's writer) writes beside the target and renames when complete:
     a failure while writing leaves neither a partial log nor its temporary file, and an
     existing file at the target stays as it was."""
@@ -156,8 +156,8 @@ def test_a_log_is_written_whole_or_not_at_all(tmp_path, short_log, params1, monk
 
     monkeypatch.setattr(_log, "_write_rows", broken)
     with pytest.raises(OSError, match="disk full"):
-        write_log(target, short_log, params=params1)
+        write_log(target, short_log, params=params_one_mode)
     assert target.read_text() == "the previous log\n" and sorted(p.name for p in tmp_path.iterdir()) == ["log.csv"]
     monkeypatch.undo()
-    write_log(target, short_log, params=params1)
-    assert read_log(target, params1).synthetic and sorted(p.name for p in tmp_path.iterdir()) == ["log.csv"]
+    write_log(target, short_log, params=params_one_mode)
+    assert read_log(target, params_one_mode).synthetic and sorted(p.name for p in tmp_path.iterdir()) == ["log.csv"]

@@ -1,7 +1,7 @@
 """batch_simulate across two processes (jax.distributed, CPU collectives), equal to one process.
 
 Two processes on this machine, each with one CPU device of its own, join through a
-coordinator on 127.0.0.1 (tests/multihost_worker.py); a third, alone with two CPU devices
+coordinator on 127.0.0.1 (tests/support/multihost_worker.py); a third, alone with two CPU devices
 (the same mesh size, so the same chunks), gives the reference. Both processes of the pair
 must hold the whole gathered batch, equal to the single process's.
 """
@@ -17,7 +17,7 @@ import pytest
 
 pytestmark = pytest.mark.slow  # minutes of compilation and simulation: CI runs it; `-m "not slow"` skips it
 
-WORKER = Path(__file__).parent / "multihost_worker.py"
+WORKER = Path(__file__).parent / "support" / "multihost_worker.py"
 ROOT = Path(__file__).parent.parent
 
 

@@ -1,7 +1,7 @@
 """Each channel of a log against the others (identification/_plausibility.py) and the
 linear beam's range (mrhs_jax._params.SMALL_DEFLECTION): what a unit mistake on one
 channel alone, or a rod outside the small deflections, gives. The corpus
-(tests/bad_input_corpus.py, ``log/one-channel-*``, ``params/rod-*``, ``cli/sweep-*``)
+(tests/support/bad_input_corpus.py, ``log/one-channel-*``, ``params/rod-*``, ``cli/sweep-*``)
 holds a case for each through the file readers; these are the other routes and the
 details of the messages."""
 

@@ -1,6 +1,6 @@
 """The rig's nuisance terms (identification/_rig.py) and the motion capture's registration
 (identification/_registration.py), on logs made by the independent model
-(tests/independent_log.py) with known clocks, frames and drift (RigEffects)."""
+(tests/support/independent_log.py) with known clocks, frames and drift (RigEffects)."""
 
 import dataclasses
 import math

@@ -61,10 +61,10 @@ def test_rk4_dense_output_locates_an_event_like_the_tableau():
 
 
 @pytest.mark.parametrize("friction", ["smooth", "exact"])
-def test_simulator_with_either_rk4_agrees(params1, friction):
-    ref = mj.reference_preset(params1, "paper-like", duration=1.0)
-    a = mj.simulate(params1, ref, friction=friction, quantization=False, solver=RK4())
-    b = mj.simulate(params1, ref, friction=friction, quantization=False, solver=RK4Tableau())
+def test_simulator_with_either_rk4_agrees(params_one_mode, friction):
+    ref = mj.reference_preset(params_one_mode, "paper-like", duration=1.0)
+    a = mj.simulate(params_one_mode, ref, friction=friction, quantization=False, solver=RK4())
+    b = mj.simulate(params_one_mode, ref, friction=friction, quantization=False, solver=RK4Tableau())
     for ch in ("theta_w", "theta_a", "w_tip", "gamma_c_balance"):
         x, y = np.asarray(getattr(a, ch)), np.asarray(getattr(b, ch))
         np.testing.assert_allclose(x, y, rtol=0, atol=1e-9 * max(1.0, np.abs(y).max()))
@@ -113,11 +113,11 @@ class Heun(mj.AbstractPlantSolver):
         return terms.vf(t0, y0, args)
 
 
-def test_a_newcomers_solver_is_one_class(params1):
+def test_a_newcomers_solver_is_one_class(params_one_mode):
     assert mj.default_substeps(1, solver=Heun()) == 200
-    ref = mj.reference_preset(params1, "paper-like", duration=0.5)
-    a = mj.simulate(params1, ref, friction="smooth", quantization=False, solver=Heun())
-    b = mj.simulate(params1, ref, friction="smooth", quantization=False, solver=RK4())
+    ref = mj.reference_preset(params_one_mode, "paper-like", duration=0.5)
+    a = mj.simulate(params_one_mode, ref, friction="smooth", quantization=False, solver=Heun())
+    b = mj.simulate(params_one_mode, ref, friction="smooth", quantization=False, solver=RK4())
     np.testing.assert_allclose(np.asarray(a.theta_a), np.asarray(b.theta_a), rtol=0, atol=1e-6)
     np.testing.assert_allclose(np.asarray(a.w_tip), np.asarray(b.w_tip), rtol=0, atol=1e-6)
 

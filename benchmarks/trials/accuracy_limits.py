@@ -3,7 +3,7 @@
 Each excitation is drawn from ``mrhs_jax.ExcitationSpace.at_limits()`` (seeds 0..N-1: short
 platform moves reversing often and antenna oscillations of 2-5 Hz, both at 0.8-1.0 of their
 acceleration bounds), plus the project's own designed excitations
-(benchmarks/results/design_*_reference.csv). The independent model (tests/numpy_model.py:
+(benchmarks/results/design_*_reference.csv). The independent model (tests/support/numpy_model.py:
 exact stick-slip located by events, DOP853 at rtol 1e-11, the same quantised controllers; at
 rtol 1e-9 it decided a marginal breakaway the other way on one draw, and the table gives its
 own difference from the 1e-11 run)
@@ -31,7 +31,7 @@ from pathlib import Path
 import numpy as np
 
 ROOT = Path(__file__).resolve().parents[2]
-sys.path.insert(0, str(ROOT / "tests"))
+sys.path.insert(0, str(ROOT / "tests" / "support"))
 
 import reference_cache  # noqa: E402
 from accuracy_support import GAMMA_C_RMS, POSITION_MAX, compare, within  # noqa: E402

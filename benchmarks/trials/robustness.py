@@ -14,7 +14,7 @@ exact stick-slip and fitted from Tables II-III by ``identification.fit`` (defaul
 strategy). `--n` runs the first N of them.
 
 Part 1b (``--independent K``, default 4): K paper-like logs made by the independent
-NumPy/SciPy model of the tests (tests/numpy_model.py through tests/independent_log.py: n = 4
+NumPy/SciPy model of the tests (tests/support/numpy_model.py through tests/support/independent_log.py: n = 4
 modes, exact stick-slip located by events, DOP853 at rtol 1e-9), each from its own random
 parameter set drawn as above (``default_rng(S + 500 + k)``), fitted from Tables II-III:
 the fit against a plant it did not simulate itself (20-40 s per log to make).
@@ -88,8 +88,8 @@ def make_trial(i: int, seed: int):
 
 
 def make_independent(k: int, seed: int):
-    """Trial ``independent k``: a paper-like log of the independent model (tests/independent_log.py)."""
-    sys.path.insert(0, str(ROOT / "tests"))
+    """Trial ``independent k``: a paper-like log of the independent model (tests/support/independent_log.py)."""
+    sys.path.insert(0, str(ROOT / "tests" / "support"))
     from independent_log import independent_log
 
     p, f = _random_truth(np.random.default_rng(seed + 500 + k))

@@ -4,7 +4,7 @@
 
 Log i (seed S + i, ``numpy.random.default_rng``) is drawn as a lab's experiment that no one
 here chose, and made by the independent NumPy/SciPy model of the tests
-(tests/numpy_model.py through tests/independent_log.py: exact stick-slip located by events,
+(tests/support/numpy_model.py through tests/support/independent_log.py: exact stick-slip located by events,
 DOP853 at rtol 1e-9):
 
 - the excitation: ``mrhs_jax.ExcitationSpace()`` (one to three platform moves of random
@@ -12,7 +12,7 @@ DOP853 at rtol 1e-9):
   3-20 deg, or held; a final rest of 0-3 s, none in 20% of the draws; 5-12 s long);
 - the truth: each of Tables II-III's nine fitted parameters 5-15% off, random signs;
 - the rod: 4 to 8 modes, one damping ratio for all of them uniform in 0-2%;
-- the rig (tests/independent_log.py's RigEffects): the FT sensor's and the motion
+- the rig (tests/support/independent_log.py's RigEffects): the FT sensor's and the motion
   capture's clocks 0-30 ms late, the motion capture's frame 0-5 mm off in x and z and
   0-1 deg rotated (random signs), the FT sensor drifting 0-0.5 mN m over the log, 0-5% of
   the FT and motion-capture samples dropped, the motion capture at 120 Hz starting
@@ -47,7 +47,7 @@ import numpy as np
 
 ROOT = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(ROOT))
-sys.path.insert(0, str(ROOT / "tests"))
+sys.path.insert(0, str(ROOT / "tests" / "support"))
 
 NINE = ("antenna.EI", "antenna.rho", "wheel_motor.A", "wheel_motor.B", "wheel_motor.VfS", "wheel_motor.VfK",
         "antenna_motor.A", "antenna_motor.B", "antenna_motor.VfS")

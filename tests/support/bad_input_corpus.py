@@ -7,7 +7,7 @@ write its files into a folder, and the expected outcome: refused with words the 
 must contain, or accepted. Run as a script, it writes the corpus into a folder and prints
 its size per class::
 
-    python tests/bad_input_corpus.py /tmp/corpus
+    python tests/support/bad_input_corpus.py /tmp/corpus
 """
 
 from __future__ import annotations
@@ -200,7 +200,7 @@ def log_cases():
     return c
 
 
-PAPER_LIKE = Path(__file__).resolve().parents[1] / "data" / "logs" / "paper_like_synthetic.csv"
+PAPER_LIKE = Path(__file__).resolve().parents[2] / "data" / "logs" / "paper_like_synthetic.csv"
 
 
 def _rescaled(channel, factor, unit=None):

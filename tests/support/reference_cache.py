@@ -1,4 +1,4 @@
-"""A disk cache of the independent model's runs (tests/numpy_model.py), for the test suite.
+"""A disk cache of the independent model's runs (tests/support/numpy_model.py), for the test suite.
 
 The reference closed loops (SciPy, DOP853 at rtol 1e-9) are the slowest pure-Python part
 of the suite: the 10 s paper-like run with exact stick-slip takes 20-40 s on the 2-core
@@ -6,7 +6,7 @@ machine, and several tests use the same runs. They are deterministic functions o
 model's source and of their inputs, so :func:`run` keeps each result on disk, keyed by a
 SHA-256 of
 
-- the text of tests/numpy_model.py (any edit of the model is a new key),
+- the text of tests/support/numpy_model.py (any edit of the model is a new key),
 - the NumPy and SciPy versions,
 - every constant of the model instance (its ``__dict__``, which its constructor derives
   from the parameters: masses, modal constants, motors, controllers, switches),

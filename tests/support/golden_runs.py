@@ -1,7 +1,7 @@
 """Simulations whose outputs are stored once (tests/data/golden_runs.npz) so that a change to
 the simulator's structure is checked against the runs it made before: every drive (closed
 loop, replay, observer), both friction laws, fine output, exact angles fed back, a replaced
-compensator, a gradient. `python tests/golden_runs.py` writes the file again (only when
+compensator, a gradient. `python tests/support/golden_runs.py` writes the file again (only when
 the physics is meant to change: say so in the commit)."""
 
 from __future__ import annotations
@@ -17,7 +17,7 @@ import numpy as np  # noqa: E402
 
 import mrhs_jax as mj  # noqa: E402
 
-PATH = pathlib.Path(__file__).parent / "data" / "golden_runs.npz"
+PATH = pathlib.Path(__file__).resolve().parents[1] / "data" / "golden_runs.npz"
 SIGNALS = ("theta_w", "theta_a", "phi", "gamma_c", "gamma_c_balance", "w_tip", "V_w", "V_a", "enc_w", "enc_a", "stuck")
 
 

@@ -1,4 +1,4 @@
-"""The comparison of a mrhs_jax run with the independent model's (tests/numpy_model.py) at the
+"""The comparison of a mrhs_jax run with the independent model's (tests/support/numpy_model.py) at the
 robot's limits: tests/test_accuracy_limits.py and benchmarks/trials/accuracy_limits.py.
 
 Bounds (docs/performance.md, "Accuracy"): Gamma_c (the moment balance, as the FT sensor

@@ -1,4 +1,4 @@
-"""A synthetic experiment log made by the independent NumPy/SciPy model (tests/numpy_model.py).
+"""A synthetic experiment log made by the independent NumPy/SciPy model (tests/support/numpy_model.py).
 
 The plant is integrated by SciPy (DOP853, rtol 1e-9 by default) with exact stick-slip
 friction located by events (default) or the smooth law, at the parameters' number of
@@ -22,7 +22,7 @@ import mrhs_jax as mj
 from identification import ExperimentLog, SensorModel
 from identification._synth import params_record
 
-GENERATOR = "tests/independent_log.py (independent NumPy/SciPy model, tests/numpy_model.py)"
+GENERATOR = "tests/support/independent_log.py (independent NumPy/SciPy model, tests/support/numpy_model.py)"
 
 
 @dataclasses.dataclass(frozen=True)
@@ -145,7 +145,7 @@ def independent_log(params, reference, *, seed: int, sensors: SensorModel | None
             "label": "synthetic experiment by the independent implementation", "seed": str(seed), "Ts_s": f"{params.Ts:g}",
             "simulation": json.dumps(sim), "sensors": json.dumps(sensors.__dict__), "params": json.dumps(params_record(params)),
             "control": json.dumps(mj.control_record(params)), "rig_effects": json.dumps(rig.record())}
-    comments = ["SYNTHETIC DATA: made by the independent NumPy/SciPy model of tests/numpy_model.py through the sensor models above,"
+    comments = ["SYNTHETIC DATA: made by the independent NumPy/SciPy model of tests/support/numpy_model.py through the sensor models above,"
                 " not measured on a robot.",
                 "gamma_c is the base moment (moment balance) plus the FT offset and noise; encoders read the nearest count."]
     return ExperimentLog(t=t_all, data=data, units={}, meta=meta, comments=comments, path="<independent>")

@@ -1,6 +1,6 @@
 """One process of a multi-process batch_simulate (tests/test_multihost.py; docs/api.md, "Running on a cluster").
 
-    python tests/multihost_worker.py PROCESS_ID NUM_PROCESSES COORDINATOR OUT.npz [LOCAL_DEVICES]
+    python tests/support/multihost_worker.py PROCESS_ID NUM_PROCESSES COORDINATOR OUT.npz [LOCAL_DEVICES]
 
 Every process runs the same script with the same inputs (a small batch of one-mode
 simulations); ``jax.distributed.initialize`` joins them through the coordinator (a
