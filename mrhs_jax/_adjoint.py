@@ -53,6 +53,11 @@ class TickAdjoint(eqx.Module):
     steps inside a while loop): forward mode serves it.
     """
 
+    def loop(self, tick, init, xs):
+        """The closed loop's scan over the control ticks, ``lax.scan(tick, init, xs)``,
+        whose reverse mode is the per-tick adjoint (:func:`tick_scan`)."""
+        return tick_scan(tick, init, xs)
+
 
 def _is_float(x) -> bool:
     return jnp.issubdtype(jnp.result_type(x), jnp.inexact)

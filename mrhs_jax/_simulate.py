@@ -42,7 +42,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ._adjoint import TickAdjoint, tick_scan
+from ._adjoint import TickAdjoint
 from ._controller import AbstractCompensator, AbstractController, Setpoint, TableIIController, push_delay, saturate
 from ._drive import AbstractDrive, ClosedLoop, Observer, Replay
 from ._devices import check_memory_maps
@@ -523,7 +523,9 @@ def _run(params: Params, ref: Reference, cfg: _Config, friction: AbstractFrictio
         outs["enc_a"] = jnp.broadcast_to(obs.enc_a, (cfg.output_substeps,))
         return _TickState(y=y, buffer_w=buf_w, buffer_a=buf_a, mode=mode, bad=bad, drive=d_state), outs
 
-    scan = tick_scan if isinstance(cfg.adjoint, TickAdjoint) else jax.lax.scan
+    # the adjoint runs the loop over ticks where it has its own (TickAdjoint.loop); a diffrax
+    # adjoint acts inside each period's diffeqsolve, and the ticks are a plain scan
+    scan = cfg.adjoint.loop if isinstance(cfg.adjoint, TickAdjoint) else jax.lax.scan
     ticks = jnp.arange(ref.t.shape[0], dtype=jnp.int32)
     t_seq = jax.lax.stop_gradient(ref.t)  # the ticks' times, read by a controller or the sensors' noise: no derivative
     d_state0 = drive.init(params, sensors.read(params, m, t_seq[0], ticks[0], y0))
