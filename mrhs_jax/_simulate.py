@@ -1,29 +1,31 @@
-"""The closed loop: discrete controllers, delays, and the coupled plant integrated by diffrax.
+"""The closed loop: sensors, controllers, delays, and the coupled plant integrated by diffrax.
 
-Time integration (docs/model.md): a ``jax.lax.scan`` over control periods. At each
-tick the encoders are read, the controllers compute their commands, the delay lines
-release the voltages held over [t_k, t_k + Ts), and the plant is integrated over that
-period by the solver under the held input (``diffrax.diffeqsolve``; with exact friction its
-steps written out, see below), so no solver stage sees the next
-period's input.
+Time integration (docs/model.md): a ``jax.lax.scan`` over control periods. At each tick
+the sensors are read (:class:`mrhs_jax.Sensors`: the encoders' counts, the FT sensor), the
+drive gives the voltage over [t_k, t_k + Ts) (:class:`mrhs_jax.ClosedLoop`: the
+controller's commands through Table II's saturation and delay lines;
+:class:`mrhs_jax.Replay`, :class:`mrhs_jax.Observer`: a log's voltages), and the plant is
+integrated over that period by the solver under the held input (``diffrax.diffeqsolve``;
+with exact friction its steps written out, see below), so no solver stage sees the next
+period's input. What one tick hands the next is :class:`_TickState`.
 
-Friction (``friction=``):
+Friction (``friction=``, :mod:`mrhs_jax._friction`):
 
-- ``"exact"``: stick-slip with a mode per motor (stuck, or slipping +-). The period is
-  integrated in segments of the solver's fixed steps (:func:`_segment`: the steps and the
-  sign test of ``diffeqsolve`` with a constant step and a ``diffrax.Event``, written out);
-  a segment stops at the end of the step in which a slipping motor's velocity reaches
-  zero or a stuck motor's holding voltage reaches V_f^S, :func:`_locate_event` finds the
-  time inside that step (Newton's method on the step's dense output, the derivative by
-  the implicit function theorem), the mode is switched there, and integration resumes.
-  More than ``max_events`` switches in one period is reported as a failure, not smeared.
-  Forward mode (``jax.jvp``, ``jax.jacfwd``) differentiates it; reverse mode does not
-  (the segments are while loops).
-- ``"smooth"``: :func:`mrhs_jax._friction.smooth_friction` with scale ``smoothing``
-  (u/s, per motor); one solve per period; differentiable (use it for gradients). With
-  the default :class:`mrhs_jax.TickAdjoint` the period's fixed steps are a plain scan of
-  the solver's steps (the steps ``diffeqsolve`` takes at a constant step), and reverse
-  mode runs by per-tick Jacobians (:mod:`mrhs_jax._adjoint`).
+- :class:`mrhs_jax.ExactFriction` (``"exact"``): stick-slip with a mode per motor (stuck,
+  or slipping +-). The period is integrated in segments of the solver's fixed steps
+  (:func:`_segment`: the steps and the sign test of ``diffeqsolve`` with a constant step
+  and a ``diffrax.Event``, written out); a segment stops at the end of the step in which a
+  slipping motor's velocity reaches zero or a stuck motor's holding voltage reaches V_f^S,
+  :func:`_locate_event` finds the time inside that step (Newton's method on the step's
+  dense output, the derivative by the implicit function theorem), the mode is switched
+  there, and integration resumes. More than ``max_events`` switches in one period is
+  reported as a failure, not smeared. Forward mode (``jax.jvp``, ``jax.jacfwd``)
+  differentiates it; reverse mode does not (the segments are while loops).
+- :class:`mrhs_jax.SmoothFriction` (``"smooth"``): :func:`mrhs_jax._friction.smooth_friction`
+  with its scales (u/s, per motor); one solve per period; differentiable (use it for
+  gradients). With the default :class:`mrhs_jax.TickAdjoint` the period's fixed steps are
+  a plain scan of the solver's steps (the steps ``diffeqsolve`` takes at a constant step),
+  and reverse mode runs by per-tick Jacobians (:mod:`mrhs_jax._adjoint`).
 
 The quantiser has a straight-through gradient. Nothing fails silently: a non-finite
 state or too many events gives ``status != 0``; :func:`simulate` raises
