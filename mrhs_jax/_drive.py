@@ -48,6 +48,33 @@ class AbstractDrive(eqx.Module):
     def check(self, n_ticks: int) -> None:
         """Raise ``ValueError`` where the drive's arrays do not fit a run of `n_ticks` ticks."""
 
+    def check_shapes(self, params) -> None:
+        """Raise ``TypeError`` where ``init`` and ``commands`` do not give what the loop needs
+        (commands of shape (2,), a state of one structure from tick to tick), traced once on
+        abstract values, before the run, so that a controller's mistake is named here rather
+        than inside the compiled loop."""
+        f64 = jax.ShapeDtypeStruct((), jnp.float64)
+        obs = Observation(t=f64, enc_w=f64, enc_a=f64, gamma_c=f64)
+        sp = Setpoint(theta_w=f64, theta_a=f64)
+        who = type(getattr(self, "controller", self)).__name__
+        try:
+            state = jax.eval_shape(lambda o: self.init(params, o), obs)
+            out = jax.eval_shape(lambda o, s_, r: self.commands(params, o, s_, r), obs, state, sp)
+        except Exception as exc:  # noqa: BLE001 - re-raised with the controller named
+            raise TypeError(f"{who}: init(params, observation) or __call__(params, observation, state, setpoint) failed on a "
+                            f"scalar observation: {type(exc).__name__}: {exc}") from exc
+        if not (isinstance(out, tuple) and len(out) == 2):
+            raise TypeError(f"{who}.__call__ must return (commands, state), got {type(out).__name__}")
+        commands, state1 = out
+        if getattr(commands, "shape", None) != (2,) or not jnp.issubdtype(commands.dtype, jnp.floating):
+            raise TypeError(f"{who}.__call__ must return commands of shape (2,) (wheel, antenna; cu, float), got "
+                            f"{getattr(commands, 'shape', type(commands).__name__)} {getattr(commands, 'dtype', '')}")
+        s0 = jax.tree_util.tree_map(lambda a: (a.shape, jnp.dtype(a.dtype)), state)
+        s1 = jax.tree_util.tree_map(lambda a: (a.shape, jnp.dtype(a.dtype)), state1)
+        if jax.tree_util.tree_structure(state) != jax.tree_util.tree_structure(state1) or s0 != s1:
+            raise TypeError(f"{who}: the state __call__ returns must have the structure, shapes and dtypes of the one init gives "
+                            f"(init: {s0}; __call__: {s1})")
+
 
 class ClosedLoop(AbstractDrive):
     """The controllers run the motors (default :class:`TableIIController`, the paper's)."""

@@ -673,6 +673,7 @@ def simulate(
         else:
             drive = ClosedLoop(controller if controller is not None else TableIIController())
     drive.check(int(reference.t.shape[0]))
+    drive.check_shapes(params)
     outs, status, fail_index = _run(params, reference, cfg, law, y_init, drive)
     k = output_substeps
     traced = isinstance(status, jax.core.Tracer)

@@ -238,3 +238,40 @@ def test_bad_friction_laws_are_refused(params_one_mode):
     for bad in (0, -2, 1.5, True):
         with pytest.raises(ValueError, match="max_events"):
             mj.ExactFriction(max_events=bad)
+
+
+def test_a_controllers_mistakes_are_named_before_the_run(params_one_mode):
+    ref = _still(params_one_mode)
+
+    class OneCommand(mj.AbstractController):
+        def init(self, params, observation):
+            return ()
+
+        def __call__(self, params, observation, state, setpoint):
+            return jnp.zeros(3), state
+
+    class GrowingState(mj.AbstractController):
+        def init(self, params, observation):
+            return jnp.zeros(1)
+
+        def __call__(self, params, observation, state, setpoint):
+            return jnp.zeros(2), jnp.zeros(2)
+
+    class NoPair(mj.AbstractController):
+        def init(self, params, observation):
+            return ()
+
+        def __call__(self, params, observation, state, setpoint):
+            return jnp.zeros(2)
+
+    class Broken(mj.AbstractController):
+        def init(self, params, observation):
+            return ()
+
+        def __call__(self, params, observation, state, setpoint):
+            return observation.no_such_reading, state
+
+    for c, what in [(OneCommand(), "shape \\(2,\\)"), (GrowingState(), "structure, shapes and dtypes"), (NoPair(), "\\(commands, state\\)"),
+                    (Broken(), "Broken.*no_such_reading")]:
+        with pytest.raises(TypeError, match=what):
+            mj.simulate(params_one_mode, ref, controller=c)
