@@ -213,9 +213,11 @@ def fit(logs, params, *, free=DEFAULT_FREE, method: str = "lm", strategy: Strate
       the steps per period; a warning with the numbers where they move), or None.
     - `rig`: the rig's nuisance terms estimated per log (:class:`~identification.RigModel`:
       stream delays, the motion capture's frame, the FT drift; identification/_rig.py);
-      None: :meth:`RigModel.default`. A log that carries its own (``log.rig``) keeps it.
-    - `extend`: ``"auto"``: where the motion capture's registration finds a term the rig
-      model leaves out, fit again with it and keep the extended fit where the likelihood
+      None: :meth:`RigModel.default`, which adds to a log the motion capture's delay or
+      rotation where its registration finds them (a note says so). A log that carries its
+      own (``log.rig``) keeps it.
+    - `extend`: ``"auto"``: where the motion capture's registration finds a term that a
+      rig model named by the user leaves out, fit again with it and keep the extended fit where the likelihood
       ratio says so (2 dL beyond chi^2_k at 0.99 for k more terms), with a note; None
       (default): the warning names the option instead.
     - further keywords go to :func:`~identification.fit_stage` (``max_steps``,
@@ -230,16 +232,27 @@ def fit(logs, params, *, free=DEFAULT_FREE, method: str = "lm", strategy: Strate
     rig = RigModel.default() if rig is None else rig
     logs, exact_logs = ([lg if lg.rig is not None else dataclasses.replace(lg, rig=rig) for lg in group] for group in (logs, exact_logs))
     # the motion capture registered against the encoders: what the rig model leaves out, named
-    registrations, rig_advice, extensions = {}, [], {}
-    for lg in logs + exact_logs:
-        reg, advice = registration_advice(lg, params, lg.rig)
-        registrations[lg.path] = reg
-        rig_advice += [text for _, text in advice]
-        if advice:
-            extensions[id(lg)] = dataclasses.replace(lg.rig, **{term: True for term, _ in advice})
-        if not reg.skipped:
-            prog.line(f"{lg.path}: the motion capture registered against the encoders: delay {reg.delay * 1e3:+.2f} ms, frame offset "
-                      f"({reg.dx * 1e3:+.2f}, {reg.dz * 1e3:+.2f}) mm, rotation {math.degrees(reg.rotation):+.3f} deg")
+    registrations, rig_advice, extensions, registered = {}, [], {}, []
+    for group in (logs, exact_logs):
+        for i, lg in enumerate(group):
+            reg, advice = registration_advice(lg, params, lg.rig)
+            registrations[lg.path] = reg
+            if not reg.skipped:
+                prog.line(f"{lg.path}: the motion capture registered against the encoders: delay {reg.delay * 1e3:+.2f} ms, frame offset "
+                          f"({reg.dx * 1e3:+.2f}, {reg.dz * 1e3:+.2f}) mm, rotation {math.degrees(reg.rotation):+.3f} deg")
+            if not advice:
+                continue
+            wider = dataclasses.replace(lg.rig, **{term: True for term, _ in advice})
+            if lg.rig.from_registration:
+                # the default rig model: a term the registration finds is estimated (it costs
+                # the plant's precision only where the rig has it)
+                group[i] = dataclasses.replace(lg, rig=wider)
+                registered.append(f"{lg.path}: the motion capture's registration found {', '.join('rig.' + t for t, _ in advice)}: "
+                                  "estimated with the plant (the default rig model adds what the registration finds)")
+                prog.line(registered[-1])
+            else:
+                rig_advice += [text for _, text in advice]
+                extensions[id(lg)] = wider
     if not logs:
         raise FitError("every log is exact-only: the other stages need at least one log (e.g. the paper-like experiment)")
     if strategy is None:
@@ -286,7 +299,7 @@ def fit(logs, params, *, free=DEFAULT_FREE, method: str = "lm", strategy: Strate
             paths.append((4, state4, _summarise(method, state4, records, 4, lead=False)))
         n_best, best, info = min(paths, key=lambda a: a[1].result.loss)
         r = best.result
-        warnings, notes = list(r.warnings), list(r.notes)
+        warnings, notes = list(r.warnings), registered + list(r.notes)
         if rig_advice:  # the data say what is missing: not "other initial values"
             warnings = [w.replace(TRY_OTHER_STARTS, "The motion capture's registration names what the rig model leaves out (next warning)")
                         for w in warnings] + rig_advice

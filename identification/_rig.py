@@ -55,7 +55,9 @@ UNITS = {"ft_drift": "N m", "ft_delay": "s", "mocap_delay": "s", "mocap_x": "m",
 class RigModel:
     """Which nuisance terms of a rig the fit estimates per log (module docstring).
 
-    Each field names a term (``rig.<field>``); True: estimated. :meth:`default` is the
+    Each field names a term (``rig.<field>``); True: estimated; `from_registration`: the
+    terms the motion capture's registration finds are added before the fit (the
+    default's; a model built by name, :meth:`parse`, is kept as named). :meth:`default` is the
     fit's default, :meth:`none` today's plain model (the FT offset alone), :meth:`all`
     every term; :meth:`parse` reads the CLI's ``--rig`` list. Hashable: part of the
     compiled residuals' key (a log prepared with another rig model compiles its own).
@@ -66,6 +68,10 @@ class RigModel:
     mocap_delay: bool = False
     mocap_offset: bool = False
     mocap_rotation: bool = False
+    # the terms the motion capture's registration finds are added before the fit (the
+    # default's: identification/_registration.py); not part of the compiled key, which
+    # depends only on the terms estimated
+    from_registration: bool = dataclasses.field(default=False, compare=False)
 
     @classmethod
     def none(cls) -> "RigModel":
@@ -77,23 +83,25 @@ class RigModel:
 
     @classmethod
     def default(cls) -> "RigModel":
-        """The fit's default: the FT drift and delay and the motion capture's frame offset
-        (docs/identification.md, "The rig's terms": measured on a clean log, the FT terms
-        cost the plant's standard errors at most 3%, the frame's offset up to 26% (EI and
-        rho); the motion capture's delay raised the antenna motor's A and B standard errors
-        2.9 times, its rotation EI's and rho's 2.1 times, so those two are off unless asked
-        for, and the fit warns where the registration of the platform's marker finds them,
-        identification/_registration.py)."""
-        return cls(ft_drift=True, ft_delay=True, mocap_offset=True)
+        """The fit's default: the FT drift and delay and the motion capture's frame offset,
+        and the motion capture's delay and rotation on a log whose registration finds them
+        (`from_registration`; identification/_registration.py). The first three cost the
+        plant's precision little on a clean log; the delay and the rotation cost it much
+        (they trade against the motors' lag and the rod's geometry: docs/identification.md,
+        "The rig's terms"), so they are estimated only where the data show them."""
+        return cls(ft_drift=True, ft_delay=True, mocap_offset=True, from_registration=True)
 
     @classmethod
     def parse(cls, text: str) -> "RigModel":
         """A comma-separated list of terms (with or without the ``rig.`` prefix) and the
-        sets ``default`` and ``all`` (their union: ``default,mocap_delay``), or ``none``
+        sets ``default`` and ``all`` (their union: ``default,mocap_delay``, kept as named), or
+        ``default`` alone (:meth:`default`, the registration's additions included) or ``none``
         alone; a ValueError names an unknown term or a term named twice."""
         names = [n.strip().removeprefix("rig.") for n in text.split(",") if n.strip()]
         if names == ["none"]:
             return cls.none()
+        if names == ["default"]:
+            return cls.default()  # with the registration's additions, as when --rig is not given
         sets = {"default": cls.default().terms, "all": TERMS}
         bad = [n for n in names if n not in TERMS and n not in sets]
         if bad or not names:

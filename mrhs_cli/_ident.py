@@ -311,10 +311,11 @@ def add_commands(sub) -> None:
     sp.add_argument("--no-convergence-check", action="store_true",
                     help="skip the check at the estimates with twice the steps per period (loss and estimates; a warning where they move)")
     sp.add_argument("--rig", type=rig_model, default=None, metavar="TERMS",
-                    help="the rig's terms estimated per log: default (rig.ft_drift, rig.ft_delay, rig.mocap_offset), none (the FT offset alone), all, "
-                         "or a comma-separated list, e.g. default,mocap_delay; terms: " + ", ".join("rig." + t for t in RIG_TERMS))
+                    help="the rig's terms estimated per log: default (rig.ft_drift, rig.ft_delay, rig.mocap_offset, and rig.mocap_delay, "
+                         "rig.mocap_rotation on a log whose registration against the encoders finds them), none (the FT offset alone), all, "
+                         "or a comma-separated list kept as named, e.g. default,mocap_delay; terms: " + ", ".join("rig." + t for t in RIG_TERMS))
     sp.add_argument("--extend", choices=["none", "auto"], default="none",
-                    help="auto: where the motion capture's registration against the encoders finds a delay, rotation or offset that --rig leaves out, "
+                    help="auto: where the motion capture's registration against the encoders finds a delay, rotation or offset that a --rig list leaves out, "
                          "fit again with it and keep it where the likelihood ratio says so (default none: a warning names it)")
     sp.add_argument("--validate", nargs="+", metavar="LOG", help="logs to reproduce with the fitted parameters (RMSE reported)")
     sp.add_argument("--out", required=True, help="fit.json")

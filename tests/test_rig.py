@@ -103,6 +103,23 @@ def test_registration_finds_the_motion_captures_clock_and_frame(rig_log, clean_l
     assert registration_advice(clean_log, p, RigModel.default())[1] == [], "a clean rig gets no advice"
 
 
+def test_the_default_rig_model_adds_what_the_registration_finds(rig_log, clean_log):
+    """With the default rig model the registration's delay and rotation are estimated on the
+    log that has them (a note, not a warning) and not on the clean one; a rig model named by
+    the user is kept and the finding is a warning naming the option."""
+    p0 = mj.default_params()
+    kw = dict(free=["EI"], strategy=idn.Strategy.replay(spectral=False), max_steps=1, convergence=None)
+    res = idn.fit([rig_log], p0, **kw)
+    assert any("registration found rig.mocap_delay, rig.mocap_rotation: estimated with the plant" in n for n in res.notes), res.notes
+    assert {"mocap_delay", "mocap_rotation"} <= set(res.rig[0]["terms"])
+    assert not any("--rig default,mocap_delay" in w for w in res.warnings)
+    assert RigModel.parse("default") == RigModel.default() and RigModel.parse("default").from_registration
+    named = idn.fit([rig_log], p0, rig=RigModel(ft_drift=True, ft_delay=True, mocap_offset=True), **kw)
+    assert "mocap_delay" not in named.rig[0]["terms"] and any("--rig default,mocap_delay" in w for w in named.warnings)
+    clean = idn.fit([clean_log], p0, **kw)
+    assert not any("registration found" in n for n in clean.notes) and "mocap_delay" not in clean.rig[0]["terms"]
+
+
 def test_registration_is_skipped_with_the_reason(clean_log):
     p = truth_params()
     lg = dataclasses.replace(clean_log, data={k: v for k, v in clean_log.data.items() if k != "h_b"})
@@ -167,11 +184,13 @@ def test_the_likelihood_ratios_bound():
 @pytest.mark.slow
 def test_extend_auto_adds_what_the_registration_found_and_keeps_it_by_the_likelihood_ratio(rig_log):
     """The log whose motion capture is 20 ms late and 0.57 deg rotated misses with the default
-    rig model (flagged, the advice named); `extend="auto"` fits again with rig.mocap_delay and
+    rig model's terms named by the user (flagged, the advice named); `extend="auto"` fits again with rig.mocap_delay and
     rig.mocap_rotation, keeps that fit (the likelihood ratio far beyond its bound) and says so;
     the terms come back near the rig's."""
     p0 = mj.default_params()
-    res = idn.fit([rig_log], p0, extend="auto")
+    named = RigModel.parse("default,ft_drift")  # the default's terms, named: kept as named
+    assert not named.from_registration and named == RigModel.default()
+    res = idn.fit([rig_log], p0, extend="auto", rig=named)
     assert any(n.startswith("--extend auto: with rig.mocap_delay, rig.mocap_rotation") and "kept the extended fit" in n for n in res.notes), res.notes
     assert not any("(or --extend auto)" in w for w in res.warnings)
     terms = res.rig[0]["terms"]
