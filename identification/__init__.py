@@ -53,6 +53,9 @@ from ._lm import LevenbergMarquardt as LevenbergMarquardt
 from ._lm import SolveResult as SolveResult
 from ._lm import solve as solve_least_squares
 from ._log import CHANNELS as CHANNELS
+from ._optim import Adam as Adam
+from ._optim import OptimistixLevenbergMarquardt as OptimistixLevenbergMarquardt
+from ._optim import ScipyLeastSquares as ScipyLeastSquares
 from ._log import ExperimentLog as ExperimentLog
 from ._log import LogError as LogError
 from ._log import read_log as read_log

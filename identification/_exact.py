@@ -85,6 +85,7 @@ class _Polish:
     batch_ready: object
     th: PolishThresholds
     p: object  # the current parameters
+    method: object = "lm"  # the fits' solver (identification._optim.solver_for)
     r: FitResult | None = None  # the last Levenberg-Marquardt fit of the others
     s2: float = 1.0
     history: list = dataclasses.field(default_factory=list)
@@ -107,7 +108,7 @@ class _Polish:
         end): POLISH_ROUND steps, or `steps` when `long`."""
         k = self.steps if long else POLISH_ROUND
         self.prog.doing(f"  refit of the others with {n} = {v:.5g} {unit_of(n)}" + (f" (up to {k} steps)" if long else ""))
-        rc = fit_stage(self.logs, set_value(base, n, v), free=self.names, fixed=self.scan, options=self.ex, progress=None, max_steps=k,
+        rc = fit_stage(self.logs, set_value(base, n, v), free=self.names, fixed=self.scan, options=self.ex, method=self.method, progress=None, max_steps=k,
                        round_steps=k, sigma=self.sigma, channels=self.channels, final=False)
         if show_against is not None:
             self.prog.line(f"  try {n} = {v:.4g} {unit_of(n)}: loss {rc.loss:.6g} (now {show_against:.6g})")
@@ -142,7 +143,7 @@ class _Polish:
     def fit_the_others(self):
         """Step 1: Levenberg-Marquardt on every free parameter but the V_f^S."""
         self.prog.doing(f"  Levenberg-Marquardt on the {len(self.cont)} parameters other than V_f^S")
-        self.r = fit_stage(self.logs, self.p, free=self.names, fixed=self.scan, options=self.ex, progress=self.prog, max_steps=self.steps,
+        self.r = fit_stage(self.logs, self.p, free=self.names, fixed=self.scan, options=self.ex, method=self.method, progress=self.prog, max_steps=self.steps,
                            round_steps=POLISH_ROUND, sigma=self.sigma, channels=self.channels, final=not self.scan, report=False)
         self.p, self.s2 = self.r.params, max(self.r.reduced_chi2, 1.0)
         self.history += self.r.history
@@ -221,7 +222,7 @@ class _Polish:
             if mid is not None and None not in self.profiles[n]["interval"]:
                 self.p = set_value(self.p, n, mid)
             self.profiles[n]["value"] = float(get_value(self.p, n))
-        self.r = fit_stage(self.logs, self.p, free=self.names, fixed=self.scan, options=self.ex, progress=self.prog, max_steps=self.steps,
+        self.r = fit_stage(self.logs, self.p, free=self.names, fixed=self.scan, options=self.ex, method=self.method, progress=self.prog, max_steps=self.steps,
                            round_steps=POLISH_ROUND, sigma=self.sigma, channels=self.channels, final=True, report=False)
         self.p = self.r.params
 
@@ -288,7 +289,7 @@ class _Polish:
 
 def exact_polish(logs, params, *, free=DEFAULT_FREE, options: SimOptions = DEFAULT_SIM, rounds: int = 2, steps: int = 12, propagate: bool = True,
                  progress=None, sigma=None, channels=None, report: bool = True, batch_ready=None,
-                 thresholds: PolishThresholds = DEFAULT_THRESHOLDS) -> FitResult:
+                 thresholds: PolishThresholds = DEFAULT_THRESHOLDS, method="lm") -> FitResult:
     """The algorithm of the :class:`~identification.ExactFrictionReplay` stage: the replay with exact stick-slip friction.
 
     A smooth friction law is what makes gradients possible, but a robot sticks and slips
@@ -327,13 +328,16 @@ def exact_polish(logs, params, *, free=DEFAULT_FREE, options: SimOptions = DEFAU
     exact replay at the estimates (:func:`fit` reports the closed loop's instead).
     `batch_ready`: see :func:`profile_scan` (the stage's scans' batched program compiling
     in the background). `thresholds`: the decisions' levels (:class:`PolishThresholds`).
-    The steps are the methods of :class:`_Polish`.
+    `method`: the solver of the fits of the others (as :func:`fit_stage` takes it; the V_f^S
+    are held in them, so a solver that cannot hold entries runs Levenberg-Marquardt there,
+    and the result's notes say so). The steps are the methods of :class:`_Polish`.
     """
     t0 = time.perf_counter()
     names = [resolve_name(n) for n in free]
     scan = [n for n in names if n.endswith("_motor.VfS")]
     run = _Polish(logs=logs, names=names, scan=scan, cont=[n for n in names if n not in scan], ex=options.with_(friction="exact", loop="replay"),
-                  sigma=sigma, channels=channels, steps=steps, prog=as_progress(progress), batch_ready=batch_ready, th=thresholds, p=params)
+                  sigma=sigma, channels=channels, steps=steps, prog=as_progress(progress), batch_ready=batch_ready, th=thresholds, p=params,
+                  method=method)
     if run.scan and run.cont:
         run.start_on_the_preferred_plateaus()
     if run.cont:
@@ -368,5 +372,5 @@ def exact_polish(logs, params, *, free=DEFAULT_FREE, options: SimOptions = DEFAU
         converged=r.converged, iterations=r.iterations, history=run.history, params=p,
         method="exact stick-slip replay" + (" (V_f^S by profile scans and candidate fits)" if run.profiles else ""),
         elapsed_s=time.perf_counter() - t0, n_residuals=n_res, reduced_chi2=s2f, warnings=misfit_warning(test), friction="exact", profiles=run.profiles,
-        misfit=test, channel_chi2=r.channel_chi2, n_nuisance=r.n_nuisance,
+        misfit=test, channel_chi2=r.channel_chi2, n_nuisance=r.n_nuisance, notes=list(r.notes),
     )

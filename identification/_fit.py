@@ -32,6 +32,7 @@ from ._residuals import DEFAULT_SIM, SimOptions, channel_rmse
 from ._result import FitResult
 from ._rig import RigModel, term_line
 from ._registration import registration_advice
+from ._optim import method_name, solver_for
 from ._uncertainty import TRY_OTHER_STARTS
 from ._rig_terms import rig_terms_at
 from ._stages import (
@@ -169,7 +170,7 @@ def _run_path(problem: FitProblem, stages, state: FitState, records: list, path:
         if st.fits:
             rec.update(loss=float(state.result.loss), initial_loss=float(state.result.initial_loss), iterations=int(state.result.iterations),
                        reduced_chi2=float(state.result.reduced_chi2))
-            state.result.history = [{"stage": st.name, **h} for h in state.result.history]
+            state = dataclasses.replace(state, result=dataclasses.replace(state.result, history=[{"stage": st.name, **h} for h in state.result.history]))
             state.notes.append({"stage": st.name, "result": state.result})
         records.append(rec)
         prog.line(f"{st.name}: done in {rec['seconds']:.1f} s" + (f", loss {rec['loss']:.6g} (reduced chi-square {rec['reduced_chi2']:.4g})" if st.fits else ""))
@@ -184,10 +185,10 @@ def _summarise(method, state: FitState, records, path, lead: bool = True) -> dic
     fits = [n["result"] for n in state.notes if "result" in n]
     parts = [r["what"] for r in records if r.get("ran") and r["path"] in ((0, path) if lead else (path,))]
     return {"initial_loss": fits[0].initial_loss, "iterations": sum(f.iterations for f in fits),
-            "history": [h for f in fits for h in f.history], "method": f"{method}: " + ", then ".join(parts)}
+            "history": [h for f in fits for h in f.history], "method": f"{method_name(method)}: " + ", then ".join(parts)}
 
 
-def fit(logs, params, *, free=DEFAULT_FREE, method: str = "lm", strategy: Strategy | None = None, sim: SimOptions = DEFAULT_SIM,
+def fit(logs, params, *, free=DEFAULT_FREE, method="lm", strategy: Strategy | None = None, sim: SimOptions = DEFAULT_SIM,
         progress=None, exact_only=(), convergence: ConvergenceCheck | None = ConvergenceCheck(), rig: RigModel | None = None,
         extend: str | None = None, **kw) -> FitResult:
     """Fit the free parameters to one or several logs (shared parameters).
@@ -197,7 +198,13 @@ def fit(logs, params, *, free=DEFAULT_FREE, method: str = "lm", strategy: Strate
     - `logs`: :class:`~identification.ExperimentLog` s; `params`: the initial values
       (and the held ones).
     - `free`: names (dotted or aliases); default :data:`DEFAULT_FREE` (ten: Tables II-III's nine and the rod's damping).
-    - `method`: ``"lm"`` (default), ``"optimistix"`` or ``"adam"``.
+    - `method`: the solver of every stage's fits: ``"lm"`` (default), ``"optimistix"``,
+      ``"adam"`` or ``"scipy"`` (each stage gives it its budget of iterations), or a solver
+      object (:class:`~identification.AbstractLeastSquaresSolver`, e.g.
+      ``identification.ScipyLeastSquares(algorithm="lm")``), used as it is. A stage that
+      holds parameters within its free set (the exact stage's V_f^S) runs
+      Levenberg-Marquardt where the solver cannot hold them (optimistix's), and the
+      result's notes say so.
     - `strategy`: the stages (:class:`Strategy`); default :meth:`Strategy.default` when
       every log holds the applied voltages, else :meth:`Strategy.closed_loop`.
     - `sim`: the simulation's smoothing scales and substeps (the stages set the loop and
@@ -225,6 +232,7 @@ def fit(logs, params, *, free=DEFAULT_FREE, method: str = "lm", strategy: Strate
     what each stage did, the closed-loop RMSE per log and channel.
     """
     t_fit = time.perf_counter()
+    solver_for(method)  # a method that is not one is refused before the first stage
     prog = as_progress(progress)
     logs, exact_logs = _split_logs(logs, exact_only)
     rig = RigModel.default() if rig is None else rig
@@ -294,9 +302,6 @@ def fit(logs, params, *, free=DEFAULT_FREE, method: str = "lm", strategy: Strate
             for m in getattr(n.get("result"), "notes", []):
                 if m not in notes:
                     notes.insert(0, m)
-        if method != "lm" and r.friction == "exact":
-            notes.insert(0, f"method {method!r}: ExactFrictionReplay runs Levenberg-Marquardt ('lm') whatever the method (its V_f^S are held "
-                            f"within the free set and scanned, and its scans and refits share lm's compiled programs); {method!r} ran in the other stages")
         history = info["history"]
         for _, o, oi in paths:
             if o is not best:

@@ -19,9 +19,10 @@ from mrhs_jax.toolkit import resolve_name
 from ._data import MEASURED, n_nuisance, n_samples, prepare, prepare_all
 from ._errors import FitError
 from ._freeset import DEFAULT_FREE, SEARCH_FACTOR, FreeSet
-from ._optim import adam, host_lm, optimistix_lm
+from ._lm import LeastSquaresProblem, solve
+from ._optim import iteration_printer, method_name, solver_for
 from ._progress import as_progress
-from ._residuals import _RES, _RJ, DEFAULT_SIM, SimOptions, by_log, channel_rmse
+from ._residuals import _RES, _RJ, DEFAULT_SIM, SimOptions, by_log, channel_rmse, residual_vector
 from ._result import FitResult
 from ._uncertainty import channel_chi2, gauss_newton, misfit_test, misfit_warning
 
@@ -39,7 +40,10 @@ def fit_stage(logs, params, *, free=DEFAULT_FREE, fixed=(), method: str = "lm", 
     - `fixed`: names among `free` held at their values in `params` (the compiled
       programs are those of `free`: stages that free and hold different subsets of one
       set share them); the result names only the others.
-    - `method`: ``"lm"``, ``"optimistix"`` or ``"adam"`` (:mod:`identification._optim`).
+    - `method`: ``"lm"``, ``"optimistix"``, ``"adam"`` or ``"scipy"`` with this stage's
+      budget (`max_steps`, `rtol`, ...), or a solver object
+      (:class:`~identification.AbstractLeastSquaresSolver`) as it is
+      (:func:`identification._optim.solver_for`).
     - `options`: the simulation fitted (:class:`SimOptions`); `feedback_gain`: with
       ``options.loop = "replay"``, the observer's gain on the logged encoder angles
       (times the controllers' own; 0: the plain replay, the same compiled program).
@@ -71,41 +75,45 @@ def fit_stage(logs, params, *, free=DEFAULT_FREE, fixed=(), method: str = "lm", 
     data = prepare_all(logs, params, channels=channels, sigma=sigma, loop="feedback" if feedback_gain else loop, feedback_gain=feedback_gain)
     n_free = len(fs.names)
     args_fwd = (fs, params, data, options, diffrax.ForwardMode())
-    args_rev = (fs, params, data, options, None)
     res = lambda z: np.asarray(by_log(_RES, jnp.asarray(z), args_fwd))
     rj = lambda z: tuple(map(np.asarray, by_log(_RJ, jnp.asarray(z), args_fwd)))
     history: list[dict] = []
     z0 = np.zeros(n_free)
-    last = {}  # the residuals and Jacobian at the LM estimate (the covariance reuses them)
-    kw = dict(act=act, max_steps=max_steps, rtol=rtol, progress=prog, history=history)
-    runners = {
-        # an intermediate fit has no use for the Jacobian at its end point
-        "lm": lambda zs: host_lm(res, rj, zs, last=last, jacobian_at_end=final, **kw),
-        "optimistix": lambda zs: optimistix_lm(res, args_fwd, zs, atol=atol, round_steps=round_steps, round_rtol=round_rtol, **kw),
-        "adam": lambda zs: adam(args_rev, zs, atol=atol, learning_rate=learning_rate, **kw),
-    }
-    if method not in runners:
-        raise FitError(f"method must be 'lm', 'optimistix' or 'adam', got {method!r}")
+    solver = solver_for(method, max_steps=max_steps, rtol=rtol, atol=atol, round_steps=round_steps, round_rtol=round_rtol,
+                        learning_rate=learning_rate)
     notes = []
-    if method == "optimistix" and not act.all():
+    if not type(solver).holds_entries and not act.all():
         # optimistix's solve has no held parameters (the exact law's observer holds the V_f^S)
-        notes.append(f"method 'optimistix' cannot hold {', '.join(sorted(held))} within the free set: this stage ran Levenberg-Marquardt ('lm')")
+        notes.append(f"method {method_name(solver)!r} cannot hold {', '.join(sorted(held))} within the free set: this stage ran "
+                     "Levenberg-Marquardt ('lm')")
         prog.line(f"  {notes[-1]}")
-        method = "lm"
-    runner = runners[method]
+        solver = solver_for("lm", max_steps=max_steps, rtol=rtol)
+    # an intermediate fit has no use for the Jacobian at its end point
+    problem = LeastSquaresProblem(res, rj, jacobian_at_end=final, traced=(residual_vector, args_fwd))
+    show = iteration_printer(prog)
     rng = np.random.default_rng(seed)
     starts_z = [z0] + [np.where(act, rng.normal(0.0, 0.3, n_free), 0.0) for _ in range(max(starts, 1) - 1)]
     best = None
-    prog.status(f"  {method}: residuals and Jacobian of {n_free} parameters over {n_samples(data)} residuals (the first call compiles them)")
+    loss0 = None
+    prog.status(f"  {method_name(solver)}: residuals and Jacobian of {n_free} parameters over {n_samples(data)} residuals (the first call compiles them)")
     for k, zs in enumerate(starts_z):
         if len(starts_z) > 1:
             prog.line(f" start {k + 1}/{len(starts_z)}")
-        z, loss, ok, iters = runner(zs)
-        history.append({"start": k, "loss": float(loss), "converged": bool(ok), "iterations": int(iters)})
-        if best is None or loss < best[1]:
-            best = (z, loss, ok, iters)
-    z, loss, ok, iters = best
-    loss0 = last["loss0"] if "loss0" in last else 0.5 * float(np.sum(res(z0) ** 2))
+        out = solve(solver, problem, zs, active=act, show=show)
+        # the solvers' histories start with the start point (iteration 0) where they evaluate it
+        first = bool(out.history) and out.history[0].get("iteration") == 0
+        if first and loss0 is None:
+            loss0 = out.history[0]["loss"]
+        history.extend(out.history[1:] if first else out.history)
+        if out.steps:
+            prog.line(f"  {method_name(solver)}: {out.reason} after {out.steps} iterations ({out.accepted} accepted)")
+        history.append({"start": k, "loss": float(out.loss), "converged": bool(out.converged), "iterations": int(out.steps)})
+        if best is None or out.loss < best.loss:
+            best = out
+    z, loss, ok, iters = np.asarray(best.z), best.loss, best.converged, best.steps
+    if loss0 is None:
+        loss0 = 0.5 * float(np.sum(res(z0) ** 2))
+    method = method_name(solver)
     names = [fs.names[i] for i in aidx]
     na = len(names)
     N = n_samples(data)
@@ -119,8 +127,8 @@ def fit_stage(logs, params, *, free=DEFAULT_FREE, fixed=(), method: str = "lm", 
                          unidentifiable=[], rmse=[], elapsed_s=time.perf_counter() - t_start, reduced_chi2=2.0 * float(loss) / max(N - na - nk, 1),
                          warnings=[], **common)
     # uncertainty: Gauss-Newton at the optimum
-    r, J = last.get(tuple(z), (None, None))
-    if J is None:
+    r, J = best.residuals, best.jacobian
+    if J is None or r is None:
         r, J = rj(z)
     J = J[:, aidx]
     s2 = float(r @ r) / max(N - na - nk, 1)

@@ -42,7 +42,7 @@ import abc
 import dataclasses
 import enum
 import math
-from typing import Callable
+from typing import Callable, ClassVar
 
 import numpy as np
 
@@ -98,6 +98,9 @@ class LeastSquaresProblem:
     residuals: Callable
     residuals_and_jacobian: Callable
     jacobian_at_end: bool = True
+    # (fn, args) with fn(z, args) -> r traceable by JAX, for the solvers that trace the
+    # residuals themselves (optimistix's); None where the problem has no such form
+    traced: tuple | None = None
 
 
 class AbstractLeastSquaresSolver(abc.ABC):
@@ -106,7 +109,15 @@ class AbstractLeastSquaresSolver(abc.ABC):
     result)`` before each ``state = step(problem, state)``, and ``postprocess(problem, state,
     result)`` -> :class:`LMResult` at the end. States are values: ``step`` returns a new one.
     A state has ``k`` (iterations entered), ``loss`` and ``history`` (a list of dicts, one
-    per completed iteration: ``iteration``, ``loss``, ``accepted``)."""
+    per completed iteration: ``iteration``, ``loss``, ``accepted``).
+
+    `name` is the solver's short name in reports (the CLI's ``--method``); `holds_entries`
+    says whether it can hold entries of z at their start (``active``): a stage that holds
+    some and is given a solver that cannot runs :class:`LevenbergMarquardt` instead and
+    says so."""
+
+    name: ClassVar[str] = "solver"
+    holds_entries: ClassVar[bool] = True
 
     @abc.abstractmethod
     def init(self, problem: LeastSquaresProblem, z0, active):
@@ -183,6 +194,7 @@ class LevenbergMarquardt(AbstractLeastSquaresSolver):
     gtol: float = 1e-10
     mu0: float = 1e-3
     max_rejects: int = 6
+    name: ClassVar[str] = "lm"
 
     def init(self, problem, z0, active):
         z = np.array(z0, dtype=float)

@@ -23,9 +23,10 @@ def plain(x):
     return x
 
 
-@dataclasses.dataclass
+@dataclasses.dataclass(frozen=True)
 class FitResult:
-    """Estimates and what the data say about them.
+    """Estimates and what the data say about them (a value: a stage that adds to it makes a
+    new one by :func:`dataclasses.replace`).
 
     `names`, `values`, `initial`, `stderr` (SI, shape (n,)); `correlation` (n, n);
     `warnings`: where the result may be wrong or the user should act; `notes`: what

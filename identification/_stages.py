@@ -469,20 +469,20 @@ class ExactFrictionReplay(Stage):
         if problem.exact_logs:
             prog.line(f"  with the exact-only log(s) {', '.join(lg.path for lg in problem.exact_logs)}")
         r3 = exact_polish(all_logs, start, free=problem.free, options=problem.sim, rounds=self.rounds, steps=self.steps, propagate=self.propagate,
-                          progress=prog, sigma=problem.sigma, channels=problem.channels, report=False, batch_ready=self.scans_ready(problem))
+                          progress=prog, sigma=problem.sigma, channels=problem.channels, report=False, batch_ready=self.scans_ready(problem),
+                          method=problem.method)
         shared = {lg.path for lg in problem.logs}
         L_exact = 0.5 * sum(e["chi2"] * e["n"] for e in r3.channel_chi2 if e["log"] in shared)
         if L_exact < L_smooth or self.fallback is None:
-            r3.notes = [f"{self.name} lowered the loss on the logs that every stage fits from {L_smooth:.6g} (smooth friction, at its "
-                        f"start) to {L_exact:.6g}: the estimates are the exact-friction ones"] + list(r3.notes)
+            r3 = dataclasses.replace(r3, notes=[f"{self.name} lowered the loss on the logs that every stage fits from {L_smooth:.6g} (smooth "
+                                                f"friction, at its start) to {L_exact:.6g}: the estimates are the exact-friction ones"] + list(r3.notes))
             return dataclasses.replace(state, params=r3.params, result=r3, sim=problem.sim.with_(friction="exact", loop="replay"), fitted=True)
         prog.line(f"  {self.name} ended higher ({L_exact:.6g} against {L_smooth:.6g}): {self.fallback.name} from its start")
         st = self.fallback.run(problem, dataclasses.replace(state, params=start), final)
-        st.result.warnings = list(st.result.warnings) + [
+        return dataclasses.replace(st, result=dataclasses.replace(st.result, warnings=list(st.result.warnings) + [
             f"{self.name} ended at a higher loss ({L_exact:.6g} against {L_smooth:.6g} on the logs every stage fits); kept the "
             f"{self.fallback.name} estimates"] + ([f"the exact-only log(s) {', '.join(lg.path for lg in problem.exact_logs)} did not enter these "
-                                                   "estimates"] if problem.exact_logs else [])
-        return st
+                                                   "estimates"] if problem.exact_logs else [])))
 
     def describe(self, state):
         if state.result is not None and state.result.friction == "exact":

@@ -291,8 +291,8 @@ def add_commands(sub) -> None:
     sp.add_argument("--init", metavar="FILE", help="partial parameter file with the initial values of the fitted parameters (a model option, controller constant or held value there is refused: those come from --params)")
     sp.add_argument("--exact-only", action="append", metavar="LOG",
                     help="a log fitted only by the exact stick-slip stage (e.g. a breakaway test; logs marked '# fit: exact-only' are so by themselves)")
-    sp.add_argument("--method", choices=["lm", "optimistix", "adam"], default="lm",
-                    help="lm: Levenberg-Marquardt from the host around the compiled residuals and Jacobian (default); optimistix: optimistix LM; adam: optax Adam on the loss")
+    sp.add_argument("--method", choices=["lm", "optimistix", "adam", "scipy"], default="lm",
+                    help="the solver of every stage: lm: Levenberg-Marquardt from the host around the compiled residuals and Jacobian (default); optimistix: optimistix LM (a stage that holds parameters, the exact one, runs lm and says so); adam: optax Adam on the loss; scipy: SciPy least_squares (trf) on the same compiled programs")
     sp.add_argument("--loop", choices=["auto", "replay", "closed"], default="auto",
                     help="auto: the default strategy (the closed loop only without logged voltages); replay: SmoothReplay only; closed: ClosedLoopFit only")
     sp.add_argument("--channels", help="comma-separated channels to fit (default: all measured ones present)")

@@ -1,5 +1,7 @@
 """Identification on short synthetic logs: recovery, gradients, uncertainty, identifiability."""
 
+import dataclasses
+
 import diffrax
 import equinox as eqx
 import jax
@@ -11,6 +13,7 @@ import identification as idn
 import mrhs_jax as mj
 from identification._data import prepare
 from identification._freeset import FreeSet
+from identification._lm import LMResult, SolveResult
 from identification._residuals import SimOptions, residual_vector
 
 QUIET = idn.SensorModel(ft_noise=0.0, ft_offset=3e-4, ft_drop=0.0, mocap_noise=0.0, mocap_drop=0.0)
@@ -382,7 +385,7 @@ def test_a_method_that_a_stage_cannot_honour_is_said(params_one_mode, clean_log)
     """--method reaches every stage that can take it and the others say so: optimistix's
     solve cannot hold parameters of the free set (the exact law's observer holds the V_f^S),
     so such a stage runs Levenberg-Marquardt and its result notes it, where it raised before;
-    the exact stage always runs LM, and the fit's notes say that too."""
+    the exact stage runs the method asked for (it ran LM whatever the method before)."""
     from identification import fit_stage
 
     r = fit_stage([clean_log], params_one_mode, free=["EI", "rho"], fixed=["rho"], method="optimistix", options=SimOptions(loop="replay"),
@@ -392,5 +395,52 @@ def test_a_method_that_a_stage_cannot_honour_is_said(params_one_mode, clean_log)
     log = idn.synthesize(params_one_mode, mj.reference_preset(params_one_mode, "paper-like", duration=0.8), seed=5)
     res = idn.fit([log], params_one_mode, free=["EI", "wheel_motor.A"], method="adam", max_steps=2, convergence=None,
                   strategy=idn.Strategy((idn.ExactFrictionReplay(rounds=1, steps=2, propagate=False, fallback=None, ahead=False),), closed_loop_rmse=False))
-    assert res.friction == "exact"
-    assert any("method 'adam': ExactFrictionReplay runs Levenberg-Marquardt" in n for n in res.notes), res.notes
+    # the exact stage honours a method that holds entries: Adam's iterations (with their step)
+    assert res.friction == "exact" and res.method.startswith("adam: ")
+    assert len([h for h in res.history if "step" in h]) == 2, res.history
+
+
+def test_a_newcomers_solver_fits_a_log(params_one_mode, clean_log):
+    """A steepest descent with step halving in one class, given to a fit stage as its method:
+    it runs on the stage's compiled programs and its result carries its name."""
+
+    @dataclasses.dataclass(frozen=True)
+    class State:
+        z: np.ndarray
+        loss: float
+        k: int
+        history: list
+
+    class Halving(idn.AbstractLeastSquaresSolver):
+        name = "halving"
+
+        def init(self, problem, z0, active):
+            r = problem.residuals(np.array(z0, float))
+            return State(np.array(z0, float), 0.5 * float(r @ r), 0, [{"iteration": 0, "loss": 0.5 * float(r @ r)}])
+
+        def step(self, problem, s):
+            r, J = problem.residuals_and_jacobian(s.z)
+            h = np.linalg.lstsq(J, -r, rcond=None)[0]
+            t, lt, zt = 1.0, s.loss, s.z
+            while t > 1e-6:
+                zt = s.z + t * h
+                rt = problem.residuals(zt)
+                lt = 0.5 * float(rt @ rt)
+                if lt < s.loss:
+                    break
+                t *= 0.5
+            return State(zt if lt < s.loss else s.z, min(lt, s.loss), s.k + 1, s.history + [{"iteration": s.k + 1, "loss": min(lt, s.loss)}])
+
+        def terminate(self, problem, s):
+            return (s.k >= 4, SolveResult.MAX_STEPS if s.k >= 4 else None)
+
+        def postprocess(self, problem, s, result):
+            r, J = problem.residuals_and_jacobian(s.z)
+            return LMResult(s.z, s.loss, True, s.k, s.k, r, J, "four steps", s.history, result)
+
+    start = mj.set_value(params_one_mode, "antenna.EI", float(mj.get_value(params_one_mode, "antenna.EI")) * 1.05)
+    r = idn.fit_stage([clean_log], start, free=["EI", "rho"], fixed=["rho"], method=Halving(), options=idn.SimOptions(loop="replay"),
+                      channels=["gamma_c", "p_t", "h_t"])
+    assert r.method == "halving" and r.iterations == 4
+    assert r.loss < r.initial_loss / 10
+    assert float(r.values[0]) == pytest.approx(float(mj.get_value(params_one_mode, "antenna.EI")), rel=0.01)
