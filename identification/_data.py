@@ -95,9 +95,8 @@ def tick_bucket(n: int) -> int:
     multiple of 2^(bits(n - 1) - 4), one of :data:`TICK_STEPS_PER_OCTAVE` = 8 sizes per
     octave (1001 ticks -> 1024, 801 -> 832, 601 -> 640; at most 12.5% more, the padding
     masked out). A compiled program is keyed by the data's shapes, so logs whose durations
-    fall in one bucket share every program of a fit (measured: a new 9.8 s log fitted after
-    the README command in 52 s against 136 s, when each new duration compiled every
-    program again; docs/performance.md, "Fit")."""
+    fall in one bucket share every program of a fit, and a new log of a nearby duration
+    needs no compilation (docs/performance.md, "Fit", has the times)."""
     if TICK_STEPS_PER_OCTAVE <= 0 or n <= 2 * TICK_STEPS_PER_OCTAVE:
         return n
     step = 1 << max(0, (n - 1).bit_length() - TICK_STEPS_PER_OCTAVE.bit_length())  # (a power of two)
@@ -109,9 +108,9 @@ def channel_size(n: int, ticks: int) -> int:
     out) on a log padded to `ticks` control ticks (:func:`tick_bucket`): K_FINE samples per tick (the fine grid the
     samples are interpolated from; every sensor up to 400 Hz at 10 ms), so that logs of
     one duration have the same shapes whatever samples their sensors dropped, and share
-    their compiled programs (measured: two synthetic logs of one preset differed in every
-    motion-capture channel by a few samples, and each new log compiled every program of
-    the fit again); a faster channel, in blocks of :data:`SAMPLE_BLOCK`."""
+    their compiled programs (a sensor that drops a few samples would otherwise give every
+    new log shapes of its own, and every program of the fit compiled again); a faster
+    channel, in blocks of :data:`SAMPLE_BLOCK`."""
     return K_FINE * ticks if n <= K_FINE * ticks else -(-n // SAMPLE_BLOCK) * SAMPLE_BLOCK
 
 
@@ -208,12 +207,10 @@ class _Stacked(eqx.Module):
     of several logs compiles the simulation once. The fit calls its programs log by log
     (:func:`~identification._residuals.by_log`: the same single-log program for each of
     :meth:`parts`, in threads); inside a compiled program the residuals run over the
-    stacked logs at once (``jax.vmap``). Measured (the README's two 10 s logs, exact
-    friction, nine free parameters, docs/performance.md "Fit"): against ``jax.lax.map``
-    (one log after the other) the vmapped residuals take 0.86 and the Jacobian 0.88 of the
-    time (the compiled loops are bound by their kernel count, which a batch shares), and
-    the Jacobian compiles in 31-32 s against 35-36 s. (With the fixed-step RK4 of
-    2026-12-15, compute-bound, ``lax.map`` had been the faster, 1.42 s against 1.58 s.)"""
+    stacked logs at once (``jax.vmap``), not one after the other (``jax.lax.map``): the
+    compiled loops are bound by their kernel count, which a batch shares, so the vmapped
+    residuals and Jacobian run and compile faster (docs/performance.md, "Fit", has the
+    ratios; a compute-bound integrator would favour ``lax.map``)."""
 
     d: LogData
     n_logs: int = eqx.field(static=True)

@@ -318,8 +318,8 @@ def exact_polish(logs, params, *, free=DEFAULT_FREE, options: SimOptions = DEFAU
        Gauss-Newton covariance.
 
     The V_f^S standard errors are a quarter of the width of the 2-sigma profile interval
-    (the 1-sigma one is often a single plateau of the staircase: measured, it put the
-    truth 5.7 of its half-widths away where the 2-sigma rule gives 1.1); infinite where
+    (the 1-sigma one is often a single plateau of the staircase, far narrower than the
+    estimate's real spread: docs/fit.md, "The exact stage's choices"); infinite where
     the data do not bound it on one side (e.g. a controller whose minimum push always
     exceeds V_f^S). The others are Gauss-Newton (conditional on V_f^S) plus, with
     `propagate`, the shift of their estimates when each bounded V_f^S

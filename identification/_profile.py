@@ -94,8 +94,8 @@ def profile_scan(logs, params, name, options: SimOptions, *, sigma=None, channel
     same profile to rounding); default always ready. `extend`: when the sparse first
     points fall towards an edge of the window, move the window that way (by its own
     width, up to a factor 4 from the current value) before the full grid: a start far from
-    the plateau that the data prefer (measured: smooth stages on a log that does not hold
-    V_f^S left it at a third of the truth).
+    the plateau that the data prefer (smooth stages on a log that does not hold V_f^S can
+    leave it far from the truth, a factor 3 on the breakaway test of docs/identification.md).
     """
     v0 = float(get_value(params, name))
     fs = FreeSet.build(params, free or [name])
@@ -141,8 +141,8 @@ def profile_scan(logs, params, name, options: SimOptions, *, sigma=None, channel
         """Replay the `factors` not yet known: :data:`SCAN_BATCH` at a time in one vmapped
         program, or, fewer than :data:`SCAN_BATCH_MIN` of them (or no batching), several at
         once on the CPU's cores (the replays are independent; each is one compiled program
-        run, which releases Python's lock: measured 1.4-1.9x on two cores, results bitwise
-        equal)."""
+        run, which releases Python's lock; each replay's result does not depend on which
+        others run beside it)."""
         new = list({key(f): float(f) for f in factors if key(f) not in cache}.values())
         if not new:
             return
@@ -229,7 +229,7 @@ def profile_scan(logs, params, name, options: SimOptions, *, sigma=None, channel
     pts = dict(cache) if flat else {key(f): x for f, x in zip(full, fill(full))}
     # refine twice around the best point: +-fine, then +-fine/5 (11 points each); a
     # breakaway test's staircase has plateaus ~0.3% wide (five breakaways, each moving
-    # by one tick per ~1% of V_f^S), which one refinement missed (measured: 384 above)
+    # by one tick per ~1% of V_f^S), narrower than one refinement's grid
     for width in [] if flat else (fine, fine / 5):
         fb = min(pts.values(), key=lambda x: x[1])[0]
         window = np.geomspace(fb / (1 + width), fb * (1 + width), 11).tolist()

@@ -141,9 +141,10 @@ def register_mocap(log, params) -> Registration:
                         samples=int(tt.size))
 
 
-# what the registration must find before the fit names a term it leaves out: beyond 3
-# standard errors and beyond what a fit without the term absorbs (measured on the independent
-# paper-like log: 0.2 ms of delay moved the antenna motor's A and B by about 1 standard error)
+# what the registration must find before a term is added (or, with a rig model the user
+# chose, named): beyond 3 standard errors and beyond what a fit without the term absorbs
+# (a fraction of a millisecond of delay moves the antenna motor's A and B by about one
+# standard error on the paper-like log: docs/identification.md, "The rig's terms")
 DELAY_NOTICE = 0.5e-3  # s
 ROTATION_NOTICE = 1.0e-3  # rad
 OFFSET_NOTICE = 0.3e-3  # m

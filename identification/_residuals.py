@@ -196,9 +196,9 @@ def by_log(program, z, args, *rest, axis: int = 0):
     (a compiled program releases Python's lock), the results joined along the residual axis
     `axis` (0; 1 for the batch's rows). The residuals are those of the stacked program in
     its order, to rounding. Why: the exact replay's loops are bound by their kernels per
-    step, and a batch of logs runs every log's event branches; measured (the README's two
-    10 s logs, the Jacobian, 7 alternating rounds, docs/performance.md "Fit"): 0.64 s in two
-    threads against 0.97 s vmapped and 1.06 s one log after the other. NumPy arrays out."""
+    step, and a batch of logs runs every log's event branches, so threads beat both the
+    vmapped batch and one log after the other (docs/performance.md, "Fit", has the
+    times). NumPy arrays out."""
     free, base, data, opts, adjoint = args
     if not isinstance(data, _Stacked) or LOG_THREADS < 2:
         return program(z, args, *rest)

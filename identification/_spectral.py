@@ -124,7 +124,7 @@ def motion_stiffness(logs, params, options: SimOptions = DEFAULT_SIM, progress=N
 
     The rod rings while the platform and the antenna move too, but there the first-mode
     line shares the band with the motion's own content, so the strongest line is not the
-    mode's (measured: a line that stays within 0.1% while the model's mode moves 1.3%). The
+    mode's (a line of the motion stays put while the model's mode moves with EI). The
     whole spectrum's shape is compared instead: for the first-mode frequency scaled by r
     (EI by r^2, rho held), the model's closed-loop run on each log's samples gives its
     Gamma_c spectrum, and the misfit is the mean squared difference of the log magnitudes
@@ -173,8 +173,8 @@ def motion_stiffness(logs, params, options: SimOptions = DEFAULT_SIM, progress=N
     r = _lowest(fine)
     prog.line(f"  spectrum: first-mode frequency {r:.4f} times the start's")
     info = {"used": True, "method": "motion spectrum", "ratio_spectrum": r, "coarse": coarse, "fine": fine}
-    # The spectrum's shape puts the frequency within about 2.5% (measured on the trial
-    # logs), not within one cycle of the ringing over a log of several seconds. The cycle is
+    # The spectrum's shape puts the frequency within a few per cent (docs/identification.md),
+    # not within one cycle of the ringing over a log of several seconds. The cycle is
     # chosen in the time domain: the observer replay's loss (the replay corrected towards
     # the logged angles, which follows the logged motion even with the motors' parameters
     # off) over ratios within CYCLE_SPAN of it, CYCLE_STEP apart; its lowest point, refined

@@ -230,9 +230,9 @@ class ObserverReplay(Stage):
     parameters; its compiled programs are :class:`SmoothReplay`'s, the gain is data) or
     ``"exact"`` (stick-slip events, as :class:`ExactFrictionReplay`, whose programs it
     shares; the static friction levels V_f^S are held, their gradient is zero). On a log
-    where the motors reverse often the smooth law is far from the robot (measured on the
-    minimax design of docs/design.md: at the truth the smooth observer's loss is 5.3
-    times the exact one's) and leads the exact stage into another minimum; the exact
+    where the motors reverse often the smooth law is far from the robot (at the truth the
+    smooth observer's loss is several times the exact one's on the minimax design of
+    docs/design.md) and leads the exact stage into another minimum; the exact
     observer, its gain lowered in steps (3, then 1), does not (the default strategy's
     rescue, :meth:`Strategy.default`).
 
@@ -304,9 +304,9 @@ class CycleRescan:
 
     A ring-down's first-mode line places the cycle where the other parameters are near
     their values: it is matched with them held, and the closed loop's ring frequency
-    depends on the antenna motor's gains as well as on EI / rho (measured: a start 5% high
-    in EI, rho and the motors put the line 0.5% low, and EI went 1% high, a cycle off, on
-    a designed experiment's log). So where a log has a ring-down the rescan runs when the
+    depends on the antenna motor's gains as well as on EI / rho (so a start a few per cent
+    off in the motors shifts the line, and EI lands a cycle off on a long designed
+    experiment: docs/identification.md). So where a log has a ring-down the rescan runs when the
     kept estimate fails the misfit test (`on_misfit`).
 
     **Needs:** ``antenna.EI`` free; no log with a ring-down, or a kept estimate that

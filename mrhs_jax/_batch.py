@@ -89,8 +89,8 @@ def _run_per_device(run_chunk, pb, rb, batched_reference, shard):
     the results are put back together as arrays of the same sharding. Why not one
     program partitioned by XLA: the stick-slip segments and event searches are while
     loops whose exit depends on the batch, and in a partitioned program every one of
-    their iterations waits for an all-device reduction (measured: 52 runs/s on two CPU
-    devices against 80 on one; docs/performance.md). Here a device waits for nobody.
+    their iterations waits for an all-device reduction (slower on two CPU devices than one
+    device alone: docs/performance.md). Here a device waits for nobody.
     """
     leaves = [a for a in jax.tree_util.tree_leaves(pb) if isinstance(a, jax.Array)]
     if len(shard.mesh.devices.flat) == 1 or not leaves:
@@ -117,8 +117,8 @@ def _run_per_device(run_chunk, pb, rb, batched_reference, shard):
         return jax.block_until_ready(run_chunk(p_dev, r_dev))
 
     # one host thread per device: dispatched from one thread, the per-device programs of
-    # the simulation were measured to run one after the other (1.05 of 2 CPU cores busy;
-    # 1.75-1.87 with a thread each); why, was not established
+    # the simulation run one after the other (one core busy of two; docs/performance.md);
+    # why, is not established
     with concurrent.futures.ThreadPoolExecutor(max_workers=len(devices)) as pool:
         parts = list(pool.map(run_on, devices))
     n = leaves[0].shape[0]

@@ -4,8 +4,8 @@ On a CPU, XLA gives one device to the process and runs a vmapped batch of small
 simulations on roughly one core (its elementwise kernels are too small to be split
 across threads). :func:`batch_simulate` shards each chunk over ``jax.devices()``, so
 asking XLA for one host device per core (``--xla_force_host_platform_device_count``)
-runs the shards on all cores: measured 1.6-1.9x on the 2-core CI machine
-(docs/performance.md). It has to happen before JAX creates its backend, i.e. before
+runs the shards on all cores (docs/performance.md has the speed-up). It has to happen
+before JAX creates its backend, i.e. before
 the first computation; the ``mrhs`` batch commands call it first thing.
 """
 

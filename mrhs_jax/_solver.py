@@ -86,8 +86,8 @@ class RK4(AbstractPlantSolver):
         RK4 is stable to omega h = 2.83; 1 keeps the phase error of the highest mode
         moderate (22 steps per 10 ms for n = 4). The floor of 16 is for the motors with
         smooth friction (its slope at rest is steep): with n = 1 mode, 8 steps per period
-        were measured 1.2 mm off in the tip height and 1.4 mN m off in Gamma_c after 2 s of
-        the paper-like run (16 steps: 6e-7 m; tests/test_simulate.py).
+        are visibly off in the tip height and Gamma_c within 2 s of the paper-like run, 16
+        are converged (tests/test_simulate.py checks it).
         """
         del friction
         w = _NOMINAL_OMEGA_MAX.get(n_modes, 63.3 * (((n_modes - 0.5) / 0.5968) ** 2))

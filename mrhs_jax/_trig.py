@@ -3,9 +3,8 @@
 Why not ``jnp.sin``: XLA on CPU recomputes an elementwise producer inside every fused
 kernel that consumes it, and the plant's sin and cos feed about seven kernels of each
 vector-field evaluation. XLA's f64 sine costs about 7.6 ns an element here, so the
-duplicated transcendentals were more than half of a batched evaluation (measured:
-215 -> 106 ns per batch member and evaluation of the bare vector field at a batch of
-1024, and 857 -> 562 ns per evaluation of a single run; docs/performance.md). This
+duplicated transcendentals were more than half of a batched evaluation (this module
+halves it: docs/performance.md has the times). This
 version is polynomial arithmetic that XLA vectorises, and is as accurate:
 
 - Range reduction by the nearest multiple k of pi/2, r = x - k pi/2, with pi/2 split in
