@@ -33,7 +33,7 @@ from ._result import FitResult
 from ._rig import RigModel, term_line
 from ._registration import registration_advice
 from ._optim import method_name, solver_for
-from ._uncertainty import TRY_OTHER_STARTS
+from ._uncertainty import TRY_OTHER_STARTS, precision_warning
 from ._rig_terms import rig_terms_at
 from ._stages import (
     ClosedLoopFit,
@@ -322,6 +322,7 @@ def fit(logs, params, *, free=DEFAULT_FREE, method="lm", strategy: Strategy | No
             at_bounds = bounds_at_limits(r, fitted, best.sim, channels=channels, sigma=sigma, progress=prog)
             for n, b in at_bounds.items():
                 prog.line(f"{n} at its bound {b['at']:g}: " + (f"below {b['upper_95']:.3g} (95%, one-sided)" if b["upper_95"] is not None else "not bounded"))
+        warnings += precision_warning(r.names, r.values, r.stderr, r.correlation, at_bounds)
         rig_terms = rig_terms_at(r, fitted, best.sim, channels=channels, sigma=sigma, progress=prog) if best.sim is not None else []
         for e in rig_terms:
             reg = registrations.get(e["log"])

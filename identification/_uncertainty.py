@@ -95,3 +95,48 @@ def gauss_newton(r, J, names, D, s2):
                 if abs(v[j]) > 0.1:
                     stderr[j] = math.inf
     return stderr, corr, S, unident
+
+
+# the precision a fit of this model is expected to reach on a log that excites it (the
+# trial on experiments the project did not design judges by the same levels,
+# docs/identification.md): a relative standard error beyond it means the logs do not hold
+# the parameter, and the user is told so rather than handed a number that looks fitted
+PRECISION = 0.01  # the plant's parameters, relative
+FRICTION_PRECISION = 0.05  # the static and kinetic friction levels V_f, relative
+ZETA_PRECISION = 1e-3  # the rod's damping ratio, absolute
+CORRELATED = 0.95  # |correlation| beyond which two weak parameters are named as a pair
+
+
+def precision_warning(names, values, stderr, correlation, bounds=()) -> list[str]:
+    """A warning naming the estimates whose standard error exceeds :data:`PRECISION`
+    (:data:`FRICTION_PRECISION` for a V_f, :data:`ZETA_PRECISION` absolute for the damping
+    ratio), with their relative standard errors and the strongly correlated pairs among
+    them; ``[]`` where every estimate is within. Estimates reported elsewhere are left out:
+    those at a bound of physics (`bounds`: one-sided) and those the data do not bound
+    (infinite standard error: named "not bounded")."""
+    names = list(names)
+    values, stderr = np.asarray(values, dtype=float), np.asarray(stderr, dtype=float)
+    weak = []
+    for i, n in enumerate(names):
+        if n in bounds or not np.isfinite(stderr[i]) or not np.isfinite(values[i]):
+            continue
+        if n == "antenna.zeta":
+            if stderr[i] > ZETA_PRECISION:
+                weak.append((i, f"{n} +- {stderr[i]:.2g} (absolute)"))
+            continue
+        level = FRICTION_PRECISION if ".Vf" in n else PRECISION
+        rel = stderr[i] / abs(values[i]) if values[i] != 0 else math.inf
+        if rel > level:
+            weak.append((i, f"{n} +- {100 * rel:.2g}%"))
+    if not weak:
+        return []
+    C = np.asarray(correlation, dtype=float)
+    idx = [i for i, _ in weak]
+    pairs = [f"{names[a]} and {names[b]} ({C[a, b]:+.3f})" for k, a in enumerate(idx) for b in idx[k + 1:]
+             if C.shape == (len(names), len(names)) and np.isfinite(C[a, b]) and abs(C[a, b]) > CORRELATED]
+    text = (f"these logs determine {', '.join(t for _, t in weak)} (one standard error) less well than the "
+            f"{100 * PRECISION:g}% ({100 * FRICTION_PRECISION:g}% for V_f, {ZETA_PRECISION:g} for zeta) a fit of this model reaches on "
+            "a log that excites them: the estimates are consistent with the data but do not pin the values down")
+    if pairs:
+        text += f"; correlated: {', '.join(pairs)} (the logs hold a combination of each pair, not each)"
+    return [text + ". Add a log that excites them (mrhs design), or hold the ones known from elsewhere (--free)"]

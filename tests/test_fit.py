@@ -215,6 +215,29 @@ def test_misfit_test_is_statistical():
     assert misfit_warning(misfit_test(1.01, 10000, chans)) == []
 
 
+def test_estimates_the_logs_do_not_pin_down_are_named():
+    """A fit whose misfit test passes but whose logs hold a parameter only to 27% (the antenna
+    motor's A and B, 0.99 correlated, on an unseen experiment of benchmarks/trials/unseen.py)
+    says so, with the pair; a precise fit, a V_f within 5%, an unbounded one and one at its
+    bound of physics get no such warning."""
+    from identification._uncertainty import precision_warning
+
+    names = ["antenna.EI", "antenna_motor.A", "antenna_motor.B", "wheel_motor.VfS", "antenna_motor.VfS", "antenna.zeta"]
+    values = np.array([0.0946, 13558.0, 280.8, 358.6, 18.9, 0.0186])
+    stderr = np.array([0.0019 / 10, 3650.0, 77.0, 2.6, np.inf, 0.0005])
+    C = np.eye(6)
+    C[1, 2] = C[2, 1] = 0.993
+    (w,) = precision_warning(names, values, stderr, C)
+    assert "antenna_motor.A +- 27%" in w and "antenna_motor.B +- 27%" in w and "antenna_motor.A and antenna_motor.B (+0.993)" in w
+    assert "antenna.EI" not in w and "_motor.VfS" not in w and "antenna.zeta" not in w and "mrhs design" in w
+    assert precision_warning(names, values, np.array([1e-5, 50.0, 1.0, 2.6, np.inf, 0.0005]), C) == []
+    # V_f at 6% and the damping at +-0.002 are named; the damping at its bound is not
+    assert "wheel_motor.VfS +- 6%" in precision_warning(names, values, np.array([1e-5, 50.0, 1.0, 21.5, np.inf, 0.0005]), C)[0]
+    z = np.array([1e-5, 50.0, 1.0, 2.6, np.inf, 0.002])
+    assert "antenna.zeta +- 0.002" in precision_warning(names, values, z, C)[0]
+    assert precision_warning(names, values, z, C, bounds={"antenna.zeta": {}}) == []
+
+
 def test_ring_frequency_of_a_damped_sinusoid():
     from identification import ring_frequency
 
