@@ -55,7 +55,7 @@ def test_the_closed_loop_has_no_host_callback(params_one_mode, friction, monkeyp
 @pytest.mark.parametrize("friction", ["exact", "smooth"])
 def test_the_replays_jacobian_has_no_host_callback(params_one_mode, friction):
     # the exact replay's event times get their derivative without a linear solve
-    # (mrhs_jax._simulate._locate_event), so its Jacobian is cacheable too
+    # (mrhs_jax._stickslip._locate_event), so its Jacobian is cacheable too
     ref = mj.reference_preset(params_one_mode, "paper-like", duration=0.3)
     log = idn.synthesize(params_one_mode, ref, seed=1, friction="exact")
     fs = FreeSet.build(params_one_mode, ["antenna_motor.A", "antenna.EI"])

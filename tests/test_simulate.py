@@ -339,7 +339,7 @@ def test_replay_with_voltage_feedback(params_one_mode):
 
 def test_exact_friction_event_times_differentiate_like_finite_differences(params_one_mode):
     """The stops and breakaways of the exact law move with the parameters; their times get
-    their derivative from the implicit function theorem (_simulate._locate_event). On a
+    their derivative from the implicit function theorem (mrhs_jax._stickslip._locate_event). On a
     replay of held voltages (no feedback, so no count flips) the trajectory is smooth in
     the parameters while the sequence of events stays the same: forward mode (the fit's
     Jacobians; the event segments are a while loop, so exact friction has no reverse
@@ -369,7 +369,7 @@ def test_exact_friction_event_times_differentiate_like_finite_differences(params
 
 @pytest.mark.parametrize("solver", [mj.ModalRK4(), mj.RK4()], ids=["ModalRK4", "RK4"])
 def test_exact_friction_steps_are_those_of_diffeqsolve(params, solver):
-    """The written-out event stepping (`_simulate._segment`) takes the steps, detects the
+    """The written-out event stepping (`mrhs_jax._stickslip._segment`) takes the steps, detects the
     events and ends the segments exactly as ``diffrax.diffeqsolve`` with a ``diffrax.Event``
     does: a 2 s ring (the antenna motor sticks and slips under the ringing rod, n = 4),
     quantised, every signal and the stick-slip timeline; RK4 bit for bit, ModalRK4 to

@@ -1,6 +1,6 @@
 """The exact-friction closed loop's event segments stepped by ``diffrax.diffeqsolve`` itself.
 
-`mrhs_jax._simulate._segment` writes out the steps and the event test of ``diffeqsolve``
+`mrhs_jax._stickslip._segment` writes out the steps and the event test of ``diffeqsolve``
 with a constant step and a ``diffrax.Event`` without a root finder (and reports both
 events of a step where both fire, which ``diffeqsolve``'s mask does not). This module is that
 solve, as the reference of
@@ -16,11 +16,11 @@ import diffrax
 import jax
 import jax.numpy as jnp
 
-from mrhs_jax import _simulate
+from mrhs_jax import _simulate, _stickslip
 
 
 def segment_by_diffeqsolve(term, solver, cond_fns, t0, t_end, dt, y0, args):
-    """`_simulate._segment` by ``diffeqsolve``: the same arguments and results."""
+    """`_stickslip._segment` by ``diffeqsolve``: the same arguments and results."""
     event = diffrax.Event(cond_fns, root_finder=None, direction=[False, False])
     n = int(round(0.01 / float(dt))) + 2  # the steps of one 10 ms period, and slack
     sol = diffrax.diffeqsolve(term, solver, t0, t_end, None, y0, args=args, saveat=diffrax.SaveAt(t1=True, dense=True),
@@ -40,11 +40,11 @@ def segment_by_diffeqsolve(term, solver, cond_fns, t0, t_end, dt, y0, args):
 def diffeqsolve_stepping():
     """Inside: closed loops with exact friction are traced with `segment_by_diffeqsolve`
     (JAX's caches are cleared on entry and exit, so each side traces its own program)."""
-    saved = _simulate._segment
+    saved = _stickslip._segment
     jax.clear_caches()
-    _simulate._segment = segment_by_diffeqsolve
+    _stickslip._segment = segment_by_diffeqsolve
     try:
         yield
     finally:
-        _simulate._segment = saved
+        _stickslip._segment = saved
         jax.clear_caches()
