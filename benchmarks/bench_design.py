@@ -65,7 +65,7 @@ def main(argv=None):
             sys.exit(f"{args.refit}: designed for {result['names']}, not today's DESIGN_FREE {names}")
         ref_d = exc.reference(p4, np.asarray(result["coefficients"]))
         ref_p = idn.paper_like_reference(p4, exc.duration)
-        loop = idn.Replay(friction=result["friction"])
+        loop = idn.SimOptions(loop="replay", friction=result["friction"], quantization=None)
         result.update(_predictions(p4, {"design": ref_d, "paper-like": ref_p}, names, loop), quantised=loop.quantised)
         result["fits"] = []
         result["refit"] = dict(seeds=args.seeds, by="benchmarks/bench_design.py --refit", date=time.strftime("%Y-%m-%d"))
@@ -73,7 +73,7 @@ def main(argv=None):
     t0 = time.perf_counter()
     criterion = idn.WorstDetermined(of=CORE) if args.criterion == "worst" else idn.DOptimal()
     initial = np.asarray(json.loads(Path(args.start_from).read_text())["coefficients"]) if args.start_from else None
-    loop = idn.Replay(friction=args.friction)
+    loop = idn.SimOptions(loop="replay", friction=args.friction, quantization=None)
     des = idn.design_experiment(p1, names, excitation=exc, loop=loop, criterion=criterion, starts=args.starts, steps=args.steps,
                                 learning_rate=args.learning_rate, initial=initial, progress=sys.stdout)
     t_design = time.perf_counter() - t0

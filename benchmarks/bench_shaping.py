@@ -52,7 +52,7 @@ def main(argv=None):
     if args.wheel_dead_band is not None:
         p4 = p4.replace(**{"wheel_control.e_min": args.wheel_dead_band * float(p4.wheel_motor.rad_per_count)})
     moves = MOVES if args.moves is None else [MOVES[int(k) - 1] for k in args.moves.split(",")]
-    model, loop = (p4, mj.ExactLoop()) if args.loop == "exact" else (mj.with_n_modes(p4, 2), mj.SmoothLoop())
+    model, loop = (p4, mj.SimOptions(friction="exact", quantization=True)) if args.loop == "exact" else (mj.with_n_modes(p4, 2), mj.SimOptions(friction="smooth", quantization=False))
     basis = mj.ShapedMoveBasis()
     rows = []
     runs = []

@@ -25,11 +25,9 @@ from ._data import default_sigma as default_sigma
 from ._data import exact_only_log as exact_only_log
 from ._dataframe import log_from_dataframe as log_from_dataframe
 from ._design import DESIGN_FREE as DESIGN_FREE
-from ._design import ClosedLoop as ClosedLoop
 from ._design import DesignResult as DesignResult
 from ._design import DOptimal as DOptimal
 from ._design import MultisineExcitation as MultisineExcitation
-from ._design import Replay as Replay
 from ._design import WorstDetermined as WorstDetermined
 from ._design import design_experiment as design_experiment
 from ._design import design_objective as design_objective

@@ -12,10 +12,11 @@ the Fisher information of the scaled parameters for the measured channels c (the
 default channels: FT sensor with its offset free, motion capture p_b, h_b, p_t, h_t),
 sigma_c the sensor noise (:func:`identification.default_sigma`), w_c the samples per
 control period of channel c. J comes from forward-mode derivatives of the simulated
-measurements (unquantised encoders; smooth friction, or exact stick-slip with
-``friction="exact"`` on the loop object) in the loop given by a small object:
-:class:`Replay` (default: the closed loop's voltages replayed, which is what the fit's
-estimates and standard errors come from) or :class:`ClosedLoop`. The gradient of log det F
+measurements in the simulation given by :class:`mrhs_jax.SimOptions` (the one option type
+of the fit and the shaping): by default the replay of the closed loop's voltages
+(``SimOptions(loop="replay", quantization=None)``: what the fit's estimates and standard
+errors come from; smooth friction, or exact stick-slip with ``friction="exact"``, the
+encoders quantised with the exact law), or the closed loop (``loop="closed"``). The gradient of log det F
 in the coefficients is forward mode too (a dozen coefficients); Adam (optax) from several
 starts. The criterion is a small object: :class:`DOptimal` (log det F, the default) or
 :class:`WorstDetermined` (minimax: the largest predicted variance among chosen parameters,
@@ -38,7 +39,7 @@ import jax.numpy as jnp
 import numpy as np
 
 import mrhs_jax as mj
-from mrhs_jax import get_value, set_value
+from mrhs_jax import SimOptions, get_value, set_value
 from mrhs_jax.toolkit import resolve_name
 
 from ._data import default_sigma
@@ -52,45 +53,13 @@ BOUNDED_ELSEWHERE = {
 }
 
 
-class _Loop(eqx.Module):
-    friction: str = eqx.field(static=True, default="smooth")
-    quantization: bool | None = eqx.field(static=True, default=None)
-    substeps: int | None = eqx.field(static=True, default=None)  # solver steps per period (None: the simulator's)
-
-    def finer(self, factor: int = 2) -> "_Loop":
-        """The same loop with `factor` times the solver steps per control period."""
-        n = self.substeps or mj.default_substeps(4, friction=self.friction)
-        return type(self)(friction=self.friction, quantization=self.quantization, substeps=factor * n)
-
-    def __check_init__(self):
-        if self.friction not in ("smooth", "exact"):
-            raise ValueError(f"friction={self.friction!r}: 'smooth' or 'exact'")
-
-    @property
-    def quantised(self) -> bool:
-        """Whether the closed loop reads quantised encoders (`quantization`; None: with
-        the exact law, as the robot and the synthetic logs do; not with the smooth one)."""
-        return self.friction == "exact" if self.quantization is None else bool(self.quantization)
-
-
-class ClosedLoop(_Loop):
-    """Information of the closed-loop measurements (the controllers run with the parameters).
-    `friction`: the law of the simulation differentiated, ``"smooth"`` (default) or
-    ``"exact"`` (stick-slip located by events, forward mode through them);
-    `quantization`: the encoders quantised (straight-through derivative; default: with
-    the exact law)."""
-
-
-class Replay(_Loop):
-    """Information of the replay of the applied voltages (the closed loop's at the nominal
-    parameters): what :func:`identification.fit` estimates from and its covariance measures.
-    `friction`: ``"smooth"`` (default) or ``"exact"``: the fit's final stage replays with
-    exact stick-slip, where a motor that sticks carries no information on its A and B.
-    `quantization`: the voltages those of the closed loop with quantised encoders (as a
-    robot's log; default: with the exact law). Measured (docs/design.md), the exact law
-    with quantised encoders predicts the fitted standard errors to 2%; unquantised, it put
-    the wheel's at half of what a designed experiment's fits gave, and the smooth law can
-    be 2.4x too optimistic for the wheel."""
+# the information of the replay of the applied voltages (the closed loop's at the nominal
+# parameters) is what identification.fit estimates from and its covariance measures; with
+# the exact law and quantised encoders (as a robot's log) it predicts the fitted standard
+# errors to a few per cent, where the unquantised exact law and the smooth law are too
+# optimistic for the wheel (docs/design.md has the comparison). The closed loop's
+# information (loop="closed") is that of the measurements with the controllers running.
+REPLAY = SimOptions(loop="replay", quantization=None)
 
 
 class DOptimal(eqx.Module):
@@ -188,7 +157,6 @@ class MultisineExcitation(eqx.Module):
 
 DEFAULT_LIMITS = mj.MotionLimits()
 DEFAULT_EXCITATION = MultisineExcitation()
-REPLAY = Replay()
 D_OPTIMAL = DOptimal()
 
 
@@ -212,7 +180,7 @@ def _information(params, reference, names, loop, weights, smoothing=(5.0, 100.0)
     kw = dict(friction=loop.friction, quantization=loop.quantised, smoothing=smoothing, adjoint=diffrax.ForwardMode(), check=False,
               substeps=loop.substeps)
     V = None
-    if isinstance(loop, Replay):
+    if loop.loop == "replay":
         run = mj.simulate(params, reference, **kw)
         V = (run.V_w, run.V_a)
 
@@ -238,7 +206,8 @@ def fisher_information(params, reference, names=DESIGN_FREE, *, loop=REPLAY, cha
     """The Fisher information F of d log theta for an experiment, ``(P, P)`` (dimensionless).
 
     **Arguments:** `params`; `reference` (:class:`mrhs_jax.Reference`); `names` of the
-    parameters; `loop`: :class:`Replay` or :class:`ClosedLoop`; `channels` measured;
+    parameters; `loop`: the simulation (:class:`mrhs_jax.SimOptions`; default the replay of the
+    closed loop's voltages, quantised with the exact law: ``SimOptions(loop="replay", quantization=None)``); `channels` measured;
     `sigma`: noise per channel (SI; default :func:`identification.default_sigma`);
     `sensors`: the :class:`identification.SensorModel` (rates, dropped fractions).
 
@@ -254,7 +223,7 @@ def fisher_information(params, reference, names=DESIGN_FREE, *, loop=REPLAY, cha
     w = _channel_weights(params, channels, sigma, sensors or SensorModel())
     F = np.asarray(eqx.filter_jit(_information)(params, reference, names, loop, w, smoothing))
     if not np.all(np.isfinite(F)):
-        # say why: the run at the parameters (the closed loop, whose voltages a Replay replays)
+        # say why: the run at the parameters (the closed loop, whose voltages a replay replays)
         mj.simulate(params, reference, friction=loop.friction, quantization=loop.quantised, smoothing=smoothing, substeps=loop.substeps,
                     check=False).raise_if_failed(
             "fisher_information: the simulation of the experiment at the given parameters")

@@ -39,31 +39,9 @@ from ._log import ExperimentLog
 from ._rig import NO_RIG, RigModel, rig_solution, weigh_with_rig
 
 
-@dataclasses.dataclass(frozen=True)
-class SimOptions:
-    """The simulation that a stage fits (static: part of the compiled programs' key).
-
-    - `friction`: ``"smooth"`` (gradients everywhere) or ``"exact"`` (stick-slip events);
-    - `smoothing`: the smooth law's velocity scales (wheel, antenna), u/s;
-    - `substeps`: integration steps per control period (None: the simulator's default);
-    - `quantization`: the simulated encoders read whole counts (closed loop);
-    - `loop`: ``"replay"`` (the logged voltages drive the plant; with a nonzero
-      observer gain in the data, the observer replay) or ``"closed"`` (the
-      controllers from the logged references);
-    - `controller`: the experiment's controller in the closed loop
-      (:class:`mrhs_jax.AbstractController`; None: Table II's law, the paper's).
-    """
-
-    friction: str = "smooth"
-    smoothing: tuple[float, float] = (5.0, 100.0)
-    substeps: int | None = None
-    quantization: bool = True
-    loop: str = "closed"
-    controller: mj.AbstractController | None = None
-
-    def with_(self, **kw) -> "SimOptions":
-        return dataclasses.replace(self, **kw)
-
+# the simulation a stage fits: mrhs_jax's option type, shared with the design and the shaping
+# (static: part of the compiled programs' key)
+SimOptions = mj.SimOptions
 
 DEFAULT_SIM = SimOptions()
 
@@ -88,7 +66,7 @@ def _log_inputs(p, control, voltages, q0, meas, fb_gain):
 def _simulate_log(p, d: LogData, opts: SimOptions, adjoint):
     p, V, q0, qd0, fb = _log_inputs(p, d.control, d.voltages, d.q0, d.meas, d.fb_gain)
     return mj.simulate(p, d.reference, friction=opts.friction, smoothing=opts.smoothing, substeps=opts.substeps, output_substeps=K_FINE,
-                       initial_state=(q0, qd0), voltages=V, voltage_feedback=fb, adjoint=adjoint, quantization=opts.quantization,
+                       initial_state=(q0, qd0), voltages=V, voltage_feedback=fb, adjoint=adjoint, quantization=opts.quantised,
                        controller=opts.controller if V is None else None, check=False).fine
 
 

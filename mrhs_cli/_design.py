@@ -53,7 +53,7 @@ def cmd_design(args) -> int:
     if args.worst_of and args.criterion != "worst":
         raise UsageError("--worst-of names the parameters of --criterion worst; give --criterion worst, or leave --worst-of out")
     exc = idn.MultisineExcitation(duration=args.duration, rest=args.rest)
-    loop = idn.ClosedLoop(friction=args.friction) if args.loop == "closed-loop" else idn.Replay(friction=args.friction)
+    loop = idn.SimOptions(loop="closed" if args.loop == "closed-loop" else "replay", friction=args.friction, quantization=None)
     if args.criterion == "worst":
         of = idn.check_free(args.worst_of.split(","), "--worst-of") if args.worst_of else [n for n in idn.WorstDetermined().of if n in names]
         missing = [n for n in of if n not in names]
@@ -179,7 +179,7 @@ def cmd_shape(args) -> int:
     except mj.ShapingError as exc:
         raise UsageError(str(exc)) from None
     t0 = time.perf_counter()
-    loop = mj.ExactLoop() if args.loop == "exact" else mj.SmoothLoop()
+    loop = mj.SimOptions(friction="exact", quantization=True) if args.loop == "exact" else mj.SimOptions(friction="smooth", quantization=False)
     try:
         basis = mj.ShapedMoveBasis(antenna=mj.ChannelBasis(n_modes=args.antenna_modes),
                                    platform=mj.ChannelBasis(n_modes=0, n_slow=args.platform_terms))

@@ -88,14 +88,12 @@ from ._reference import preset as reference_preset
 from ._reference import preset_control as preset_control
 from ._reference import read_reference_csv as read_reference_csv
 from ._shaping import ChannelBasis as ChannelBasis
-from ._shaping import ExactLoop as ExactLoop
 from ._shaping import InputShaper as InputShaper
 from ._shaping import MotionLimits as MotionLimits
 from ._shaping import Move as Move
 from ._shaping import ShapedMove as ShapedMove
 from ._shaping import ShapedMoveBasis as ShapedMoveBasis
 from ._shaping import ShapingError as ShapingError
-from ._shaping import SmoothLoop as SmoothLoop
 from ._shaping import check_motion_limits as check_motion_limits
 from ._shaping import first_mode as first_mode
 from ._shaping import first_mode_shaper as first_mode_shaper
@@ -110,6 +108,7 @@ from ._shaping import zv_shaper as zv_shaper
 from ._shaping import zvd_shaper as zvd_shaper
 from ._sensors import Sensors as Sensors
 from ._simulate import SimulationError as SimulationError
+from ._options import SimOptions as SimOptions
 from ._simulate import SimulationResult as SimulationResult
 from ._simulate import default_substeps as default_substeps
 from ._simulate import simulate as simulate

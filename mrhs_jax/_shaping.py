@@ -17,8 +17,9 @@ over that window (a rod at rest in a new static pose has no vibration).
   per channel a :class:`ChannelBasis`: windowed oscillations at the rod's first natural
   frequencies with polynomial envelopes, slow windowed terms), c optimised by
   Levenberg-Marquardt on forward-mode derivatives through the closed loop, by default the
-  paper's (:class:`ExactLoop`: exact stick-slip, quantised encoders), or a smooth surrogate
-  (:class:`SmoothLoop`); :func:`residual_vibration` checks any reference with the exact
+  paper's (``SimOptions(friction="exact")``: exact stick-slip, quantised encoders), or a
+  smooth surrogate (``SimOptions(friction="smooth", quantization=False)``, :class:`mrhs_jax.SimOptions`);
+  :func:`residual_vibration` checks any reference with the exact
   stick-slip law and quantised encoders.
 - :class:`MotionLimits`: the speed, acceleration and travel limits a reference must keep
   (also used by :mod:`identification` to design experiments).
@@ -38,6 +39,7 @@ import numpy as np
 from ._errors import MRHSError
 from ._kinematics import wheel_angle_from_position
 from ._modal import modes
+from ._options import SimOptions
 from ._params import Params, with_n_modes
 from ._reference import Reference, tick_times, top_speeds
 from ._simulate import simulate
@@ -399,35 +401,20 @@ def shaped_reference(params: Params, move: Move, coefficients, basis: ShapedMove
     return _reference(params, t, p, th)
 
 
-class ExactLoop(eqx.Module):
-    """The loop :func:`shape_move` differentiates: the paper's, exact stick-slip friction
-    (located by events) and quantised encoders, the residual vibration it minimises the one
-    :func:`residual_vibration` checks. Derivatives by forward mode through the events (the
-    instants where a motor sticks or breaks away move with the reference), the quantiser's
-    straight through; the objective is piecewise smooth (a breakaway that moves by a tick
-    is a small jump), and a Levenberg-Marquardt step is taken only where it lowers it."""
-
-    def simulate_kw(self) -> dict:
-        return dict(friction="exact", quantization=True)
-
-
-class SmoothLoop(eqx.Module):
-    """A smooth surrogate for :func:`shape_move`: the smooth friction law (`smoothing`, as
-    :func:`mrhs_jax.simulate`) and unquantised encoders. Cheaper and smooth, but its motors
-    creep where the exact law sticks, so what it cancels is partly lost with exact friction
-    (docs/design.md, "Moves")."""
-
-    smoothing: tuple = (5.0, 100.0)
-
-    def simulate_kw(self) -> dict:
-        return dict(friction="smooth", quantization=False, smoothing=self.smoothing)
-
-
-DEFAULT_LOOP = ExactLoop()
+# the loop shape_move differentiates by default: the paper's, exact stick-slip friction
+# (located by events) and quantised encoders, the residual vibration it minimises the one
+# residual_vibration checks. Derivatives by forward mode through the events (the instants
+# where a motor sticks or breaks away move with the reference), the quantiser's straight
+# through; the objective is piecewise smooth (a breakaway that moves by a tick is a small
+# jump), and a Levenberg-Marquardt step is taken only where it lowers it. The smooth
+# surrogate, SimOptions(friction="smooth", quantization=False), is cheaper and smooth, but
+# its motors creep where the exact law sticks, so what it cancels is partly lost with exact
+# friction (docs/design.md, "Moves").
+DEFAULT_LOOP = SimOptions(friction="exact", quantization=True)
 
 
 def shape_move(params: Params, move: Move, *, limits: MotionLimits = MotionLimits(), basis: ShapedMoveBasis = DEFAULT_BASIS,
-               loop: ExactLoop | SmoothLoop = DEFAULT_LOOP, steps: int = 8, penalty_weight: float = 100.0,
+               loop: SimOptions = DEFAULT_LOOP, steps: int = 8, penalty_weight: float = 100.0,
                horizon: float | None = None, progress=None) -> ShapedMove:
     """Optimise a vibration-free reference for `move` by gradients through the closed loop.
 
@@ -435,8 +422,10 @@ def shape_move(params: Params, move: Move, *, limits: MotionLimits = MotionLimit
     the base moment about their window means, each divided by the quintic's RMS and by
     sqrt(samples), so that |r|^2 = rms_w^2 / rms_w,q^2 + rms_Gamma^2 / rms_Gamma,q^2 (the
     quintic scores 2), and sqrt(`penalty_weight` times :meth:`MotionLimits.penalty`). It is
-    simulated by `loop` (default :class:`ExactLoop`: exact stick-slip friction, quantised
-    encoders, the loop the result is checked with); its Jacobian d r / d c comes from
+    simulated by `loop` (:class:`~mrhs_jax.SimOptions`, the closed loop; default
+    ``SimOptions(friction="exact", quantization=True)``: exact stick-slip friction, quantised
+    encoders, the loop the result is checked with; ``SimOptions(friction="smooth",
+    quantization=False)``: the smooth surrogate); its Jacobian d r / d c comes from
     forward-mode derivatives through the closed loop (one tangent per coefficient,
     ``diffrax.ForwardMode``), and Levenberg-Marquardt steps minimise |r|^2 from c = 0 (the
     quintic), `steps` Jacobians at most, the best iterate kept.

@@ -17,7 +17,7 @@ pytestmark = pytest.mark.slow  # minutes of compilation and simulation: CI runs 
 # (one simulation; the replay adds a second), the defaults of `mrhs design` but 1 s long
 EXC = idn.MultisineExcitation(duration=1.0, rest=0.3)
 NAMES = ("antenna.EI", "antenna_motor.A", "antenna_motor.B", "wheel_motor.A")
-LOOP = idn.ClosedLoop()
+LOOP = idn.SimOptions(loop="closed", quantization=None)
 C0 = np.array([0.3, -0.2, 0.5, 0.4, -0.3, 0.2, 0.6, -0.4, 0.3, 0.5, -0.2, 0.4])
 
 
@@ -67,12 +67,12 @@ def test_information_of_the_exact_law(params_one_mode):
     positive definite, and not the smooth law's; a friction law it does not know refused."""
     ref = EXC.reference(params_one_mode, C0)
     names = ["antenna_motor.A", "wheel_motor.A"]
-    F_s = idn.fisher_information(params_one_mode, ref, names, loop=idn.ClosedLoop())
-    F_e = idn.fisher_information(params_one_mode, ref, names, loop=idn.ClosedLoop(friction="exact"))
+    F_s = idn.fisher_information(params_one_mode, ref, names, loop=idn.SimOptions(loop="closed", quantization=None))
+    F_e = idn.fisher_information(params_one_mode, ref, names, loop=idn.SimOptions(loop="closed", friction="exact", quantization=None))
     assert np.all(np.isfinite(F_e)) and np.allclose(F_e, F_e.T, rtol=1e-12) and np.all(np.linalg.eigvalsh(F_e) > 0)
     assert not np.allclose(F_e, F_s, rtol=1e-3)
     with pytest.raises(ValueError, match="'smooth' or 'exact'"):
-        idn.Replay(friction="coulomb")
+        idn.SimOptions(loop="replay", friction="coulomb")
 
 
 def _fd_information(params, names, y, h=1e-5):
@@ -104,14 +104,14 @@ def test_information_of_a_failing_run_raises(params_one_mode):
     ref = mj.reference_preset(params_one_mode, "paper-like", duration=0.3)
     stiff = params_one_mode.replace(**{"antenna_motor.A": 1e9})  # unstable at the default step
     with pytest.raises(mj.SimulationError, match=r"^fisher_information: the simulation of the experiment at the given parameters failed: non-finite state"):
-        idn.fisher_information(stiff, ref, ["antenna.EI"], loop=idn.ClosedLoop())
+        idn.fisher_information(stiff, ref, ["antenna.EI"], loop=idn.SimOptions(loop="closed", quantization=None))
 
 
 def test_information_against_finite_differences(params_one_mode):
     """F of the closed loop from a central-difference Jacobian of mj.simulate, assembled by hand."""
     ref = EXC.reference(params_one_mode, C0)
     names = ["antenna.EI", "antenna_motor.B"]
-    F = idn.fisher_information(params_one_mode, ref, names, loop=idn.ClosedLoop())
+    F = idn.fisher_information(params_one_mode, ref, names, loop=idn.SimOptions(loop="closed", quantization=None))
     F_fd = _fd_information(params_one_mode, names, lambda p: _channels(mj.simulate(p, ref, friction="smooth", quantization=False)))
     np.testing.assert_allclose(F, F_fd, rtol=1e-4)
     se = idn.predicted_stderr(F, names)
@@ -119,19 +119,19 @@ def test_information_against_finite_differences(params_one_mode):
 
 
 def test_the_exact_replay_is_of_the_quantised_loops_voltages(params_one_mode):
-    """Replay(friction="exact"): the information of replaying, with exact stick-slip, the
+    """SimOptions(loop="replay", friction="exact"): the information of replaying, with exact stick-slip, the
     voltages of the closed loop with quantised encoders (as a robot's log holds them),
     against central differences of that replay; unquantised on request, and then another F."""
-    assert idn.Replay(friction="exact").quantised and not idn.Replay().quantised
-    assert not idn.Replay(friction="exact", quantization=False).quantised and idn.ClosedLoop(quantization=True).quantised
+    assert idn.SimOptions(loop="replay", friction="exact", quantization=None).quantised and not idn.SimOptions(loop="replay", quantization=None).quantised
+    assert not idn.SimOptions(loop="replay", friction="exact", quantization=False).quantised and idn.SimOptions(loop="closed", quantization=True).quantised
     ref = EXC.reference(params_one_mode, C0)
     names = ["antenna_motor.A", "wheel_motor.A"]
-    F = idn.fisher_information(params_one_mode, ref, names, loop=idn.Replay(friction="exact"))
+    F = idn.fisher_information(params_one_mode, ref, names, loop=idn.SimOptions(loop="replay", friction="exact", quantization=None))
     run = mj.simulate(params_one_mode, ref, friction="exact", quantization=True)
     V = (run.V_w, run.V_a)
     F_fd = _fd_information(params_one_mode, names, lambda p: _channels(mj.simulate(p, ref, friction="exact", voltages=V)), h=1e-6)
     np.testing.assert_allclose(F, F_fd, rtol=1e-4)
-    F_u = idn.fisher_information(params_one_mode, ref, names, loop=idn.Replay(friction="exact", quantization=False))
+    F_u = idn.fisher_information(params_one_mode, ref, names, loop=idn.SimOptions(loop="replay", friction="exact", quantization=False))
     assert not np.allclose(F_u, F, rtol=1e-2)
 
 

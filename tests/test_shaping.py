@@ -76,7 +76,8 @@ def test_basis_frequencies_and_coefficients(params_one_mode):
         mj.ChannelBasis(n_envelope=0)
 
 
-@pytest.mark.parametrize("loop", [mj.ExactLoop(), mj.SmoothLoop()], ids=["exact", "smooth"])
+@pytest.mark.parametrize("loop", [mj.SimOptions(friction="exact", quantization=True), mj.SimOptions(friction="smooth", quantization=False)],
+                         ids=["exact", "smooth"])
 def test_shaped_move_beats_quintic_with_exact_friction(params_one_mode, loop):
     mv = mj.Move(theta_0=0.0, theta_1=math.radians(10), duration=0.5, settle=0.5)
     # a one-mode model: the basis at its one frequency (the default adds the second mode's)
@@ -87,7 +88,7 @@ def test_shaped_move_beats_quintic_with_exact_friction(params_one_mode, loop):
     s = mj.residual_vibration(params_one_mode, sm.reference, mv, friction="exact", quantization=True)
     assert s["w_tip_rms"] < 0.3 * q["w_tip_rms"]
     assert s["gamma_c_rms"] < 0.5 * q["gamma_c_rms"]
-    if isinstance(loop, mj.ExactLoop):
+    if loop.friction == "exact":
         # the loop optimised is the one checked: its numbers are the check's
         assert sm.after["w_tip_rms"] == pytest.approx(s["w_tip_rms"], rel=1e-9)
         assert sm.after["gamma_c_rms"] == pytest.approx(s["gamma_c_rms"], rel=1e-9)
