@@ -39,31 +39,9 @@ from ._log import ExperimentLog
 from ._rig import NO_RIG, RigModel, rig_solution, weigh_with_rig
 
 
-@dataclasses.dataclass(frozen=True)
-class SimOptions:
-    """The simulation that a stage fits (static: part of the compiled programs' key).
-
-    - `friction`: ``"smooth"`` (gradients everywhere) or ``"exact"`` (stick-slip events);
-    - `smoothing`: the smooth law's velocity scales (wheel, antenna), u/s;
-    - `substeps`: integration steps per control period (None: the simulator's default);
-    - `quantization`: the simulated encoders read whole counts (closed loop);
-    - `loop`: ``"replay"`` (the logged voltages drive the plant; with a nonzero
-      observer gain in the data, the observer replay) or ``"closed"`` (the
-      controllers from the logged references);
-    - `controller`: the experiment's controller in the closed loop
-      (:class:`mrhs_jax.AbstractController`; None: Table II's law, the paper's).
-    """
-
-    friction: str = "smooth"
-    smoothing: tuple[float, float] = (5.0, 100.0)
-    substeps: int | None = None
-    quantization: bool = True
-    loop: str = "closed"
-    controller: mj.AbstractController | None = None
-
-    def with_(self, **kw) -> "SimOptions":
-        return dataclasses.replace(self, **kw)
-
+# the simulation a stage fits: mrhs_jax's option type, shared with the design and the shaping
+# (static: part of the compiled programs' key)
+SimOptions = mj.SimOptions
 
 DEFAULT_SIM = SimOptions()
 
@@ -88,7 +66,7 @@ def _log_inputs(p, control, voltages, q0, meas, fb_gain):
 def _simulate_log(p, d: LogData, opts: SimOptions, adjoint):
     p, V, q0, qd0, fb = _log_inputs(p, d.control, d.voltages, d.q0, d.meas, d.fb_gain)
     return mj.simulate(p, d.reference, friction=opts.friction, smoothing=opts.smoothing, substeps=opts.substeps, output_substeps=K_FINE,
-                       initial_state=(q0, qd0), voltages=V, voltage_feedback=fb, adjoint=adjoint, quantization=opts.quantization,
+                       initial_state=(q0, qd0), voltages=V, voltage_feedback=fb, adjoint=adjoint, quantization=opts.quantised,
                        controller=opts.controller if V is None else None, check=False).fine
 
 
@@ -196,9 +174,9 @@ def by_log(program, z, args, *rest, axis: int = 0):
     (a compiled program releases Python's lock), the results joined along the residual axis
     `axis` (0; 1 for the batch's rows). The residuals are those of the stacked program in
     its order, to rounding. Why: the exact replay's loops are bound by their kernels per
-    step, and a batch of logs runs every log's event branches; measured (the README's two
-    10 s logs, the Jacobian, 7 alternating rounds, docs/performance.md "Fit"): 0.64 s in two
-    threads against 0.97 s vmapped and 1.06 s one log after the other. NumPy arrays out."""
+    step, and a batch of logs runs every log's event branches, so threads beat both the
+    vmapped batch and one log after the other (docs/performance.md, "Fit", has the
+    times). NumPy arrays out."""
     free, base, data, opts, adjoint = args
     if not isinstance(data, _Stacked) or LOG_THREADS < 2:
         return program(z, args, *rest)

@@ -230,9 +230,9 @@ class ObserverReplay(Stage):
     parameters; its compiled programs are :class:`SmoothReplay`'s, the gain is data) or
     ``"exact"`` (stick-slip events, as :class:`ExactFrictionReplay`, whose programs it
     shares; the static friction levels V_f^S are held, their gradient is zero). On a log
-    where the motors reverse often the smooth law is far from the robot (measured on the
-    minimax design of docs/design.md: at the truth the smooth observer's loss is 5.3
-    times the exact one's) and leads the exact stage into another minimum; the exact
+    where the motors reverse often the smooth law is far from the robot (at the truth the
+    smooth observer's loss is several times the exact one's on the minimax design of
+    docs/design.md) and leads the exact stage into another minimum; the exact
     observer, its gain lowered in steps (3, then 1), does not (the default strategy's
     rescue, :meth:`Strategy.default`).
 
@@ -304,9 +304,9 @@ class CycleRescan:
 
     A ring-down's first-mode line places the cycle where the other parameters are near
     their values: it is matched with them held, and the closed loop's ring frequency
-    depends on the antenna motor's gains as well as on EI / rho (measured: a start 5% high
-    in EI, rho and the motors put the line 0.5% low, and EI went 1% high, a cycle off, on
-    a designed experiment's log). So where a log has a ring-down the rescan runs when the
+    depends on the antenna motor's gains as well as on EI / rho (so a start a few per cent
+    off in the motors shifts the line, and EI lands a cycle off on a long designed
+    experiment: docs/identification.md). So where a log has a ring-down the rescan runs when the
     kept estimate fails the misfit test (`on_misfit`).
 
     **Needs:** ``antenna.EI`` free; no log with a ring-down, or a kept estimate that
@@ -469,20 +469,20 @@ class ExactFrictionReplay(Stage):
         if problem.exact_logs:
             prog.line(f"  with the exact-only log(s) {', '.join(lg.path for lg in problem.exact_logs)}")
         r3 = exact_polish(all_logs, start, free=problem.free, options=problem.sim, rounds=self.rounds, steps=self.steps, propagate=self.propagate,
-                          progress=prog, sigma=problem.sigma, channels=problem.channels, report=False, batch_ready=self.scans_ready(problem))
+                          progress=prog, sigma=problem.sigma, channels=problem.channels, report=False, batch_ready=self.scans_ready(problem),
+                          method=problem.method)
         shared = {lg.path for lg in problem.logs}
         L_exact = 0.5 * sum(e["chi2"] * e["n"] for e in r3.channel_chi2 if e["log"] in shared)
         if L_exact < L_smooth or self.fallback is None:
-            r3.notes = [f"{self.name} lowered the loss on the logs that every stage fits from {L_smooth:.6g} (smooth friction, at its "
-                        f"start) to {L_exact:.6g}: the estimates are the exact-friction ones"] + list(r3.notes)
+            r3 = dataclasses.replace(r3, notes=[f"{self.name} lowered the loss on the logs that every stage fits from {L_smooth:.6g} (smooth "
+                                                f"friction, at its start) to {L_exact:.6g}: the estimates are the exact-friction ones"] + list(r3.notes))
             return dataclasses.replace(state, params=r3.params, result=r3, sim=problem.sim.with_(friction="exact", loop="replay"), fitted=True)
         prog.line(f"  {self.name} ended higher ({L_exact:.6g} against {L_smooth:.6g}): {self.fallback.name} from its start")
         st = self.fallback.run(problem, dataclasses.replace(state, params=start), final)
-        st.result.warnings = list(st.result.warnings) + [
+        return dataclasses.replace(st, result=dataclasses.replace(st.result, warnings=list(st.result.warnings) + [
             f"{self.name} ended at a higher loss ({L_exact:.6g} against {L_smooth:.6g} on the logs every stage fits); kept the "
             f"{self.fallback.name} estimates"] + ([f"the exact-only log(s) {', '.join(lg.path for lg in problem.exact_logs)} did not enter these "
-                                                   "estimates"] if problem.exact_logs else [])
-        return st
+                                                   "estimates"] if problem.exact_logs else [])))
 
     def describe(self, state):
         if state.result is not None and state.result.friction == "exact":
