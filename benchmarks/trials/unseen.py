@@ -26,7 +26,8 @@ many fits in one process exhaust LLVM's memory: benchmarks/trials/robustness.py)
   (the friction levels within 5%, or reported unbounded) and within 3 standard errors, the
   damping ratio within 0.1% of damping (or its one-sided bound above the truth);
 - **flagged** when it is not recovered and the fit said so (the misfit test failed, or a
-  warning: the registration's advice, the convergence check);
+  warning: the registration's advice, the convergence check, estimates beyond the precision
+  the criteria ask, identification/_uncertainty.py precision_warning);
 - **silent** otherwise: the failure this trial exists to find.
 
 `--json` is rewritten after every fit (and read back: a run continues where one stopped);
