@@ -37,6 +37,10 @@ from ._design import predicted_stderr as predicted_stderr
 from ._errors import FitError as FitError
 from ._convergence import ConvergenceCheck as ConvergenceCheck
 from ._exact import exact_polish as exact_polish
+from ._fit import Fallback as Fallback
+from ._fit import Rescan as Rescan
+from ._fit import Rescue as Rescue
+from ._fit import Retry as Retry
 from ._fit import Strategy as Strategy
 from ._fit import fit as fit
 from ._fit_json import covariance_from_fit as covariance_from_fit

@@ -47,29 +47,118 @@ from ._stages import (
 )
 
 
+class Fallback:
+    """A further path of a fit, tried after the main one; every path's result is kept, and the
+    fit reports the one with the lowest loss. Subclasses say when they run (:meth:`wanted`,
+    on the paths so far: ``[(path, state, summary)]``, the main path first) and run
+    (:meth:`run`), and name their path's number in the records (`path`)."""
+
+    path = 0
+    name = "fallback"
+
+    def wanted(self, paths) -> bool:
+        raise NotImplementedError
+
+    def run(self, problem, start, paths, records, method, initial) -> list:
+        """The paths it adds, ``[(path, state, summary)]`` (``[]`` where it finds nothing):
+        `start` is the start stages' point, `initial` the user's initial parameters."""
+        raise NotImplementedError
+
+
+def _kept(paths):
+    """The state of the lowest-loss path so far."""
+    return min(paths, key=lambda a: a[1].result.loss)[1]
+
+
+def run_fallbacks(fallbacks, paths, problem, start, records, method, initial) -> list:
+    """`paths` (the main path's first) with those of each of `fallbacks` that is wanted, in
+    order (each asked with the paths before it); the fit keeps the lowest loss of them."""
+    paths = list(paths)
+    for fb in fallbacks:
+        if fb.wanted(paths):
+            paths += fb.run(problem, start, paths, records, method, initial)
+    return paths
+
+
+@dataclasses.dataclass(frozen=True)
+class Retry(Fallback):
+    """Where the main path's result fails the misfit test: the `stages` from the same start
+    (the start stages' point)."""
+
+    stages: tuple = ()
+    path = 2
+    name = "retry"
+
+    def wanted(self, paths) -> bool:
+        return not paths[0][1].result.misfit.get("passed", True)
+
+    def run(self, problem, start, paths, records, method, initial) -> list:
+        r = paths[0][1].result
+        problem.progress.line(f"reduced chi-square {r.reduced_chi2:.4g} beyond {r.misfit['bound']:.4g} (the misfit test): "
+                              f"trying again by {', '.join(s.name for s in self.stages)}")
+        state = _run_path(problem, self.stages, dataclasses.replace(start, notes=list(start.notes)), records, self.path)
+        return [(self.path, state, _summarise(method, state, records, self.path))]
+
+
+@dataclasses.dataclass(frozen=True)
+class Rescan(Fallback):
+    """At the lowest-loss estimates so far: :class:`~identification._stages.CycleRescan`
+    (`cycle`), its stages again from a lower minimum in EI (it decides itself whether it
+    runs: logs without a ring-down, or a kept estimate that fails the misfit test)."""
+
+    cycle: CycleRescan = None
+    path = 3
+    name = "rescan"
+
+    def wanted(self, paths) -> bool:
+        return True
+
+    def run(self, problem, start, paths, records, method, initial) -> list:
+        return _rescan(problem, self.cycle, start, _kept(paths), records, method)
+
+
+@dataclasses.dataclass(frozen=True)
+class Rescue(Fallback):
+    """Where the lowest-loss result so far still fails the misfit test: the `stages` from
+    the initial values (not the start stages' point: a ring-down's line read with the others
+    5% off can put EI where the observers stall, docs/identification.md)."""
+
+    stages: tuple = ()
+    path = 4
+    name = "rescue"
+
+    def wanted(self, paths) -> bool:
+        return not _kept(paths).result.misfit.get("passed", True)
+
+    def run(self, problem, start, paths, records, method, initial) -> list:
+        r = _kept(paths).result
+        problem.progress.line(f"reduced chi-square {r.reduced_chi2:.4g} beyond {r.misfit['bound']:.4g} (the misfit test) after "
+                              f"{len(paths)} path(s): the rescue by {', '.join(s.name for s in self.stages)}")
+        state = _run_path(problem, self.stages, FitState(params=initial), records, self.path)
+        return [(self.path, state, _summarise(method, state, records, self.path, lead=False))]
+
+
 @dataclasses.dataclass(frozen=True)
 class Strategy:
-    """The stages of a fit, in order, and what to do when it misses.
+    """The stages of a fit, in order, and the further paths tried after them.
 
-    - `stages`: :class:`~identification._stages.Stage` objects;
-    - `retry`: a :class:`Strategy` run from the same start when the result fails the
-      misfit test (its own `retry` is not followed), or None;
+    - `stages`: :class:`~identification._stages.Stage` objects, a chain: each starts where
+      the one before it ended;
+    - `fallbacks`: :class:`Fallback` objects, tried in order after the chain, each where it
+      is wanted (:class:`Retry`: the main path missed; :class:`Rescan`: a lower minimum in
+      EI; :class:`Rescue`: everything so far missed); the fit keeps the lowest loss of all
+      the paths;
     - `closed_loop_rmse`: report the RMSE of the closed-loop simulation at the estimates
-      (the paper's comparison); False: of the simulation the last stage fitted;
-    - `rescan`: a :class:`~identification._stages.CycleRescan` run at the kept estimates
-      (logs without a ring-down): its stages run again from a lower minimum in EI, the
-      lower loss kept; or None.
-    - `rescue`: a :class:`Strategy` run from the initial values (not the start stages'
-      point) when the kept estimate, after the retry and the rescan, still fails the
-      misfit test (the last path; its own `retry`, `rescan` and `rescue` are not followed), the
-      lower loss kept; or None.
+      (the paper's comparison); False: of the simulation the last stage fitted.
     """
 
     stages: tuple = ()
-    retry: "Strategy | None" = None
+    fallbacks: tuple = ()
     closed_loop_rmse: bool = True
-    rescan: "CycleRescan | None" = None
-    rescue: "Strategy | None" = None
+
+    def fallback(self, kind: type):
+        """The fallback of class `kind`, or None."""
+        return next((f for f in self.fallbacks if isinstance(f, kind)), None)
 
     @classmethod
     def default(cls, *, closed_loop_steps: int = 0, observer_steps: int = 8, spectral: bool = True, exact: bool = True,
@@ -89,14 +178,15 @@ class Strategy:
             return ((SpectralStart(),) if spectral else ()) + ((ClosedLoopFit(cl),) if cl else ()) + (ObserverReplay(ob),) + (
                 (ExactFrictionReplay(),) if exact else (SmoothReplay(),))
 
-        again = None
+        fallbacks = []
         if retry:
-            again = cls(path(0, 15)[1 if spectral else 0:]) if closed_loop_steps else cls(path(10, observer_steps)[1 if spectral else 0:])
-        cycle = None
+            fallbacks.append(Retry(path(0, 15)[1 if spectral else 0:] if closed_loop_steps else path(10, observer_steps)[1 if spectral else 0:]))
         if rescan:
-            cycle = CycleRescan(then=(ExactFrictionReplay(),), friction="exact") if exact else CycleRescan(then=(SmoothReplay(),), friction="smooth")
-        rescue = cls((ObserverReplay(30, gain=3.0, friction="exact"), ObserverReplay(30, friction="exact"), ExactFrictionReplay())) if retry and exact else None
-        return cls(path(closed_loop_steps, observer_steps), retry=again, rescan=cycle, rescue=rescue)
+            fallbacks.append(Rescan(CycleRescan(then=(ExactFrictionReplay(),), friction="exact") if exact else
+                                    CycleRescan(then=(SmoothReplay(),), friction="smooth")))
+        if retry and exact:
+            fallbacks.append(Rescue((ObserverReplay(30, gain=3.0, friction="exact"), ObserverReplay(30, friction="exact"), ExactFrictionReplay())))
+        return cls(path(closed_loop_steps, observer_steps), tuple(fallbacks))
 
     @classmethod
     def replay(cls, *, spectral: bool = True) -> "Strategy":
@@ -289,22 +379,7 @@ def fit(logs, params, *, free=DEFAULT_FREE, method="lm", strategy: Strategy | No
             start = _run_starts(problem, strategy.stages[:lead], start, records)
         state = _run_path(problem, strategy.stages[lead:], dataclasses.replace(start, notes=list(start.notes)), records, 1, ahead)
         paths = [(1, state, _summarise(method, state, records, 1))]
-        if strategy.retry is not None and not state.result.misfit.get("passed", True):
-            prog.line(f"reduced chi-square {state.result.reduced_chi2:.4g} beyond {state.result.misfit['bound']:.4g} (the misfit test): "
-                      f"trying again by {', '.join(s.name for s in strategy.retry.stages)}")
-            state2 = _run_path(problem, strategy.retry.stages, dataclasses.replace(start, notes=list(start.notes)), records, 2)
-            paths.append((2, state2, _summarise(method, state2, records, 2)))
-        if strategy.rescan is not None:
-            kept = min(paths, key=lambda a: a[1].result.loss)[1]
-            paths += _rescan(problem, strategy.rescan, start, kept, records, method)
-        kept = min(paths, key=lambda a: a[1].result.loss)[1]
-        if strategy.rescue is not None and not kept.result.misfit.get("passed", True):
-            prog.line(f"reduced chi-square {kept.result.reduced_chi2:.4g} beyond {kept.result.misfit['bound']:.4g} (the misfit test) after "
-                      f"{len(paths)} path(s): the rescue by {', '.join(s.name for s in strategy.rescue.stages)}")
-            # from the initial values, not the start stages' point: a ring-down's line read with
-            # the others 5% off put EI where the observers stalled (docs/identification.md)
-            state4 = _run_path(problem, strategy.rescue.stages, FitState(params=params), records, 4)
-            paths.append((4, state4, _summarise(method, state4, records, 4, lead=False)))
+        paths = run_fallbacks(strategy.fallbacks, paths, problem, start, records, method, params)
         n_best, best, info = min(paths, key=lambda a: a[1].result.loss)
         r = best.result
         warnings, notes = list(r.warnings), registered + list(r.notes)
@@ -441,4 +516,4 @@ def _run_starts(problem, stages, state, records):
     return state
 
 
-__all__ = ["Strategy", "fit"]
+__all__ = ["Fallback", "Rescan", "Rescue", "Retry", "Strategy", "fit"]

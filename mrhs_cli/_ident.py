@@ -189,9 +189,12 @@ def cmd_fit(args) -> int:
 
         strategy = Strategy.closed_loop(spectral=not args.no_spectral_init)
     progress = None if args.quiet else Progress(sys.stderr)
+    from identification import Rescan, Retry
+
+    retry, rescan = strategy.fallback(Retry), strategy.fallback(Rescan)
     print(f"fitting {len(free)} parameters ({', '.join(free)}) to {len(logs)} log(s) by {args.method}; stages: "
-          f"{', '.join(s.name for s in strategy.stages)}" + (f" (retry: {', '.join(s.name for s in strategy.retry.stages)})" if strategy.retry else "")
-          + (f" (then {strategy.rescan.name} where no log has a ring-down)" if strategy.rescan else ""),
+          f"{', '.join(s.name for s in strategy.stages)}" + (f" (retry: {', '.join(s.name for s in retry.stages)})" if retry else "")
+          + (f" (then {rescan.cycle.name} where no log has a ring-down)" if rescan else ""),
           file=sys.stderr)
     from identification import ConvergenceCheck
 

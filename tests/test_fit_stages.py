@@ -92,24 +92,75 @@ def test_the_driver_refuses_before_any_work(short_log, params_one_mode):
         idn.fit([short_log], params_one_mode, free=["rho"], exact_only=[short_log])
 
 
-def test_default_strategy_and_its_retry_are_stage_objects():
+def test_default_strategy_is_a_chain_of_stages_and_its_fallbacks_are_objects():
+    """The main path a chain of stages; the retry, the rescan and the rescue each a Fallback
+    holding its own chain (no nested strategies whose own fallbacks are not followed)."""
     s = idn.Strategy.default()
     assert [type(x).__name__ for x in s.stages] == ["SpectralStart", "ObserverReplay", "ExactFrictionReplay"]
-    assert [type(x).__name__ for x in s.retry.stages] == ["ClosedLoopFit", "ObserverReplay", "ExactFrictionReplay"]
-    assert s.retry.stages[0].steps == 10 and s.retry.retry is None and s.retry.rescan is None
-    assert [type(x).__name__ for x in s.rescan.then] == ["ExactFrictionReplay"] and s.rescan.friction == "exact"
+    assert [type(f) for f in s.fallbacks] == [idn.Retry, idn.Rescan, idn.Rescue]
+    retry, rescan, rescue = (s.fallback(k) for k in (idn.Retry, idn.Rescan, idn.Rescue))
+    assert [type(x).__name__ for x in retry.stages] == ["ClosedLoopFit", "ObserverReplay", "ExactFrictionReplay"]
+    assert retry.stages[0].steps == 10 and (retry.path, rescan.path, rescue.path) == (2, 3, 4)
+    assert [type(x).__name__ for x in rescan.cycle.then] == ["ExactFrictionReplay"] and rescan.cycle.friction == "exact"
     s1 = idn.Strategy.default(closed_loop_steps=5)
-    assert s1.stages[1] == idn.ClosedLoopFit(5) and [type(x).__name__ for x in s1.retry.stages] == ["ObserverReplay", "ExactFrictionReplay"]
-    assert s1.retry.stages[0].steps == 15
-    assert isinstance(idn.Strategy.default(exact=False).stages[-1], idn.SmoothReplay)
-    assert isinstance(idn.Strategy.default(exact=False).rescan.then[-1], idn.SmoothReplay) and idn.Strategy.default(exact=False).rescan.friction == "smooth"
-    assert idn.Strategy.default(rescan=False).rescan is None
+    r1 = s1.fallback(idn.Retry)
+    assert s1.stages[1] == idn.ClosedLoopFit(5) and [type(x).__name__ for x in r1.stages] == ["ObserverReplay", "ExactFrictionReplay"]
+    assert r1.stages[0].steps == 15
+    smooth = idn.Strategy.default(exact=False)
+    assert isinstance(smooth.stages[-1], idn.SmoothReplay)
+    assert isinstance(smooth.fallback(idn.Rescan).cycle.then[-1], idn.SmoothReplay) and smooth.fallback(idn.Rescan).cycle.friction == "smooth"
+    assert idn.Strategy.default(rescan=False).fallback(idn.Rescan) is None
     # the rescue, where everything before missed: the exact law's observer at 3x the gains, at
     # the gains, then the exact replay
-    assert [type(x).__name__ for x in s.rescue.stages] == ["ObserverReplay", "ObserverReplay", "ExactFrictionReplay"]
-    assert s.rescue.stages[:2] == (idn.ObserverReplay(30, gain=3.0, friction="exact"), idn.ObserverReplay(30, friction="exact"))
-    assert s.rescue.retry is None and s.rescue.rescue is None
-    assert idn.Strategy.default(retry=False).rescue is None and idn.Strategy.default(exact=False).rescue is None
+    assert [type(x).__name__ for x in rescue.stages] == ["ObserverReplay", "ObserverReplay", "ExactFrictionReplay"]
+    assert rescue.stages[:2] == (idn.ObserverReplay(30, gain=3.0, friction="exact"), idn.ObserverReplay(30, friction="exact"))
+    assert idn.Strategy.default(retry=False).fallback(idn.Rescue) is None and smooth.fallback(idn.Rescue) is None
+    assert idn.Strategy.default(retry=False).fallbacks == (idn.Strategy.default().fallback(idn.Rescan),)
+
+
+def test_the_fallbacks_run_in_order_where_wanted_and_a_newcomers_is_one_class():
+    """The driver asks each fallback in order with the paths so far: the retry where the main
+    path missed, the rescue only where every path so far missed; a fallback of one's own is
+    one class (here one that adds a path where the main one's loss is above 10)."""
+    from types import SimpleNamespace as NS
+
+    from identification._fit import run_fallbacks
+
+    def path(n, loss, passed):
+        return (n, NS(result=NS(loss=loss, misfit={"passed": passed})), {})
+
+    ran = []
+
+    class Fake(idn.Fallback):
+        def __init__(self, n, loss, passed, want=None):
+            self.n, self.loss, self.passed, self.want = n, loss, passed, want
+
+        def wanted(self, paths):
+            return self.want(paths)
+
+        def run(self, problem, start, paths, records, method, initial):
+            ran.append(self.n)
+            return [path(self.n, self.loss, self.passed)]
+
+    retry_when = idn.Retry().wanted
+    rescue_when = idn.Rescue().wanted
+    # the main path missed: the retry runs and passes, so the rescue does not
+    out = run_fallbacks((Fake(2, 50.0, True, retry_when), Fake(4, 10.0, True, rescue_when)), [path(1, 100.0, False)], None, None, [], "lm", None)
+    assert ran == [2] and [p[0] for p in out] == [1, 2] and min(out, key=lambda a: a[1].result.loss)[0] == 2
+    # the retry misses too: the rescue runs from where every path missed
+    ran.clear()
+    out = run_fallbacks((Fake(2, 50.0, False, retry_when), Fake(4, 10.0, True, rescue_when)), [path(1, 100.0, False)], None, None, [], "lm", None)
+    assert ran == [2, 4] and min(out, key=lambda a: a[1].result.loss)[0] == 4
+    # the main path passed: neither
+    ran.clear()
+    assert run_fallbacks((Fake(2, 1.0, True, retry_when), Fake(4, 1.0, True, rescue_when)), [path(1, 5.0, True)], None, None, [], "lm", None) == [path(1, 5.0, True)]
+    assert ran == []
+    # one's own
+    ran.clear()
+    run_fallbacks((Fake(7, 1.0, True, lambda paths: paths[0][1].result.loss > 10),), [path(1, 12.0, True)], None, None, [], "lm", None)
+    assert ran == [7]
+    with pytest.raises(NotImplementedError):
+        idn.Fallback().wanted([])
 
 
 def test_the_exact_observer_holds_the_static_friction_levels(params_one_mode):
