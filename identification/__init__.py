@@ -51,6 +51,7 @@ from ._freeset import DEFAULT_FREE as DEFAULT_FREE
 from ._least_squares import fit_stage as fit_stage
 from ._lm import AbstractLeastSquaresSolver as AbstractLeastSquaresSolver
 from ._lm import LeastSquaresProblem as LeastSquaresProblem
+from ._lm import ScalarProblem as ScalarProblem
 from ._lm import LevenbergMarquardt as LevenbergMarquardt
 from ._lm import SolveResult as SolveResult
 from ._lm import solve as solve_least_squares

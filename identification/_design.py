@@ -17,7 +17,7 @@ of the fit and the shaping): by default the replay of the closed loop's voltages
 (``SimOptions(loop="replay", quantization=None)``: what the fit's estimates and standard
 errors come from; smooth friction, or exact stick-slip with ``friction="exact"``, the
 encoders quantised with the exact law), or the closed loop (``loop="closed"``). The gradient of log det F
-in the coefficients is forward mode too (a dozen coefficients); Adam (optax) from several
+in the coefficients is forward mode too (a dozen coefficients); Adam (optax's, as the fit's solver object) from several
 starts. The criterion is a small object: :class:`DOptimal` (log det F, the default) or
 :class:`WorstDetermined` (minimax: the largest predicted variance among chosen parameters,
 by a soft maximum), which spends the experiment on the parameter determined worst instead
@@ -177,12 +177,13 @@ def _channel_weights(params, channels, sigma, sensors):
 def _information(params, reference, names, loop, weights, smoothing=(5.0, 100.0)):
     """F (P, P) of the scaled parameters, traceable (forward-mode J inside)."""
     theta0 = jnp.stack([jnp.asarray(get_value(params, n), dtype=jnp.float64) for n in names])
-    kw = dict(friction=loop.friction, quantization=loop.quantised, smoothing=smoothing, adjoint=diffrax.ForwardMode(), check=False,
-              substeps=loop.substeps)
+    # the closed loop (with the loop's controller, where it names one) gives a replay its voltages
+    kw = dict(loop.with_(loop="closed").simulate_kw(), smoothing=smoothing, adjoint=diffrax.ForwardMode(), check=False)
     V = None
     if loop.loop == "replay":
         run = mj.simulate(params, reference, **kw)
         V = (run.V_w, run.V_a)
+        kw.pop("controller", None)
 
     def outputs(z):
         p = params
@@ -224,8 +225,7 @@ def fisher_information(params, reference, names=DESIGN_FREE, *, loop=REPLAY, cha
     F = np.asarray(eqx.filter_jit(_information)(params, reference, names, loop, w, smoothing))
     if not np.all(np.isfinite(F)):
         # say why: the run at the parameters (the closed loop, whose voltages a replay replays)
-        mj.simulate(params, reference, friction=loop.friction, quantization=loop.quantised, smoothing=smoothing, substeps=loop.substeps,
-                    check=False).raise_if_failed(
+        mj.simulate(params, reference, **dict(loop.with_(loop="closed").simulate_kw(), smoothing=smoothing), check=False).raise_if_failed(
             "fisher_information: the simulation of the experiment at the given parameters")
         raise mj.SimulationError(f"fisher_information: the information matrix is not finite although the run succeeded "
                                  f"(the derivatives in {', '.join(names)})")
@@ -302,8 +302,8 @@ def design_experiment(params, names=DESIGN_FREE, *, excitation: MultisineExcitat
                       steps: int = 30, learning_rate: float = 0.1, seed: int = 0, initial=None, channels=DESIGN_CHANNELS,
                       sigma=None, sensors=None, progress=None) -> DesignResult:
     """Maximise the `criterion` (:class:`DOptimal`, default, or :class:`WorstDetermined`)
-    over the excitation's coefficients (Adam, optax; gradients by forward mode through the
-    simulation), from `starts` starts of `steps` steps, the best iterate kept. The starts
+    over the excitation's coefficients (:class:`identification.Adam`, the fit's solver object, on
+    the criterion's negative; gradients by forward mode through the simulation), from `starts` starts of `steps` steps, the best iterate kept. The starts
     are random unless `initial` gives coefficients ``(D,)`` or ``(S, D)`` for the first S
     (a design to refine, for example one of another criterion).
 
@@ -311,15 +311,20 @@ def design_experiment(params, names=DESIGN_FREE, *, excitation: MultisineExcitat
     information, so 1-2 modes keep the cost down; evaluate the result with the full model by
     :func:`fisher_information`).
     """
-    import optax
-
+    from ._lm import ScalarProblem
+    from ._lm import solve as solve_least_squares
+    from ._optim import Adam
     from ._synth import SensorModel
 
     names = tuple(resolve_name(n) for n in names)
     w = _channel_weights(params, channels, sigma, sensors or SensorModel())
     b = limits.bounds(params)
-    vg = lambda c: _value_and_gradient(params, c, names, loop, w, b, excitation, limits, criterion)  # noqa: E731
-    opt = optax.adam(learning_rate)
+    vg = lambda c: _value_and_gradient(params, jnp.asarray(c), names, loop, w, b, excitation, limits, criterion)  # noqa: E731
+    # Adam (the fit's solver object) on the criterion's negative: every step taken (no
+    # tolerance), the best iterate of each start kept, a start ended where the gradient is
+    # not finite
+    problem = ScalarProblem(lambda c: tuple(-np.asarray(x, dtype=np.float64) for x in vg(c)))
+    solver = Adam(max_steps=steps, learning_rate=learning_rate, rtol=0.0, atol=0.0)
     keys = jax.random.split(jax.random.PRNGKey(seed), starts)
     given = np.zeros((0, excitation.n_coefficients)) if initial is None else np.atleast_2d(np.asarray(initial, dtype=np.float64))
     if given.shape[1] != excitation.n_coefficients:
@@ -327,22 +332,15 @@ def design_experiment(params, names=DESIGN_FREE, *, excitation: MultisineExcitat
     best = (-np.inf, None)
     history = []
     for s in range(starts):
-        c = jnp.asarray(given[s]) if s < len(given) else excitation.initial(keys[s])
-        state = opt.init(c)
-        hist = []
-        for k in range(steps):
-            v, g = vg(c)
-            v = float(v)
-            hist.append(v)
-            if np.isfinite(v) and v > best[0]:
-                best = (v, c)
-            if progress is not None:
-                print(f"  start {s} step {k:3d}  {criterion.label} {v:.4f}", file=progress, flush=True)
-            if not np.all(np.isfinite(np.asarray(g))):
-                break
-            upd, state = opt.update(-g, state, c)  # ascent
-            c = optax.apply_updates(c, upd)
-        history.append(hist)
+        c0 = np.asarray(given[s]) if s < len(given) else np.asarray(excitation.initial(keys[s]))
+        show = None
+        if progress is not None:
+            show = lambda k, loss, _d, _a, s=s: print(f"  start {s} step {int(k) - 1:3d}  {criterion.label} {-float(loss):.4f}",  # noqa: E731
+                                                       file=progress, flush=True)
+        out = solve_least_squares(solver, problem, c0, show=show)
+        history.append([-h["loss"] for h in out.history])
+        if np.isfinite(out.loss) and -out.loss > best[0]:
+            best = (-out.loss, jnp.asarray(out.z))
     if best[1] is None:
         raise ValueError(f"design_experiment: the criterion ({criterion.label}) was not finite at any step of {starts} start(s)")
     c = best[1]

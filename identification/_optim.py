@@ -29,7 +29,7 @@ import optax
 import optimistix as optx
 
 from ._errors import FitError
-from ._lm import AbstractLeastSquaresSolver, LevenbergMarquardt, LMResult, SolveResult
+from ._lm import AbstractLeastSquaresSolver, LeastSquaresProblem, LevenbergMarquardt, LMResult, SolveResult
 
 
 class ScaledLevenbergMarquardt(optx.AbstractGaussNewton):
@@ -141,9 +141,12 @@ class OptimistixLevenbergMarquardt(AbstractLeastSquaresSolver):
 
 @dataclasses.dataclass(frozen=True)
 class Adam(AbstractLeastSquaresSolver):
-    """optax's Adam on 1/2 |r|^2 with the gradient J^T r (the compiled Jacobian of the
-    problem), held entries masked; the best point seen is the result. Converged when the
-    loss changes by less than `rtol` of it plus `atol` and the step is below 1e-6."""
+    """optax's Adam on the problem's value and gradient (a least-squares problem: 1/2 |r|^2
+    and J^T r from its compiled Jacobian; a :class:`~identification.ScalarProblem`: its own,
+    the experiment design's criterion), held entries masked; the best point seen is the
+    result. Converged when the loss changes by less than `rtol` of it plus `atol` and the
+    step is below 1e-6 (`rtol` = `atol` = 0: every step is taken); a non-finite value or
+    gradient ends it at the best point so far."""
 
     max_steps: int = 60
     learning_rate: float = 0.02
@@ -168,29 +171,33 @@ class Adam(AbstractLeastSquaresSolver):
 
     def step(self, problem, s):
         opt_state, best_loss, best_z, prev = s.extra
-        r, J = (np.asarray(a, dtype=float) for a in problem.residuals_and_jacobian(s.z))
-        loss = _loss(r)
-        if not math.isfinite(loss) or not np.all(np.isfinite(J)):
-            return dataclasses.replace(s, result=SolveResult.NOT_FINITE_AT_START if s.k == 0 else SolveResult.REJECTS)
-        if loss < best_loss:
+        loss, g = problem.value_and_gradient(s.z)
+        loss, g = float(loss), np.asarray(g, dtype=float)
+        k = s.k + 1
+        if math.isfinite(loss) and loss < best_loss:
             best_loss, best_z = loss, s.z
+        if not math.isfinite(loss) or not np.all(np.isfinite(g)):
+            history = s.history + [{"iteration": k, "loss": loss, "step": math.nan}]
+            return _State(s.z, loss, k, history, s.active, SolveResult.NOT_FINITE_AT_START if s.k == 0 else SolveResult.REJECTS,
+                          (opt_state, best_loss, best_z, loss))
         mask = jnp.asarray(s.active, dtype=float)
-        g = jnp.asarray(J.T @ r)
-        upd, opt_state = optax.adam(self.learning_rate).update(g * mask, opt_state, jnp.asarray(s.z))
+        upd, opt_state = optax.adam(self.learning_rate).update(jnp.asarray(g) * mask, opt_state, jnp.asarray(s.z))
         z = np.asarray(optax.apply_updates(jnp.asarray(s.z), upd * mask))
         step = float(jnp.linalg.norm(upd))
-        k = s.k + 1
         history = s.history + [{"iteration": k, "loss": loss, "step": step}]
         result = SolveResult.DECREASE if abs(prev - loss) <= self.rtol * abs(loss) + self.atol and step < 1e-6 else None
         return _State(z, loss, k, history, s.active, result, (opt_state, best_loss, best_z, loss))
 
     def postprocess(self, problem, state, result):
-        _, best_loss, best_z, _ = state.extra if state.extra else (None, state.loss, state.z, None)
+        _, best_loss, best_z, _ = state.extra
         if not math.isfinite(best_loss):
             best_z = state.z
-        r, J = (np.asarray(a, dtype=float) for a in problem.residuals_and_jacobian(best_z)) if problem.jacobian_at_end else (
-            np.asarray(problem.residuals(best_z), dtype=float), None)
-        return LMResult(np.asarray(best_z), _loss(r), result.converged, state.k, state.k, r, J, result.text(self.max_steps), state.history, result)
+        r = J = None
+        if isinstance(problem, LeastSquaresProblem):
+            r, J = (np.asarray(a, dtype=float) for a in problem.residuals_and_jacobian(best_z)) if problem.jacobian_at_end else (
+                np.asarray(problem.residuals(best_z), dtype=float), None)
+            best_loss = _loss(r)
+        return LMResult(np.asarray(best_z), best_loss, result.converged, state.k, state.k, r, J, result.text(self.max_steps), state.history, result)
 
 
 # SciPy's status -> why it ended (scipy.optimize.least_squares: 0 max_nfev, 1 gtol, 2 ftol,
