@@ -34,8 +34,9 @@ The solver is an object of optimistix's shape (:class:`AbstractLeastSquaresSolve
 ``init``, ``step``, ``terminate`` with a :class:`SolveResult`, ``postprocess``), driven on the host
 by :func:`solve`; :class:`LevenbergMarquardt` is the algorithm above, and a newcomer's
 solver is one more class (tests/test_lm.py writes Gauss-Newton so). It lives here, in
-``mrhs_jax``, because the shaping of moves (:func:`mrhs_jax.shape_move`) runs it as the fit
-does (``identification`` re-exports it, with its other solvers: identification/_optim.py).
+``mrhs_jax`` (exported by :mod:`mrhs_jax.toolkit`), so that the simulator's own optimisations
+can run it as the fit does; ``identification`` re-exports it with its other solvers
+(identification/_optim.py).
 """
 
 from __future__ import annotations
@@ -197,10 +198,7 @@ class LevenbergMarquardt(AbstractLeastSquaresSolver):
     log scale: a relative change); `gtol`: or the scaled gradient is below this;
     `mu0`: the first damping; `max_rejects`: stop after this many rejected steps in a row
     (the damping has grown by 2^21: a non-smooth minimum, reported converged when the
-    predicted decrease there is below `ftol`); `jacobian_with_trial`: after an accepted
-    step, evaluate the next trial point with its Jacobian (module docstring); False where a
-    Jacobian costs many residual vectors (the shaping's, one tangent per coefficient through
-    the closed loop), so that a rejected trial costs only its residuals.
+    predicted decrease there is below `ftol`).
 
     A non-finite residual vector at a trial point is a rejected step, and so is a trial
     point whose Jacobian is not finite or overflows J^T J (where it is computed: with
@@ -213,7 +211,6 @@ class LevenbergMarquardt(AbstractLeastSquaresSolver):
     gtol: float = 1e-10
     mu0: float = 1e-3
     max_rejects: int = 6
-    jacobian_with_trial: bool = True
     name: ClassVar[str] = "lm"
 
     def init(self, problem, z0, active):
@@ -261,7 +258,7 @@ class LevenbergMarquardt(AbstractLeastSquaresSolver):
         ends = not problem.jacobian_at_end and (k == self.max_steps or small or pred <= ftol * loss)
         if ends:
             rt, Jn = np.asarray(problem.residuals(zt), dtype=float), None
-        elif rejects == 0 and self.jacobian_with_trial:
+        elif rejects == 0:
             # after an accepted step the next is accepted too, mostly: the trial point's
             # Jacobian comes with its residuals in one call (a rejected trial then costs a
             # Jacobian instead of a residual vector)

@@ -38,7 +38,6 @@ import numpy as np
 
 from ._errors import MRHSError
 from ._kinematics import wheel_angle_from_position
-from ._lstsq import LeastSquaresProblem, LevenbergMarquardt, solve
 from ._modal import modes
 from ._options import SimOptions
 from ._params import Params, with_n_modes
@@ -428,11 +427,8 @@ def shape_move(params: Params, move: Move, *, limits: MotionLimits = MotionLimit
     encoders, the loop the result is checked with; ``SimOptions(friction="smooth",
     quantization=False)``: the smooth surrogate); its Jacobian d r / d c comes from
     forward-mode derivatives through the closed loop (one tangent per coefficient,
-    ``diffrax.ForwardMode``), and the fit's Levenberg-Marquardt
-    (:class:`mrhs_jax._lstsq.LevenbergMarquardt`, Nielsen's damping) minimises |r|^2 from
-    c = 0 (the quintic), `steps` iterations at most (accepted or rejected), stopping where a
-    step lowers it by less than 1e-4 of it; the loss never rises, so the end is the best
-    iterate. `history`: |r|^2 at the start and after each iteration.
+    ``diffrax.ForwardMode``), and Levenberg-Marquardt steps minimise |r|^2 from c = 0 (the
+    quintic), `steps` Jacobians at most, the best iterate kept.
 
     **Arguments:** `params` (its ``n_modes`` is the model optimised: the paper's 4 by
     default; the basis needs the first ``basis.n_modes`` frequencies); `move`; `limits`;
@@ -488,32 +484,36 @@ def shape_move(params: Params, move: Move, *, limits: MotionLimits = MotionLimit
     w0, g0, _, run0 = sig(c, arrs, settle, masks)
     run0.raise_if_failed("shape_move: the closed loop on the quintic")
     scale = jnp.stack([jnp.linalg.norm(w0), jnp.linalg.norm(g0)])
+    r = res(c, arrs, settle, masks, scale)
+    cost = float(r @ r)
+    history = [cost]
+    lam = 1e-3
     active = np.concatenate([np.full(n_a, True), np.full(basis.platform.size, n_p > 0)])
-    first = []
-
-    def residuals(z):
-        return np.asarray(res(jnp.asarray(z), arrs, settle, masks, scale))
-
-    def residuals_and_jacobian(z):
-        if not first:
+    for k in range(steps):
+        if k == 0:
             say(f"the Jacobian of {int(active.sum())} coefficients by forward mode through the closed loop "
                 "(its first call compiles it)")
-        J = np.asarray(jac(jnp.asarray(z), arrs, settle, masks, scale))
-        if not first and n_a and not np.any(J[:, :n_a]):
+        J = np.asarray(jac(c, arrs, settle, masks, scale))[:, active]
+        if k == 0 and n_a and not np.any(J[:, :n_a]):
             say("the antenna's terms do not move the residuals (its motor stays stuck: the corrections leave its error below "
                 "breakaway); only the platform's can")
-        first.append(True)
-        return residuals(z), J
-
-    # the fit's Levenberg-Marquardt (mrhs_jax._lstsq); a rejected trial costs its residuals
-    # only (a Jacobian is one tangent per coefficient through the closed loop); the objective
-    # is |r|^2, 2 for the quintic (its residuals are scaled by the quintic's own)
-    solver = LevenbergMarquardt(max_steps=steps, ftol=1e-4, xtol=1e-10, jacobian_with_trial=False)
-    out = solve(solver, LeastSquaresProblem(residuals, residuals_and_jacobian, jacobian_at_end=False), np.asarray(c), active=active,
-                show=lambda k, loss, mu, _a: say(f"step {int(k) - 1:2d}  |r|^2 {2 * float(loss):.5g} (quintic 2)  damping {float(mu):.2g}"))
-    say(f"Levenberg-Marquardt: {out.reason} after {out.steps} iterations ({out.accepted} accepted)")
-    history = [2 * h["loss"] for h in out.history]
-    c = jnp.asarray(out.z)
+        rn = np.asarray(r)
+        JtJ, g = J.T @ J, J.T @ rn
+        for _ in range(8):  # Marquardt's scaled damping; a rejected step raises it
+            step = -np.linalg.solve(JtJ + lam * np.diag(np.diag(JtJ) + 1e-12), g)
+            trial = np.zeros(c.shape[0])
+            trial[active] = step
+            c_try = c + jnp.asarray(trial)
+            r_try = res(c_try, arrs, settle, masks, scale)
+            cost_try = float(r_try @ r_try)
+            if np.isfinite(cost_try) and cost_try < cost:
+                c, r, cost, lam = c_try, r_try, cost_try, max(lam / 3.0, 1e-7)
+                break
+            lam *= 4.0
+        history.append(cost)
+        say(f"step {k:2d}  |r|^2 {cost:.5g} (quintic 2)  damping {lam:.2g}")
+        if len(history) > 2 and history[-2] - history[-1] < 1e-4 * history[-1]:
+            break
     w1, g1, _, _ = sig(c, arrs, settle, masks)
     coeffs = np.asarray(c)[active]
     ref = shaped_reference(params, move, coeffs, basis, horizon)

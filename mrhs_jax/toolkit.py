@@ -1,10 +1,18 @@
 """Building blocks under the public API, for the sibling packages (``identification``, the
 ``mrhs`` command line) and for tools of one's own built on mrhs-jax: parameter names and
-their units, the text-file readers' parts, the reference presets' limits, plotting,
+their units, the least-squares solver protocol, the text-file readers' parts, the reference presets' limits, plotting,
 programs kept on disk. Import them from here, not from the private modules that define
 them (those may move)."""
 
 from ._errors import MissingDependencyError as MissingDependencyError
+from ._lstsq import AbstractLeastSquaresSolver as AbstractLeastSquaresSolver
+from ._lstsq import LeastSquaresProblem as LeastSquaresProblem
+from ._lstsq import LevenbergMarquardt as LevenbergMarquardt
+from ._lstsq import LMResult as LMResult
+from ._lstsq import ScalarProblem as ScalarProblem
+from ._lstsq import SolveResult as SolveResult
+from ._lstsq import levenberg_marquardt as levenberg_marquardt
+from ._lstsq import solve as solve
 from ._modal import modal_constants as modal_constants
 from ._modal import static_base_torque_closed_form as static_base_torque_closed_form
 from ._modal import static_sag_closed_form as static_sag_closed_form

@@ -176,8 +176,6 @@ def test_shape_move_says_when_the_antenna_cannot_help(params_one_mode):
     basis = mj.ShapedMoveBasis(antenna=mj.ChannelBasis(n_modes=1))
     sm = mj.shape_move(params_one_mode, mv, basis=basis, steps=1, progress=buf)
     text = buf.getvalue()
-    # the closed loop and the Jacobian compiled, then the solver's end named (here at once:
-    # no coefficient moves the residuals to first order, the gradient is zero)
-    assert "its first call compiles it" in text and "Levenberg-Marquardt: " in text and "iterations" in text
+    assert "its first call compiles it" in text and "step  0" in text
     assert "the antenna's terms do not move the residuals" in text
     assert np.all(sm.coefficients[: basis.antenna.size] == 0.0)  # the antenna's terms never moved
