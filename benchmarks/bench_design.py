@@ -16,7 +16,7 @@
 minimises the largest predicted variance of the parameters the target is about;
 `--start-from` takes the first start's coefficients from an earlier result file.
 `--refit RESULT.json` skips the design: it predicts again (the file's friction law, today's
-`identification.Replay`) and fits again the logs of the design in that file and of the
+`SimOptions(loop="replay", quantization=None)`) and fits again the logs of the design in that file and of the
 paper-like experiment with today's fit, and rewrites the file's predictions, fits and
 summary (its design is kept).
 
