@@ -49,7 +49,8 @@ def test_parse_names_terms_sets_and_refuses_the_unknown():
 def test_the_cli_names_the_same_terms():
     from mrhs_cli._ident import RIG_TERMS
 
-    assert RIG_TERMS == TERMS == tuple(f.name for f in dataclasses.fields(RigModel))
+    # the terms are the compared fields (from_registration says how the default adds some)
+    assert RIG_TERMS == TERMS == tuple(f.name for f in dataclasses.fields(RigModel) if f.compare)
 
 
 def test_degrees_of_freedom_count_each_solved_value(clean_log):
