@@ -78,6 +78,24 @@ def _loss(r) -> float:
     return 0.5 * float(r @ r) if np.all(np.isfinite(r)) else math.inf
 
 
+def _at_end(problem, z):
+    """The residuals and Jacobian at the end point `z` (the Jacobian None where the problem
+    has no use for it: ``jacobian_at_end`` False)."""
+    if problem.jacobian_at_end:
+        r, J = problem.residuals_and_jacobian(z)
+        return np.asarray(r, dtype=float), np.asarray(J, dtype=float)
+    return np.asarray(problem.residuals(z), dtype=float), None
+
+
+def _terminate_at_result_or_cap(self, problem, state):
+    """``terminate`` of the solvers here: where a step decided the end, or at `max_steps`."""
+    if state.result is not None:
+        return True, state.result
+    if state.k >= self.max_steps:
+        return True, SolveResult.MAX_STEPS
+    return False, None
+
+
 @dataclasses.dataclass(frozen=True)
 class OptimistixLevenbergMarquardt(AbstractLeastSquaresSolver):
     """optimistix's Levenberg-Marquardt (:class:`ScaledLevenbergMarquardt`) in rounds of
@@ -108,12 +126,7 @@ class OptimistixLevenbergMarquardt(AbstractLeastSquaresSolver):
         loss = _loss(problem.residuals(z))
         return _State(z, loss, 0, [{"iteration": 0, "loss": loss}], act, None if math.isfinite(loss) else SolveResult.NOT_FINITE_AT_START)
 
-    def terminate(self, problem, state):
-        if state.result is not None:
-            return True, state.result
-        if state.k >= self.max_steps:
-            return True, SolveResult.MAX_STEPS
-        return False, None
+    terminate = _terminate_at_result_or_cap
 
     def step(self, problem, s):
         fn, args = problem.traced
@@ -134,8 +147,7 @@ class OptimistixLevenbergMarquardt(AbstractLeastSquaresSolver):
         return _State(z, loss, k, history, s.active, result)
 
     def postprocess(self, problem, state, result):
-        r, J = (np.asarray(a, dtype=float) for a in problem.residuals_and_jacobian(state.z)) if problem.jacobian_at_end else (
-            np.asarray(problem.residuals(state.z), dtype=float), None)
+        r, J = _at_end(problem, state.z)
         return LMResult(state.z, state.loss, result.converged, state.k, len(state.history) - 1, r, J, result.text(self.max_steps), state.history, result)
 
 
@@ -162,12 +174,7 @@ class Adam(AbstractLeastSquaresSolver):
         # extra: (optax state, best loss, best z, previous loss)
         return _State(np.asarray(z), math.inf, 0, [], act, None, (opt_state, math.inf, np.asarray(z), math.inf))
 
-    def terminate(self, problem, state):
-        if state.result is not None:
-            return True, state.result
-        if state.k >= self.max_steps:
-            return True, SolveResult.MAX_STEPS
-        return False, None
+    terminate = _terminate_at_result_or_cap
 
     def step(self, problem, s):
         opt_state, best_loss, best_z, prev = s.extra
@@ -194,8 +201,7 @@ class Adam(AbstractLeastSquaresSolver):
             best_z = state.z
         r = J = None
         if isinstance(problem, LeastSquaresProblem):
-            r, J = (np.asarray(a, dtype=float) for a in problem.residuals_and_jacobian(best_z)) if problem.jacobian_at_end else (
-                np.asarray(problem.residuals(best_z), dtype=float), None)
+            r, J = _at_end(problem, best_z)
             best_loss = _loss(r)
         return LMResult(np.asarray(best_z), best_loss, result.converged, state.k, state.k, r, J, result.text(self.max_steps), state.history, result)
 
@@ -268,8 +274,7 @@ class ScipyLeastSquares(AbstractLeastSquaresSolver):
         return _State(z, _loss(out.fun), int(out.nfev), history, s.active, _SCIPY_STATUS.get(int(out.status), SolveResult.REJECTS))
 
     def postprocess(self, problem, state, result):
-        r, J = (np.asarray(a, dtype=float) for a in problem.residuals_and_jacobian(state.z)) if problem.jacobian_at_end else (
-            np.asarray(problem.residuals(state.z), dtype=float), None)
+        r, J = _at_end(problem, state.z)
         return LMResult(state.z, _loss(r), result.converged, state.k, state.k, r, J, result.text(self.max_steps), state.history, result)
 
 
